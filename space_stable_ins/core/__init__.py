@@ -1,0 +1,1 @@
+"""Pure numerical core: no ROS import anywhere below this package."""

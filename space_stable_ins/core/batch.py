@@ -1,0 +1,144 @@
+"""Batch engine: a whole scenario through the same core the nodes use.
+
+Per 600-s chunk: random errors at the IMU rate (noise.NoiseStream), summed to
+navigation-step increments; true platform attitude and velocity increments
+(sensors.platform_increments); the navigation computer (mechanization.propagate).
+Only the position/velocity at the output interval are kept.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import analytic, earth, mechanization, sensors, units
+from .noise import CHUNK_S, NoiseStream
+from .transform import rotvec_to_matrix
+from .trajectory import integrated_specific_force_i
+
+LON_CONVENTION = "east distance (R_N + h) cos(L) d_lambda"
+
+
+@dataclass
+class BatchResult:
+    t: np.ndarray            # s, output times
+    nav_llh: np.ndarray      # (n, 3) rad, rad, m
+    true_llh: np.ndarray     # (n, 3)
+    nav_v_n: np.ndarray      # (n, 3) m/s NED
+    true_v_n: np.ndarray
+    lat_err_nmi: np.ndarray
+    lon_err_nmi: np.ndarray  # east-distance convention
+    analytic_lat_nmi: np.ndarray
+    analytic_lon_nmi: np.ndarray
+    scenario: object
+
+    def summary(self):
+        """Max |error| figures and the '1 nmile per N hours' accuracy figure."""
+        radial = np.hypot(self.lat_err_nmi, self.lon_err_nmi)
+        hours = self.t / units.HOUR
+        return {"duration_h": float(hours[-1]) if len(hours) else 0.0,
+                "max_lat_nmi": float(np.max(np.abs(self.lat_err_nmi))),
+                "max_lon_nmi": float(np.max(np.abs(self.lon_err_nmi))),
+                "max_radial_nmi": float(np.max(radial)),
+                "final_radial_nmi": float(radial[-1]),
+                "hours_per_nmile": hours_per_nmile(hours, radial)}
+
+
+def hours_per_nmile(hours, radial_nmi):
+    """Accuracy in the paper's terms: N such that the radial error stays below t/N... i.e. 1 nmile per N h.
+
+    Defined as duration / max radial error (the rate a 1-nmile error budget is used up).
+    """
+    worst = float(np.max(radial_nmi)) if len(radial_nmi) else 0.0
+    return float(hours[-1] / worst) if worst > 0 else float("inf")
+
+
+def nominal_C_pi(lam0):
+    """Computer's C_p^i: x_p in the initial meridian plane on the equator, z_p the polar axis."""
+    c, s = np.cos(lam0), np.sin(lam0)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def errors_vs_truth(t, nav_r, traj):
+    """Latitude and east position errors (nmile) of ECEF positions ``nav_r`` against the truth."""
+    L, lam, h = earth.ecef_to_geodetic(nav_r)
+    Lt, lamt, ht = traj.geodetic(t)
+    R_M, R_N = earth.radii(Lt)
+    dlam = np.angle(np.exp(1j * (lam - lamt)))
+    lat = units.to_nmile((L - Lt) * (R_M + ht))
+    lon = units.to_nmile(dlam * np.cos(Lt) * (R_N + ht))
+    return lat, lon, np.stack([L, lam, h], -1), np.stack([Lt, lamt, ht], -1)
+
+
+def analytic_prediction(scn, t):
+    """Eq. (12) with Eq. (13) for the scenario's constant errors, in nmile (lat, east)."""
+    L = scn.trajectory.L0
+    d_omega = sensors.drift_rate(scn.errors)
+    dL, dE = analytic.position_error(t, L, psi0=scn.errors.psi0, d_omega=d_omega,
+                                     d_f=scn.errors.accel.bias)
+    return analytic.to_nmile(dL, dE, L, scn.trajectory.h0)
+
+
+def run(scn, progress=None, extra_gyro_noise=None):
+    """Run scenario ``scn``; ``progress(fraction)`` is called once per chunk.
+
+    ``extra_gyro_noise(chunk, n_samples)`` may return (n_samples, 3) rad/s of
+    additional drift samples (raw-data replay).
+    """
+    traj, err = scn.trajectory, scn.errors
+    T = 1.0 / scn.nav_rate
+    dt = 1.0 / scn.imu_rate
+    m = scn.samples_per_nav
+    n_nav = scn.n_nav
+    out_every = scn.nav_per_output
+    params = scn.damping.params(T)
+    stream = NoiseStream(err, scn.imu_rate, scn.seed)
+    C_comp = nominal_C_pi(traj.L0 * 0 + traj.lam0)
+    C_true = C_comp @ rotvec_to_matrix(np.asarray(err.psi0, float))
+    r0, v0, _ = traj.kinematics(np.zeros(1))
+    x = mechanization.initial_state(r0[0], v0[0], C_comp)
+    D = sensors.drift_rate(err)
+    n_out_total = n_nav // out_every
+    out_r = np.empty((n_out_total + 1, 3))
+    out_v = np.empty((n_out_total + 1, 3))
+    written = 0
+    steps_per_chunk = int(round(CHUNK_S * scn.nav_rate))
+    n_chunks = -(-n_nav // steps_per_chunk)
+    for c in range(n_chunks):
+        k0 = c * steps_per_chunk
+        steps = min(steps_per_chunk, n_nav - k0)
+        t0 = k0 * T
+        t_start = t0 + np.arange(steps) * T
+        F_i = integrated_specific_force_i(traj, t_start, T)
+        dtheta = np.broadcast_to(D * T, (steps, 3)).copy()
+        noise_sum = np.zeros((steps, 6))
+        if stream.enabled or extra_gyro_noise is not None:
+            samples = stream.next_chunk()[: steps * m]
+            if extra_gyro_noise is not None:
+                samples[:, :3] += extra_gyro_noise(c, stream.n_chunk)[: steps * m]
+            noise_sum = samples.reshape(steps, m, 6).sum(axis=1) * dt
+            dtheta += noise_sum[:, :3]
+        dv_true = np.empty((steps, 3))
+        sensors.platform_increments(C_true, dtheta, F_i, dv_true)
+        dv_meas = sensors.measured_dv(err, dv_true, T, noise_sum[:, 3:])
+        dth_ind = np.zeros((steps, 3))            # ideal servo: comagnetometers indicate no residual
+        h_ref = np.full(steps, traj.h0)
+        if scn.damping.horizontal:
+            v_ref = traj.kinematics(t_start + T)[1].reshape(steps, 3)
+        else:
+            v_ref = np.zeros((steps, 3))
+        written += mechanization.propagate(x, dv_meas, dth_ind, t0, h_ref, v_ref, params, out_every,
+                                           out_r[written:], out_v[written:])
+        if progress is not None:
+            progress((c + 1) / n_chunks)
+    t = (np.arange(written) + 1) * out_every * T
+    return _result(scn, t, out_r[:written], out_v[:written])
+
+
+def _result(scn, t, nav_r, nav_v):
+    traj = scn.trajectory
+    lat, lon, nav_llh, true_llh = errors_vs_truth(t, nav_r, traj)
+    nav_v_n = np.einsum("...ij,...j->...i", earth.C_en(nav_llh[:, 0], nav_llh[:, 1]), nav_v)
+    a_lat, a_lon = analytic_prediction(scn, t)
+    return BatchResult(t=t, nav_llh=nav_llh, true_llh=true_llh, nav_v_n=nav_v_n,
+                       true_v_n=traj.v_n(t).reshape(-1, 3), lat_err_nmi=lat, lon_err_nmi=lon,
+                       analytic_lat_nmi=a_lat, analytic_lon_nmi=a_lon, scenario=scn)
