@@ -1,0 +1,1 @@
+"""Subcommands of the ``ssins`` command line (one module each)."""

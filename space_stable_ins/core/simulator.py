@@ -1,0 +1,214 @@
+"""Sample-by-sample steppers for the node graph, on the batch engine's core.
+
+* :class:`SensorSimulatorCore`: vehicle truth, the stable element and its
+  servo plant, and the instruments, one IMU sample per call;
+* :class:`NavComputerCore`: accumulates IMU samples into navigation-step
+  increments and runs :func:`mechanization.propagate` once per step, exactly
+  as :func:`batch.run` does.
+
+Servo plant (simple, documented; the four-gimbal dynamics are a later issue):
+each stable-element axis is a rigid inertia J driven by its torque motor and
+by viscous bearing friction c_f against the hull, which turns in inertial
+space at omega_ib^p (Earth rate plus sea-state motion):
+    J d(omega_res)/dt = tau_cmd + c_f (omega_ib^p - omega_res)
+omega_res is the rotation of the stable element off its gyro reference; the
+comagnetometers indicate exactly omega_res (errors.py), the gimbal
+controller nulls it.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from . import earth, mechanization, sensors
+from .batch import nominal_C_pi
+from .noise import NoiseStream
+from .transform import rotvec_to_matrix
+from .trajectory import integrated_specific_force_i
+
+
+@dataclass
+class ServoPlant:
+    inertia: float = 0.05        # kg m^2 per axis
+    friction: float = 1e-3       # N m s / rad
+
+
+@dataclass
+class Sample:
+    """One IMU sample: interval [t_end - dt, t_end]."""
+    index: int
+    t_end: float
+    f_p: np.ndarray              # m/s^2, interval-mean specific force (measured)
+    omega_ind: np.ndarray        # rad/s, comagnetometer indicated rate
+    gimbal_angles: np.ndarray    # rad, ZYX Euler angles of C_b^p: (x inner, y middle, z stable-element axis)
+
+
+BLOCK = 200     # samples of truth prepared at once
+
+
+def euler_zyx(C):
+    """Angles [about x, about y, about z] of C = R_z(c) R_y(b) R_x(a) (the ZYX sequence)."""
+    return np.array([np.arctan2(C[2, 1], C[2, 2]), -np.arcsin(np.clip(C[2, 0], -1.0, 1.0)),
+                     np.arctan2(C[1, 0], C[0, 0])])
+
+
+def gimbal_angles(C_bp):
+    """Gimbal pick-off angles of C_b^p: [x inner gimbal, y middle gimbal, z stable-element axis]."""
+    return euler_zyx(C_bp)
+
+
+def C_bp_from_angles(angles):
+    """Inverse of :func:`gimbal_angles`."""
+    a = np.asarray(angles, float)
+    return Rotation.from_euler("ZYX", a[..., ::-1]).as_matrix()
+
+
+class SensorSimulatorCore:
+    """Truth and instruments, stepped one IMU sample at a time."""
+
+    def __init__(self, scn, plant=None, extra_gyro_noise=None):
+        self.scn = scn
+        self.plant = plant or ServoPlant()
+        self.dt = 1.0 / scn.imu_rate
+        self.index = 0
+        self._noise = NoiseStream(scn.errors, scn.imu_rate, scn.seed)
+        self._extra = extra_gyro_noise
+        self._chunk = None
+        self._chunk_no = -1
+        C_comp = nominal_C_pi(scn.trajectory.lam0)
+        self.C_pi = C_comp @ rotvec_to_matrix(np.asarray(scn.errors.psi0, float))
+        self.omega_res = np.zeros(3)
+        self._F = np.empty((1, 3))
+        self._dv = np.empty((1, 3))
+        self._block = None
+
+    @property
+    def n_samples(self):
+        return int(round(self.scn.duration * self.scn.imu_rate))
+
+    def _noise_row(self, k):
+        chunk_no, row = divmod(k, self._noise.n_chunk)
+        if chunk_no != self._chunk_no:
+            rows = self._noise.next_chunk() if self._noise.enabled else np.zeros((self._noise.n_chunk, 6))
+            if self._extra is not None:
+                rows[:, :3] += self._extra(chunk_no, self._noise.n_chunk)
+            self._chunk, self._chunk_no = rows, chunk_no
+        return self._chunk[row]
+
+    def hull_C_bi(self, t):
+        """Hull attitude in inertial space C_b^i = C_e^i C_n^e C_b^n at times t, (n, 3, 3)."""
+        traj = self.scn.trajectory
+        t = np.atleast_1d(np.asarray(t, float))
+        L, lam, _ = traj.geodetic(t)
+        C_ne = np.swapaxes(earth.C_en(L, lam), -1, -2)
+        C_ei = np.swapaxes(earth.C_ie(t), -1, -2)
+        return C_ei @ C_ne @ traj.C_bn(t)
+
+    def _prepare_block(self, k0):
+        """Vectorised truth for the next BLOCK samples: F_i, hull attitude and hull rate."""
+        t0 = (k0 + np.arange(BLOCK)) * self.dt
+        F = integrated_specific_force_i(self.scn.trajectory, t0, self.dt)
+        H_end = self.hull_C_bi(t0 + self.dt)
+        h = 1e-3
+        tm = t0 + 0.5 * self.dt
+        dR = self.hull_C_bi(tm + h) @ np.swapaxes(self.hull_C_bi(tm - h), -1, -2)
+        w_ib_i = Rotation.from_matrix(dR).as_rotvec() / (2 * h)     # hull rate, i-frame
+        self._block = (k0, F, H_end, w_ib_i)
+
+    def step(self, torque_cmd=None, extra_drift=None):
+        """Advance one sample.
+
+        ``torque_cmd`` (N m, p-frame) comes from the gimbal controller;
+        ``extra_drift`` (rad/s, p-frame) is an additional random drift sample
+        (raw-data replay), added like the configured noise.
+        """
+        k = self.index
+        if self._block is None or k - self._block[0] >= BLOCK:
+            self._prepare_block(k)
+        k0, F, H_end, w_ib_i = self._block
+        j = k - k0
+        err = self.scn.errors
+        noise = self._noise_row(k)
+        tau = np.zeros(3) if torque_cmd is None else np.asarray(torque_cmd, float)
+        # servo plant: semi-implicit Euler on the residual rate
+        w_ib = self.C_pi.T @ w_ib_i[j]
+        J, c_f = self.plant.inertia, self.plant.friction
+        self.omega_res = (self.omega_res * J + self.dt * (tau + c_f * w_ib)) / (J + c_f * self.dt)
+        drift = sensors.drift_rate(err, self.omega_res) + noise[:3]
+        if extra_drift is not None:
+            drift = drift + np.asarray(extra_drift, float)
+        dtheta = ((drift + self.omega_res) * self.dt)[None, :]
+        self._F[0] = F[j]
+        sensors.platform_increments(self.C_pi, dtheta, self._F, self._dv)
+        dv = sensors.measured_dv(err, self._dv[0], self.dt, noise[3:] * self.dt)
+        self.index += 1
+        return Sample(index=k, t_end=self.index * self.dt, f_p=dv / self.dt,
+                      omega_ind=self.omega_res.copy(), gimbal_angles=euler_zyx(self.C_pi.T @ H_end[j]))
+
+    def truth(self, t):
+        """True (L, lambda, h), v^n and roll/pitch/heading at time t."""
+        traj = self.scn.trajectory
+        L, lam, h = traj.geodetic(t)
+        return (float(L), float(lam), float(h)), traj.v_n(np.array([t]))[0], traj.euler_nb(t)
+
+
+@dataclass
+class NavOutput:
+    t: float
+    r_e: np.ndarray
+    v_e: np.ndarray
+    llh: tuple
+    v_n: np.ndarray
+
+
+class NavComputerCore:
+    """The navigation computer: IMU samples in, one Eq.-5 step per navigation interval."""
+
+    def __init__(self, scn):
+        self.scn = scn
+        self.T = 1.0 / scn.nav_rate
+        self.m = scn.samples_per_nav
+        self.params = scn.damping.params(self.T)
+        traj = scn.trajectory
+        r0, v0, _ = traj.kinematics(np.zeros(1))
+        self.x = mechanization.initial_state(r0[0], v0[0], nominal_C_pi(traj.lam0))
+        self.step_index = 0
+        self._dv = np.zeros((1, 3))
+        self._dth = np.zeros((1, 3))
+        self._n = 0
+        self._out_r = np.empty((1, 3))
+        self._out_v = np.empty((1, 3))
+
+    @property
+    def C_pi(self):
+        return self.x[mechanization.C_].reshape(3, 3)
+
+    def add_sample(self, f_p, omega_ind, dt):
+        """Accumulate one sample; returns a :class:`NavOutput` when a navigation step completes."""
+        self._dv[0] += np.asarray(f_p, float) * dt
+        self._dth[0] += np.asarray(omega_ind, float) * dt
+        self._n += 1
+        if self._n < self.m:
+            return None
+        traj = self.scn.trajectory
+        t0 = self.step_index * self.T
+        h_ref = np.array([traj.h0])
+        v_ref = traj.kinematics(np.array([t0 + self.T]))[1].reshape(1, 3) if self.scn.damping.horizontal \
+            else np.zeros((1, 3))
+        mechanization.propagate(self.x, self._dv, self._dth, t0, h_ref, v_ref, self.params, 1,
+                                self._out_r, self._out_v)
+        self.step_index += 1
+        self._dv[:] = 0.0
+        self._dth[:] = 0.0
+        self._n = 0
+        r, v = self._out_r[0].copy(), self._out_v[0].copy()
+        L, lam, h = earth.ecef_to_geodetic_scalar(r[0], r[1], r[2])
+        v_n = earth.C_en(L, lam) @ v
+        return NavOutput(t=self.step_index * self.T, r_e=r, v_e=v, llh=(L, lam, h), v_n=v_n)
+
+    def attitude(self, t, gimbal_angles_rad):
+        """Eq. (8): roll, pitch, heading (rad) from C_p^e and the measured gimbal angles."""
+        r = self.x[mechanization.R_]
+        C_bn = mechanization.attitude_bn(r, t, self.C_pi, C_bp_from_angles(gimbal_angles_rad))
+        return Rotation.from_matrix(C_bn).as_euler("ZYX")[::-1]
