@@ -58,14 +58,28 @@ def nominal_C_pi(lam0):
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def position_errors_m(nav_llh, true_llh):
+    """North (latitude), east and altitude errors (m) of geodetic positions against the truth.
+
+    ``nav_llh``, ``true_llh``: (L, lambda, h) in rad, rad, m (arrays or
+    scalars, last axis not stacked).  North: (L - L_t)(R_M + h_t); east:
+    (R_N + h_t) cos(L_t) d_lambda (``LON_CONVENTION``), d_lambda wrapped to
+    (-pi, pi]; altitude: h - h_t.
+    """
+    L, lam, h = nav_llh
+    Lt, lamt, ht = true_llh
+    R_M, R_N = earth.radii(Lt)
+    dlam = np.angle(np.exp(1j * (np.asarray(lam) - lamt)))
+    return (L - Lt) * (R_M + ht), dlam * np.cos(Lt) * (R_N + ht), h - ht
+
+
 def errors_vs_truth(t, nav_r, traj):
     """Latitude and east position errors (nmile) of ECEF positions ``nav_r`` against the truth."""
     L, lam, h = earth.ecef_to_geodetic(nav_r)
     Lt, lamt, ht = traj.geodetic(t)
-    R_M, R_N = earth.radii(Lt)
-    dlam = np.angle(np.exp(1j * (lam - lamt)))
-    lat = units.to_nmile((L - Lt) * (R_M + ht))
-    lon = units.to_nmile(dlam * np.cos(Lt) * (R_N + ht))
+    north, east, _ = position_errors_m((L, lam, h), (Lt, lamt, ht))
+    lat = units.to_nmile(north)
+    lon = units.to_nmile(east)
     return lat, lon, np.stack([L, lam, h], -1), np.stack([Lt, lamt, ht], -1)
 
 

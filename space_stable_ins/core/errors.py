@@ -89,6 +89,17 @@ class ErrorModel:
         from .earth import omega_ie_e
         return self.drift_constant(omega_ie_e)
 
+    def sample_variances(self, dt):
+        """Per-sample variances of the random errors of one IMU sample of length ``dt``.
+
+        Returns (gyro_var (3,) (rad/s)^2, accel_var (3,) (m/s^2)^2):
+        white^2 / dt (white noise averaged over the sample) + markov_sigma^2
+        (bias instability, stationary).  Rate random walk is unbounded and
+        not included.  Used for the sensor_msgs/Imu covariances.
+        """
+        g, a = self.gyro, self.accel
+        return g.white ** 2 / dt + g.markov_sigma ** 2, a.white ** 2 / dt + a.markov_sigma ** 2
+
 
 def _vec3(cfg, key, scale, where):
     val = cfg.get(key, 0.0)

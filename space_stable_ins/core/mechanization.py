@@ -22,9 +22,12 @@ k2 = 3/tau^2 + 2 omega_s^2, k3 = 1/tau^3.
 
 Optional horizontal (level) damping with an external velocity reference v_ref
 (EM log, or zero at rest) adds  -c (v - v_ref)_level  to v_dot with
-c = 2 zeta omega_s: the Schuler and Foucault oscillations decay while the
-24-h errors of Eq. (12) stay.  It is off by default (the paper's Eq. 12
-assumes damped Schuler oscillations: compare both).
+c = 2 zeta omega_s: the Schuler and Foucault oscillations decay (time
+constant 1 / (zeta omega_s), 2.2 h for the default zeta = 0.1) while the 24-h
+errors of Eq. (12) stay, up to a phase lag of about 2 zeta omega_ie / omega_s
+(1.2 % at zeta = 0.1, 6 % at zeta = 0.5) that a zero-velocity reference
+imposes on them.  It is off by default (the paper's Eq. 12 assumes damped
+Schuler oscillations: compare both).
 """
 
 import math
@@ -48,7 +51,7 @@ class Damping:
     vertical: bool = True
     vertical_tau: float = 100.0       # s, triple pole of the depth loop
     horizontal: bool = False
-    horizontal_zeta: float = 0.5      # damping ratio of the Schuler loop
+    horizontal_zeta: float = 0.1      # damping ratio of the Schuler loop (see module docstring)
 
     def params(self, T):
         tau = self.vertical_tau

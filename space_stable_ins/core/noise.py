@@ -16,6 +16,7 @@ them one by one) see bit-identical samples.
 """
 
 import numpy as np
+from scipy.signal import lfilter
 
 CHUNK_S = 600.0
 SLOW_DT = 1.0
@@ -49,7 +50,7 @@ class NoiseStream:
     def next_chunk(self):
         """Random errors of the next ``CHUNK_S`` seconds of samples, float64 (n_chunk, 6)."""
         n = self.n_chunk
-        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, self._chunk])))
+        rng = np.random.Generator(np.random.SFC64(np.random.SeedSequence([self.seed, self._chunk])))
         self._chunk += 1
         out = np.zeros((n, N_CH))
         if not self.enabled:
@@ -57,18 +58,18 @@ class NoiseStream:
         if np.any(self.white):
             out += rng.standard_normal((n, N_CH), dtype=np.float32) * self.white
         if np.any(self.gm_sigma) or np.any(self.rrw_step):
-            knots = np.empty((self._n_knots + 1, N_CH))
-            w = rng.standard_normal((self._n_knots, 2, N_CH))
+            w = rng.standard_normal((2, self._n_knots, N_CH))
             if self._gm is None:
                 self._gm = self.gm_sigma * rng.standard_normal(N_CH)
-            gm, rw = self._gm, self._rw
-            knots[0] = gm + rw
             q = self.gm_sigma * np.sqrt(1.0 - self.gm_phi ** 2)
-            for k in range(self._n_knots):          # 600 knots per chunk: cheap
-                gm = self.gm_phi * gm + q * w[k, 0]
-                rw = rw + self.rrw_step * w[k, 1]
-                knots[k + 1] = gm + rw
-            self._gm, self._rw = gm, rw
+            gm = np.empty((self._n_knots + 1, N_CH))
+            gm[0] = self._gm
+            for ch in range(N_CH):      # exact AR(1): x_k+1 = phi x_k + q w_k
+                gm[1:, ch], _ = lfilter([1.0], [1.0, -self.gm_phi[ch]], q[ch] * w[0, :, ch],
+                                        zi=[self.gm_phi[ch] * self._gm[ch]])
+            rw = self._rw + np.concatenate([np.zeros((1, N_CH)), np.cumsum(self.rrw_step * w[1], axis=0)])
+            self._gm, self._rw = gm[-1].copy(), rw[-1].copy()
+            knots = gm + rw
             i = self._knot_idx
             out += knots[i] * (1.0 - self._knot_w) + knots[i + 1] * self._knot_w
         return out

@@ -11,7 +11,7 @@ Example (all keys optional except where noted)::
     nav_rate_hz: 10.0
     output_interval_s: 60.0
     seed: 1
-    damping: {vertical: true, vertical_tau_s: 100.0, horizontal: false, horizontal_zeta: 0.5}
+    damping: {vertical: true, vertical_tau_s: 100.0, horizontal: false, horizontal_zeta: 0.1}
     errors: {...}            # see errors.from_config
     replay: {...}            # optional raw-data replay, see replay.py
 """
@@ -133,7 +133,7 @@ def from_mapping(raw):
     damping = Damping(vertical=bool(damp.get("vertical", True)),
                       vertical_tau=_num(damp, "vertical_tau_s", 100.0, "damping.", positive=True),
                       horizontal=bool(damp.get("horizontal", False)),
-                      horizontal_zeta=_num(damp, "horizontal_zeta", 0.5, "damping.", positive=True))
+                      horizontal_zeta=_num(damp, "horizontal_zeta", 0.1, "damping.", positive=True))
     try:
         errors = errmod.from_config(raw.get("errors"))
     except errmod.ErrorModelError as exc:

@@ -1,0 +1,115 @@
+"""Batch engine: zero-error accuracy, convergence, single errors against Eq. (14)."""
+
+import numpy as np
+import pytest
+
+from space_stable_ins import reproduce
+from space_stable_ins.core import analytic, batch, scenario, servo, simulator, units
+
+CASES = list(reproduce.CASES)
+
+
+def _scn(errors=None, hours=168.0, nav_rate=10.0, **kw):
+    raw = {"start": {"latitude_deg": 40.0, "longitude_deg": 116.3, "altitude_m": 0.0},
+           "duration_h": hours, "nav_rate_hz": nav_rate, "output_interval_s": 60.0, "errors": errors}
+    raw.update(kw)
+    return scenario.from_mapping(raw)
+
+
+def test_zero_error_168h_stays_on_truth():
+    res = batch.run(_scn())
+    radial = np.hypot(res.lat_err_nmi, res.lon_err_nmi)
+    assert radial.max() < 1e-4
+    assert np.max(np.abs(res.nav_llh[:, 2] - res.true_llh[:, 2])) < 0.01   # depth-damped altitude, m
+
+
+def test_halving_the_navigation_step_converges():
+    a = batch.run(reproduce.case_scenario("alpha_yz", nav_rate=10.0))
+    b = batch.run(reproduce.case_scenario("alpha_yz", nav_rate=20.0))
+    assert np.max(np.abs(a.lat_err_nmi - b.lat_err_nmi)) < 1e-6
+    assert np.max(np.abs(a.lon_err_nmi - b.lon_err_nmi)) < 1e-6
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["undamped", "damped"])
+def table2_runs(request):
+    _, results = reproduce.run_table2(horizontal_damping=request.param)
+    return request.param, results
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_single_error_follows_eq14(table2_runs, case):
+    """Tolerance: Eq. (14) drops Schuler/Foucault terms and omega_ie^2/omega_s^2 (0.35 %) couplings.
+
+    Undamped: |sim - Eq.14| <= 0.5 % of the peak + 0.004 nmile (the undamped
+    Schuler oscillation of a 1-ug accelerometer step, R df/g = 0.0034 nmile).
+    Damped (zeta = 0.1): the zero-velocity reference lags the 24-h error by
+    ~2 zeta omega_ie / omega_s = 1.2 %: 2 % of the peak + 0.004 nmile.
+    """
+    damped, results = table2_runs
+    res = results[case]
+    rel = 0.02 if damped else 0.005
+    for sim, ana in ((res.lat_err_nmi, res.analytic_lat_nmi), (res.lon_err_nmi, res.analytic_lon_nmi)):
+        tol = rel * max(np.max(np.abs(res.analytic_lat_nmi)), np.max(np.abs(res.analytic_lon_nmi))) + 0.004
+        assert np.max(np.abs(sim - ana)) < tol
+
+
+def test_damping_removes_the_schuler_oscillation():
+    und = batch.run(_scn({"accel": {"bias_ug": [0, 0, 10.0]}}, hours=24.0))
+    dmp = batch.run(_scn({"accel": {"bias_ug": [0, 0, 10.0]}}, hours=24.0, damping={"horizontal": True}))
+    late = und.t > 20 * units.HOUR
+    def swing(r):
+        return np.ptp(r.lat_err_nmi[late] - r.analytic_lat_nmi[late])
+    assert swing(dmp) < 0.1 * swing(und)
+
+
+def test_physical_input_model_ignores_scale_factor_and_misalignment():
+    """On a truly space-stable platform the gyros sense no Earth rate: dS, M do nothing, eps still does."""
+    cfg = {"input_model": "physical", "gyro": {"scale_factor_ppm": [0, 0, 10], "misalignment_arcsec": {"xz": 20}}}
+    res = batch.run(_scn(cfg, hours=48.0))
+    assert np.max(np.hypot(res.lat_err_nmi, res.lon_err_nmi)) < 1e-4
+    paper = batch.run(_scn(dict(cfg, input_model="paper"), hours=48.0))
+    assert np.max(np.abs(paper.lon_err_nmi)) > 0.1
+    cfg["gyro"]["bias_deg_h"] = [0, 0, 1e-4]
+    assert np.max(np.abs(batch.run(_scn(cfg, hours=48.0)).lon_err_nmi)) > 0.2
+
+
+def test_eq14_is_eq12_with_eq13():
+    t = np.linspace(0, 168 * units.HOUR, 1001)
+    L = np.radians(40.0)
+    m = scenario.from_mapping({"errors": {"gyro": {"bias_deg_h": [1e-4, 2e-4, 3e-4], "scale_factor_ppm": [0, 0, 1],
+                                                   "misalignment_arcsec": {"xz": 2, "yz": 3}}}}).errors
+    a = analytic.position_error(t, L, d_omega=m.paper_drift())
+    b = analytic.divergent_error(t, L, eps=m.gyro.bias, alpha_xz=m.gyro.misalignment[0, 2],
+                                 alpha_yz=m.gyro.misalignment[1, 2], dS_z=m.gyro.scale_factor[2])
+    assert np.allclose(a, b, atol=1e-15)
+
+
+def test_initial_attitude_error_follows_eq12():
+    res = batch.run(_scn({"initial_attitude_arcsec": [2.0, 0.0, 2.0]}, hours=48.0,
+                         damping={"horizontal": True}))
+    late = res.t > 12 * units.HOUR      # after the Schuler transient decayed
+    peak = np.max(np.abs(res.analytic_lat_nmi))
+    assert peak > 0.01
+    assert np.max(np.abs(res.lat_err_nmi - res.analytic_lat_nmi)[late]) < 0.03 * peak + 1e-3
+    assert np.max(np.abs(res.lon_err_nmi - res.analytic_lon_nmi)[late]) < 0.03 * peak + 1e-3
+
+
+def test_steppers_equal_batch_engine():
+    """The node graph's per-sample core (simulator + servo + nav computer) equals the batch engine."""
+    scn = _scn({"gyro": {"bias_deg_h": [1e-3, 2e-3, 1e-3], "arw_deg_sqrt_h": 1e-3},
+                "accel": {"bias_ug": [5, 5, 5], "vrw_ug_sqrt_hz": 10}},
+               hours=0.02, nav_rate=10.0, imu_rate_hz=100.0, output_interval_s=0.1)
+    ref = batch.run(scn)
+    sim, nav, ctl = simulator.SensorSimulatorCore(scn), simulator.NavComputerCore(scn), servo.ServoController()
+    delay, pending, outs = 5, [], []
+    for _ in range(sim.n_samples):
+        smp = sim.step(pending.pop(0) if len(pending) >= delay else None)
+        pending.append(ctl.update(smp.omega_ind, sim.dt))
+        out = nav.add_sample(smp.f_p, smp.omega_ind, sim.dt)
+        if out:
+            outs.append(out)
+    lat, lon, *_ = batch.errors_vs_truth(np.array([o.t for o in outs]), np.array([o.r_e for o in outs]),
+                                         scn.trajectory)
+    assert len(outs) == len(ref.t)
+    assert np.max(np.abs(lat - ref.lat_err_nmi)) < 1e-6
+    assert np.max(np.abs(lon - ref.lon_err_nmi)) < 1e-6
