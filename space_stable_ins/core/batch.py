@@ -6,6 +6,7 @@ navigation-step increments; true platform attitude and velocity increments
 Only the position/velocity at the output interval are kept.
 """
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,7 +107,7 @@ def run(scn, progress=None, extra_gyro_noise=None):
     out_every = scn.nav_per_output
     params = scn.damping.params(T)
     stream = NoiseStream(err, scn.imu_rate, scn.seed)
-    C_comp = nominal_C_pi(traj.L0 * 0 + traj.lam0)
+    C_comp = nominal_C_pi(traj.lam0)
     C_true = C_comp @ rotvec_to_matrix(np.asarray(err.psi0, float))
     r0, v0, _ = traj.kinematics(np.zeros(1))
     x = mechanization.initial_state(r0[0], v0[0], C_comp)
@@ -117,33 +118,46 @@ def run(scn, progress=None, extra_gyro_noise=None):
     written = 0
     steps_per_chunk = int(round(CHUNK_S * scn.nav_rate))
     n_chunks = -(-n_nav // steps_per_chunk)
-    for c in range(n_chunks):
-        k0 = c * steps_per_chunk
-        steps = min(steps_per_chunk, n_nav - k0)
-        t0 = k0 * T
-        t_start = t0 + np.arange(steps) * T
-        F_i = integrated_specific_force_i(traj, t_start, T)
-        dtheta = np.broadcast_to(D * T, (steps, 3)).copy()
-        noise_sum = np.zeros((steps, 6))
-        if stream.enabled or extra_gyro_noise is not None:
-            samples = stream.next_chunk()[: steps * m]
+    # white noise is the bulk of the work: two worker threads draw chunks ahead
+    pool = ThreadPoolExecutor(max_workers=2) if stream.has_white else None
+    white = [pool.submit(stream.white_sums, c, m) for c in range(min(3, n_chunks))] if pool else None
+    try:
+        for c in range(n_chunks):
+            k0 = c * steps_per_chunk
+            steps = min(steps_per_chunk, n_nav - k0)
+            t0 = k0 * T
+            t_start = t0 + np.arange(steps) * T
+            F_i = integrated_specific_force_i(traj, t_start, T)
+            dtheta = np.broadcast_to(D * T, (steps, 3)).copy()
+            noise_sum = np.zeros((steps, 6))
+            if white is not None:
+                sums = white.pop(0).result()[:steps]
+                if c + len(white) + 1 < n_chunks:
+                    white.append(pool.submit(stream.white_sums, c + len(white) + 1, m))
+                noise_sum += sums * stream.white
+            slow = stream.next_slow(m)
+            if slow is not None:
+                noise_sum += slow[:steps]
             if extra_gyro_noise is not None:
-                samples[:, :3] += extra_gyro_noise(c, stream.n_chunk)[: steps * m]
-            noise_sum = samples.reshape(steps, m, 6).sum(axis=1) * dt
+                noise_sum[:, :3] += extra_gyro_noise(c, stream.n_chunk)[: steps * m].reshape(steps, m, 3).sum(axis=1)
+            noise_sum *= dt
             dtheta += noise_sum[:, :3]
-        dv_true = np.empty((steps, 3))
-        sensors.platform_increments(C_true, dtheta, F_i, dv_true)
-        dv_meas = sensors.measured_dv(err, dv_true, T, noise_sum[:, 3:])
-        dth_ind = np.zeros((steps, 3))            # ideal servo: comagnetometers indicate no residual
-        h_ref = np.full(steps, traj.h0)
-        if scn.damping.horizontal:
-            v_ref = traj.kinematics(t_start + T)[1].reshape(steps, 3)
-        else:
-            v_ref = np.zeros((steps, 3))
-        written += mechanization.propagate(x, dv_meas, dth_ind, t0, h_ref, v_ref, params, out_every,
-                                           out_r[written:], out_v[written:])
-        if progress is not None:
-            progress((c + 1) / n_chunks)
+            dv_true = np.empty((steps, 3))
+            sensors.platform_increments(C_true, dtheta, F_i, dv_true)
+            dv_meas = sensors.measured_dv(err, dv_true, T, noise_sum[:, 3:])
+            dth_ind = np.zeros((steps, 3))            # ideal servo: comagnetometers indicate no residual
+            h_ref = np.full(steps, traj.h0)
+            if scn.damping.horizontal:
+                v_ref = traj.kinematics(t_start + T)[1].reshape(steps, 3)
+            else:
+                v_ref = np.zeros((steps, 3))
+            written += mechanization.propagate(x, dv_meas, dth_ind, t0, h_ref, v_ref, params, out_every,
+                                               out_r[written:], out_v[written:])
+            if progress is not None:
+                progress((c + 1) / n_chunks)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     t = (np.arange(written) + 1) * out_every * T
     return _result(scn, t, out_r[:written], out_v[:written])
 

@@ -69,7 +69,7 @@ def initial_state(r_e, v_e, C_pi):
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def propagate(x, dv_p, dth_p, t0, h_ref, v_ref_e, p, out_every, out_r, out_v):
     """Advance state ``x`` (in place) by len(dv_p) steps from time t0 (Eq. 5).
 

@@ -17,6 +17,7 @@ them one by one) see bit-identical samples.
 
 import numpy as np
 from scipy.signal import lfilter
+from scipy.sparse import coo_matrix
 
 CHUNK_S = 600.0
 SLOW_DT = 1.0
@@ -38,38 +39,80 @@ class NoiseStream:
         self.gm_phi = np.exp(-SLOW_DT / np.concatenate([g.markov_tau, a.markov_tau]))
         self.rrw_step = np.concatenate([g.rrw, a.rrw]) * np.sqrt(SLOW_DT)
         self.enabled = bool(np.any(self.white) or np.any(self.gm_sigma) or np.any(self.rrw_step))
-        self._chunk = 0
+        self._chunk = 0          # next slow chunk
+        self._served = 0         # next chunk of next_chunk()
         self._gm = None          # Gauss-Markov state at the last knot
         self._rw = np.zeros(N_CH)
-        n_knots = int(round(CHUNK_S / SLOW_DT))
-        t_mid = (np.arange(self.n_chunk) + 0.5) * self.dt
-        self._knot_idx = np.minimum((t_mid / SLOW_DT).astype(np.int64), n_knots - 1)
-        self._knot_w = (t_mid / SLOW_DT - self._knot_idx)[:, None]
-        self._n_knots = n_knots
+        self._n_knots = int(round(CHUNK_S / SLOW_DT))
+        self._interp = {}
+
+    def _interp_matrix(self, group):
+        """Sparse (n_chunk / group, n_knots + 1) matrix: linear interpolation of the knots to the
+        sample mid-times, summed over groups of ``group`` consecutive samples."""
+        if group not in self._interp:
+            t_mid = (np.arange(self.n_chunk) + 0.5) * self.dt
+            idx = np.minimum((t_mid / SLOW_DT).astype(np.int64), self._n_knots - 1)
+            w = t_mid / SLOW_DT - idx
+            rows = np.repeat(np.arange(self.n_chunk) // group, 2)
+            cols = np.column_stack([idx, idx + 1]).ravel()
+            vals = np.column_stack([1.0 - w, w]).ravel()
+            self._interp[group] = coo_matrix((vals, (rows, cols)),
+                                             shape=(-(-self.n_chunk // group), self._n_knots + 1)).tocsr()
+        return self._interp[group]
+
+    def _rng(self, chunk, part):
+        return np.random.Generator(np.random.SFC64(np.random.SeedSequence([self.seed, chunk, part])))
+
+    @property
+    def has_white(self):
+        return bool(np.any(self.white))
+
+    @property
+    def has_slow(self):
+        return bool(np.any(self.gm_sigma) or np.any(self.rrw_step))
+
+    def white_normals(self, chunk):
+        """Unit normals (n_chunk, 6) float32 of chunk ``chunk``: a pure function of (seed, chunk).
+
+        Thread-safe: the batch engine draws chunks ahead in worker threads
+        (numpy releases the GIL while filling).
+        """
+        return self._rng(chunk, 0).standard_normal((self.n_chunk, N_CH), dtype=np.float32)
+
+    def white_sums(self, chunk, group):
+        """Sums of :meth:`white_normals` over groups of ``group`` samples, float64 (worker threads)."""
+        normals = self.white_normals(chunk)
+        return normals.reshape(-1, group, N_CH).sum(axis=1, dtype=np.float64)
+
+    def next_slow(self, group=1):
+        """Bias instability + rate random walk of the next chunk, (n_chunk / group, 6); sequential.
+
+        With ``group`` > 1 the values are summed over groups of samples (batch engine)."""
+        if not self.has_slow:
+            return None
+        rng = self._rng(self._chunk, 1)
+        self._chunk += 1
+        w = rng.standard_normal((2, self._n_knots, N_CH))
+        if self._gm is None:
+            self._gm = self.gm_sigma * rng.standard_normal(N_CH)
+        q = self.gm_sigma * np.sqrt(1.0 - self.gm_phi ** 2)
+        gm = np.empty((self._n_knots + 1, N_CH))
+        gm[0] = self._gm
+        for ch in range(N_CH):      # exact AR(1): x_k+1 = phi x_k + q w_k
+            gm[1:, ch], _ = lfilter([1.0], [1.0, -self.gm_phi[ch]], q[ch] * w[0, :, ch],
+                                    zi=[self.gm_phi[ch] * self._gm[ch]])
+        rw = self._rw + np.concatenate([np.zeros((1, N_CH)), np.cumsum(self.rrw_step * w[1], axis=0)])
+        self._gm, self._rw = gm[-1].copy(), rw[-1].copy()
+        return self._interp_matrix(group) @ (gm + rw)
 
     def next_chunk(self):
         """Random errors of the next ``CHUNK_S`` seconds of samples, float64 (n_chunk, 6)."""
-        n = self.n_chunk
-        rng = np.random.Generator(np.random.SFC64(np.random.SeedSequence([self.seed, self._chunk])))
-        self._chunk += 1
-        out = np.zeros((n, N_CH))
-        if not self.enabled:
-            return out
-        if np.any(self.white):
-            out += rng.standard_normal((n, N_CH), dtype=np.float32) * self.white
-        if np.any(self.gm_sigma) or np.any(self.rrw_step):
-            w = rng.standard_normal((2, self._n_knots, N_CH))
-            if self._gm is None:
-                self._gm = self.gm_sigma * rng.standard_normal(N_CH)
-            q = self.gm_sigma * np.sqrt(1.0 - self.gm_phi ** 2)
-            gm = np.empty((self._n_knots + 1, N_CH))
-            gm[0] = self._gm
-            for ch in range(N_CH):      # exact AR(1): x_k+1 = phi x_k + q w_k
-                gm[1:, ch], _ = lfilter([1.0], [1.0, -self.gm_phi[ch]], q[ch] * w[0, :, ch],
-                                        zi=[self.gm_phi[ch] * self._gm[ch]])
-            rw = self._rw + np.concatenate([np.zeros((1, N_CH)), np.cumsum(self.rrw_step * w[1], axis=0)])
-            self._gm, self._rw = gm[-1].copy(), rw[-1].copy()
-            knots = gm + rw
-            i = self._knot_idx
-            out += knots[i] * (1.0 - self._knot_w) + knots[i + 1] * self._knot_w
+        chunk = self._served
+        self._served += 1
+        out = np.zeros((self.n_chunk, N_CH))
+        if self.has_white:
+            out += self.white_normals(chunk) * self.white
+        slow = self.next_slow()
+        if slow is not None:
+            out += slow
         return out

@@ -17,7 +17,7 @@ from numba import njit
 from .transform import matmul3_into, rotvec_into
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def platform_increments(C_pi, dtheta, F_i, dv_out):
     """Propagate the true C_p^i (in place) and give true dv^p for each step.
 
