@@ -45,10 +45,7 @@ class BatchResult:
 
 
 def hours_per_nmile(hours, radial_nmi):
-    """Accuracy in the paper's terms: N such that the radial error stays below t/N... i.e. 1 nmile per N h.
-
-    Defined as duration / max radial error (the rate a 1-nmile error budget is used up).
-    """
+    """Accuracy in the paper's terms, "1 nmile per N hours": N = duration / max radial error."""
     worst = float(np.max(radial_nmi)) if len(radial_nmi) else 0.0
     return float(hours[-1] / worst) if worst > 0 else float("inf")
 
@@ -129,17 +126,7 @@ def run(scn, progress=None, extra_gyro_noise=None):
             t_start = t0 + np.arange(steps) * T
             F_i = integrated_specific_force_i(traj, t_start, T)
             dtheta = np.broadcast_to(D * T, (steps, 3)).copy()
-            noise_sum = np.zeros((steps, 6))
-            if white is not None:
-                sums = white.pop(0).result()[:steps]
-                if c + len(white) + 1 < n_chunks:
-                    white.append(pool.submit(stream.white_sums, c + len(white) + 1, m))
-                noise_sum += sums * stream.white
-            slow = stream.next_slow(m)
-            if slow is not None:
-                noise_sum += slow[:steps]
-            if extra_gyro_noise is not None:
-                noise_sum[:, :3] += extra_gyro_noise(c, stream.n_chunk)[: steps * m].reshape(steps, m, 3).sum(axis=1)
+            noise_sum = _noise_sums(stream, white, pool, c, n_chunks, steps, m, extra_gyro_noise)
             noise_sum *= dt
             dtheta += noise_sum[:, :3]
             dv_true = np.empty((steps, 3))
@@ -160,6 +147,21 @@ def run(scn, progress=None, extra_gyro_noise=None):
             pool.shutdown(cancel_futures=True)
     t = (np.arange(written) + 1) * out_every * T
     return _result(scn, t, out_r[:written], out_v[:written])
+
+
+def _noise_sums(stream, white, pool, c, n_chunks, steps, m, extra_gyro_noise):
+    """Random errors of chunk ``c`` summed per navigation step of m samples, (steps, 6)."""
+    sums = np.zeros((steps, 6))
+    if white is not None:
+        sums += white.pop(0).result()[:steps] * stream.white
+        if c + len(white) + 1 < n_chunks:        # keep three chunks in flight
+            white.append(pool.submit(stream.white_sums, c + len(white) + 1, m))
+    slow = stream.next_slow(m)
+    if slow is not None:
+        sums += slow[:steps]
+    if extra_gyro_noise is not None:
+        sums[:, :3] += extra_gyro_noise(c, stream.n_chunk)[: steps * m].reshape(steps, m, 3).sum(axis=1)
+    return sums
 
 
 def _result(scn, t, nav_r, nav_v):
