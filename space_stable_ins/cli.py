@@ -32,9 +32,10 @@ def build_parser():
 def main(argv=None):
     args = build_parser().parse_args(argv)
     from .core.scenario import ScenarioError
+    from .bags.errors import BagError
     try:
         return args.func(args) or 0
-    except (CommandError, ScenarioError, FileNotFoundError) as exc:
+    except (CommandError, ScenarioError, FileNotFoundError, BagError) as exc:
         print(f"ssins {args.command}: error: {exc}", file=sys.stderr)
         return 2
 
