@@ -1,0 +1,57 @@
+# ROS 2 parameters of the space_stable_ins node graph (issue 3), with their defaults.
+#
+#   ros2 run space_stable_ins mechanization --ros-args --params-file config/nodes.yaml
+#   .venv/bin/mechanization --ros-args --params-file config/nodes.yaml -p duration_h:=1.0
+#
+# Entries apply in file order: the node-specific sections below override "/**".
+# Topics are the contract of nodes/common.py; remap with -r, e.g.
+#   -r /ssins/imu:=/other/imu
+# A wrong parameter makes a node log an error naming it and exit with status 2.
+
+/**:
+  ros__parameters:
+    # Every node but sensor_simulator runs on the simulator's /clock.
+    use_sim_time: true
+    # Scenario (nodes/common.py load_scenario), the same for every node:
+    # scenario_file: <share>/config/default.yaml   # default: the installed default scenario
+    duration_h: 0.0       # > 0 overrides the scenario's duration (h)
+    imu_rate_hz: 0.0      # > 0 overrides the IMU sample rate (Hz)
+    nav_rate_hz: 0.0      # > 0 overrides the navigation rate (Hz); imu_rate must be a whole multiple
+
+sensor_simulator:
+  ros__parameters:
+    use_sim_time: false   # it publishes /clock: must run on wall time
+    # Flow control (credit window, deterministic): sample k is published when every
+    # consumer has acked sample k - window_samples (consumers ack on /ssins/flow/ack,
+    # frame_id = node name; they say hello with stamp 0 before the first sample).
+    consumers: [gimbal_controller, mechanization, error_monitor, bag_recorder]
+    window_samples: 200          # >= IMU samples per navigation step
+    closed_loop: true            # wait for the gimbal command of sample k - command_delay_samples
+    command_delay_samples: 10    # >= 1; the command computed from sample j is applied at j + delay
+    use_replay: false            # wait for the additive gyro drift of sample k on /ssins/replay/gyro
+    start_timeout_s: 30.0        # consumers must say hello within this (else exit status 1)
+    finish_timeout_s: 60.0       # ... and ack the last sample within this after it
+    clock_every_samples: 0       # /clock period in samples; 0 = once per navigation step
+    diagnostics_period_s: 60.0   # /diagnostics period, sim seconds (and at the end)
+    plant_inertia: 0.05          # kg m^2, stable-element inertia per axis (= servo_inertia)
+    plant_friction: 0.001        # N m s/rad, bearing friction against the hull
+
+gimbal_controller:
+  ros__parameters:
+    servo_bandwidth_hz: 1.0      # PID per stable-element axis (core/servo.py ServoGains)
+    servo_zeta: 0.7
+    servo_integral_ratio: 0.1    # w_i / w_n
+    servo_inertia: 0.05          # kg m^2, must match the simulator's plant_inertia
+    ack_every: 20                # Header ack every N IMU messages (and 0.1 s after the last)
+    gimbal_lock_warn_deg: 80.0   # warn when |middle gimbal angle| exceeds this
+    diagnostics_period_s: 60.0   # sim seconds
+
+mechanization:
+  ros__parameters:
+    max_gap_samples: 200         # a stamp gap up to this is filled (hold last sample); larger: dropped
+    diagnostics_period_s: 60.0   # sim seconds
+
+error_monitor:
+  ros__parameters:
+    summary_period_s: 60.0       # /diagnostics summary period, sim seconds (and at the end)
+    summary_file: ""             # if set: the summary as JSON (atomic write) each time it is published

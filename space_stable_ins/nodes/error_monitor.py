@@ -1,0 +1,221 @@
+"""``error_monitor`` node: navigation error against the truth and against Eq. (12).
+
+Subscribes ``/ssins/nav/fix`` (the INS) and ``/ssins/truth/fix`` (the
+simulator), matches them by stamp (sample index; both sides are buffered
+until their partner arrives) and per matched pair publishes
+
+* ``/ssins/error/position`` (Vector3Stamped, m, frame ``north_east_up``):
+  x north = (L - L_t)(R_M + h_t), y east = (R_N + h_t) cos L_t d_lambda,
+  z altitude error (``core.batch.position_errors_m``, the batch engine's math);
+* ``/ssins/error/analytic`` (Vector3Stamped, m): the Eq. (12) prediction for
+  the scenario's constant errors (``core.batch.analytic_prediction``), x north,
+  y east, z 0;
+* an ack on ``/ssins/flow/ack`` (stamp = the fix stamp).
+
+Running summary (keys as in ``BatchResult.summary()`` plus more):
+``duration_h`` (sim hours of the last matched fix), ``max_lat_nmi``,
+``max_lon_nmi`` (east), ``max_radial_nmi``, ``final_radial_nmi``,
+``hours_per_nmile`` (duration_h / max_radial_nmi: "1 nmile per N hours",
+inf while there is no error), ``max_analytic_diff_nmi`` (max over time of the
+distance between simulated and Eq. 12 errors), ``max_alt_err_m``,
+``final_lat_err_m``, ``final_east_err_m``, ``n_fixes``, ``unmatched_nav_fixes``,
+``dropped_messages``, ``finished`` (the last fix of the scenario was matched).
+It is published on ``/diagnostics`` (one DiagnosticStatus "ssins: navigation
+error", hardware_id "ssins", KeyValues) every ``summary_period_s`` sim seconds,
+at the end of the scenario and on shutdown (if the context is still up), and
+logged every sim hour.  ``summary_file`` (default ""): if set, the summary is
+also written there as JSON (Python ``json``: inf is written ``Infinity``),
+atomically (tmp file + rename), each time it is published and on shutdown.
+"""
+
+import json
+import math
+import os
+import tempfile
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Vector3Stamped
+from rclpy.node import Node
+from sensor_msgs.msg import NavSatFix
+
+from ..core import batch, units
+from . import common as c
+
+NODE_NAME = "error_monitor"
+FRAME_ERROR = "north_east_up"
+MAX_BUFFER = 100000         # fixes buffered per side while the partner is missing
+
+
+class ErrorMonitorNode(Node):
+
+    def __init__(self, **node_kwargs):
+        super().__init__(NODE_NAME, **node_kwargs)
+        self.scn = scn = c.load_scenario(self)
+        self.dt = 1.0 / scn.imu_rate
+        self.t_end = scn.n_nav / scn.nav_rate
+        self.period = c.declare(self, "summary_period_s", 60.0, lambda v: v > 0, "must be > 0")
+        self.summary_file = c.declare(self, "summary_file", "")
+        if self.summary_file:
+            folder = os.path.dirname(os.path.abspath(self.summary_file))
+            if not os.path.isdir(folder):
+                raise c.NodeParameterError(f"parameter 'summary_file': directory {folder} does not exist")
+        self.guard = c.InputGuard(self)
+        q = c.DATA_QOS
+        self.pub_err = self.create_publisher(Vector3Stamped, c.TOPIC_ERROR_POSITION, q)
+        self.pub_ana = self.create_publisher(Vector3Stamped, c.TOPIC_ERROR_ANALYTIC, q)
+        self.pub_diag = self.create_publisher(DiagnosticArray, c.TOPIC_DIAGNOSTICS, q)
+        self.sub_nav = self.create_subscription(NavSatFix, c.TOPIC_NAV_FIX, self._on_nav, q)
+        self.sub_truth = self.create_subscription(NavSatFix, c.TOPIC_TRUTH_FIX, self._on_truth, q)
+        self.acker = c.FlowAcker(self, inputs=[self.sub_nav, self.sub_truth], ack_every=1)
+        self._err = Vector3Stamped()
+        self._err.header.frame_id = FRAME_ERROR
+        self._ana = Vector3Stamped()
+        self._ana.header.frame_id = FRAME_ERROR
+        self._nav = {}          # sample index -> (stamp, llh rad)
+        self._truth = {}
+        self._last = -1         # last processed index
+        self.n_fixes = 0
+        self.unmatched = 0
+        self.max_lat = self.max_east = self.max_radial = self.final_radial = 0.0     # nmile
+        self.max_ana_diff = 0.0
+        self.max_alt = 0.0
+        self.final = (0.0, 0.0, 0.0)
+        self.t = 0.0
+        self.finished = False
+        self._next_summary = self.period
+        self._next_log_h = 1
+        self.get_logger().info(
+            f"comparing {self.sub_nav.topic_name} with {self.sub_truth.topic_name}; summary every "
+            f"{self.period:g} sim s{(' to ' + self.summary_file) if self.summary_file else ''}")
+
+    # ------------------------------------------------------------------ input
+    def _read(self, sub, msg, buf):
+        llh = (msg.latitude, msg.longitude, msg.altitude)
+        if not self.guard.check(sub.topic_name, msg.header.stamp, llh):
+            return
+        k = c.sample_index(msg.header.stamp, self.dt)
+        if k <= self._last:
+            return self.guard.drop(sub.topic_name, "fix older than the last matched one",
+                                   f" (sample {k} <= {self._last})")
+        buf[k] = (msg.header.stamp, (math.radians(llh[0]), math.radians(llh[1]), float(llh[2])))
+        if len(buf) > MAX_BUFFER:
+            del buf[min(buf)]
+        self._match()
+
+    def _on_nav(self, msg):
+        self._read(self.sub_nav, msg, self._nav)
+
+    def _on_truth(self, msg):
+        self._read(self.sub_truth, msg, self._truth)
+
+    def _match(self):
+        for k in sorted(k for k in self._nav if k in self._truth):
+            stamp, nav = self._nav.pop(k)
+            _, truth = self._truth.pop(k)
+            for old in [i for i in self._nav if i < k]:
+                del self._nav[old]
+                self.unmatched += 1
+            for old in [i for i in self._truth if i < k]:
+                del self._truth[old]
+            self._last = k
+            self._process(stamp, nav, truth)
+
+    def _process(self, stamp, nav, truth):
+        t = c.stamp_to_sec(stamp)
+        north, east, up = (float(x) for x in batch.position_errors_m(nav, truth))
+        a_lat, a_east = batch.analytic_prediction(self.scn, t)
+        a_n, a_e = float(a_lat) * units.NMILE, float(a_east) * units.NMILE
+        self._err.header.stamp = stamp
+        c.set_vec(self._err.vector, (north, east, up))
+        self._ana.header.stamp = stamp
+        c.set_vec(self._ana.vector, (a_n, a_e, 0.0))
+        self.pub_err.publish(self._err)
+        self.pub_ana.publish(self._ana)
+        nm = units.NMILE
+        self.n_fixes += 1
+        self.t = t
+        self.max_lat = max(self.max_lat, abs(north) / nm)
+        self.max_east = max(self.max_east, abs(east) / nm)
+        self.final_radial = math.hypot(north, east) / nm
+        self.max_radial = max(self.max_radial, self.final_radial)
+        self.max_ana_diff = max(self.max_ana_diff, math.hypot(north - a_n, east - a_e) / nm)
+        self.max_alt = max(self.max_alt, abs(up))
+        self.final = (north, east, up)
+        self.acker.done(stamp)
+        end = t >= self.t_end - 0.5 * self.dt
+        if end:
+            self.finished = True
+        if t >= self._next_summary - 1e-9 or end:
+            self._next_summary = (math.floor(t / self.period + 1e-9) + 1) * self.period
+            self.publish_summary()
+        if t >= self._next_log_h * units.HOUR - 1e-9 or end:
+            self._next_log_h = math.floor(t / units.HOUR + 1e-9) + 1
+            self.get_logger().info(self.summary_text())
+
+    # ------------------------------------------------------------------ summary
+    def summary(self):
+        hours = self.t / units.HOUR
+        return {
+            "duration_h": hours,
+            "max_lat_nmi": self.max_lat,
+            "max_lon_nmi": self.max_east,
+            "max_radial_nmi": self.max_radial,
+            "final_radial_nmi": self.final_radial,
+            "hours_per_nmile": hours / self.max_radial if self.max_radial > 0 else math.inf,
+            "max_analytic_diff_nmi": self.max_ana_diff,
+            "max_alt_err_m": self.max_alt,
+            "final_lat_err_m": self.final[0],
+            "final_east_err_m": self.final[1],
+            "n_fixes": self.n_fixes,
+            "unmatched_nav_fixes": self.unmatched,
+            "dropped_messages": self.guard.total,
+            "finished": self.finished,
+            "scenario": self.scn.name,
+        }
+
+    def summary_text(self):
+        s = self.summary()
+        return (f"t = {s['duration_h']:.4g} h: max |lat err| {s['max_lat_nmi']:.4g} nmile, max |east err| "
+                f"{s['max_lon_nmi']:.4g} nmile, max radial {s['max_radial_nmi']:.4g} nmile "
+                f"(1 nmile per {s['hours_per_nmile']:.4g} h), max |sim - Eq. 12| "
+                f"{s['max_analytic_diff_nmi']:.3g} nmile, {s['dropped_messages']} dropped")
+
+    def publish_summary(self):
+        s = self.summary()
+        level, text = DiagnosticStatus.OK, self.summary_text()
+        vals = dict(s)
+        vals.update(self.guard.diagnostic_values())
+        self.pub_diag.publish(c.diagnostic_array(self, "ssins: navigation error", vals, level=level,
+                                                 message=text))
+        self.write_summary(s)
+
+    def write_summary(self, s=None):
+        if not self.summary_file:
+            return
+        s = s or self.summary()
+        path = os.path.abspath(self.summary_file)
+        fd, tmp = tempfile.mkstemp(prefix=".summary-", suffix=".json", dir=os.path.dirname(path))
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                json.dump(s, fh, indent=1)
+            os.replace(tmp, path)
+        except BaseException:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+            raise
+
+    def on_shutdown(self):
+        if self.context.ok():
+            self.publish_summary()
+        else:
+            self.write_summary()
+
+
+def main(args=None):
+    return c.run_node(ErrorMonitorNode, args=args, name=NODE_NAME)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

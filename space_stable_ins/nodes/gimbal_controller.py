@@ -1,0 +1,156 @@
+"""``gimbal_controller`` node: the platform servo, nulling the comagnetometer-indicated rotation.
+
+A thin adapter over :class:`core.servo.ServoController` (PID per
+stable-element axis, see core/servo.py).  Per IMU message on ``/ssins/imu``
+(uses ``angular_velocity`` only) it publishes the torque command on
+``/ssins/gimbal/command`` (Vector3Stamped, N m about stable-element x, y, z,
+frame ``stable_element``, stamp = that of the IMU message: the sensor
+simulator applies it ``command_delay_samples`` later).  The command is the
+controller's real output; it also acks on ``/ssins/flow/ack`` every
+``ack_every`` IMU messages (and within 0.1 s of the last one).
+
+Gimbal-lock monitor: from ``/ssins/gimbal/angles`` it watches the middle
+gimbal angle (y); with |y| > ``gimbal_lock_warn_deg`` (default 80 deg) the
+inner and stable-element axes approach alignment: a throttled warning and a
+WARN on ``/diagnostics``.  The redundant fourth (outer) gimbal that avoids
+gimbal lock is a later issue; here the angles are only monitored.
+
+Parameters: the scenario ones (``common.load_scenario``: the sample interval
+dt = 1 / imu_rate_hz), ``servo_bandwidth_hz``, ``servo_zeta``,
+``servo_integral_ratio``, ``servo_inertia`` (defaults of ``ServoGains``; the
+inertia must match the simulator's ``plant_inertia``), ``ack_every``,
+``gimbal_lock_warn_deg``, ``diagnostics_period_s`` (sim seconds, from the
+IMU stamps).  Bad input (NaN/inf, duplicate or out-of-order stamp) is dropped
+with a throttled warning and counted on ``/diagnostics``.
+"""
+
+import math
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Vector3Stamped
+from rclpy.node import Node
+from sensor_msgs.msg import Imu
+
+from ..core.servo import ServoController, ServoGains
+from . import common as c
+
+NODE_NAME = "gimbal_controller"
+
+
+class GimbalControllerNode(Node):
+
+    def __init__(self, **node_kwargs):
+        super().__init__(NODE_NAME, **node_kwargs)
+        scn = c.load_scenario(self)
+        self.dt = 1.0 / scn.imu_rate
+        d = ServoGains()
+        gains = ServoGains(
+            inertia=c.declare(self, "servo_inertia", d.inertia),
+            bandwidth_hz=c.declare(self, "servo_bandwidth_hz", d.bandwidth_hz),
+            zeta=c.declare(self, "servo_zeta", d.zeta),
+            integral_ratio=c.declare(self, "servo_integral_ratio", d.integral_ratio))
+        try:
+            self.servo = ServoController(gains)
+        except ValueError as exc:
+            raise c.NodeParameterError(f"parameters 'servo_*': {exc}") from None
+        ack_every = c.declare(self, "ack_every", 20, lambda v: v >= 1, "must be >= 1")
+        self.lock_deg = c.declare(self, "gimbal_lock_warn_deg", 80.0, lambda v: 0 < v < 90,
+                                  "must be in (0, 90) deg")
+        self.diag_period = c.declare(self, "diagnostics_period_s", 60.0, lambda v: v > 0, "must be > 0")
+        self.guard = c.InputGuard(self)
+        q = c.DATA_QOS
+        self.pub_cmd = self.create_publisher(Vector3Stamped, c.TOPIC_GIMBAL_COMMAND, q)
+        self.pub_diag = self.create_publisher(DiagnosticArray, c.TOPIC_DIAGNOSTICS, q)
+        self.sub_imu = self.create_subscription(Imu, c.TOPIC_IMU, self._on_imu, q)
+        self.sub_angles = self.create_subscription(Vector3Stamped, c.TOPIC_GIMBAL_ANGLES,
+                                                   self._on_angles, q)
+        self.acker = c.FlowAcker(self, inputs=[self.sub_imu], ack_every=ack_every)
+        self._cmd = Vector3Stamped()
+        self._cmd.header.frame_id = c.FRAME_STABLE_ELEMENT
+        self._last_index = -1
+        self.commands = 0
+        self.samples_missing = 0
+        self._t = 0.0
+        self._next_diag = self.diag_period
+        self.middle_deg = 0.0
+        self.max_middle_deg = 0.0
+        self.near_lock = False
+        self.lock_events = 0
+        self._w = np.zeros(3)
+        self.get_logger().info(
+            f"servo: bandwidth {gains.bandwidth_hz:g} Hz, zeta {gains.zeta:g}, integral ratio "
+            f"{gains.integral_ratio:g}, inertia {gains.inertia:g} kg m^2, dt {self.dt:g} s; "
+            f"input {self.sub_imu.topic_name}, output {self.pub_cmd.topic_name}")
+
+    def _on_imu(self, msg):
+        v = msg.angular_velocity
+        w = self._w
+        w[0], w[1], w[2] = v.x, v.y, v.z
+        stamp = msg.header.stamp
+        if not self.guard.check(self.sub_imu.topic_name, stamp, w):
+            return
+        k = c.sample_index(stamp, self.dt)
+        if k > self._last_index + 1:
+            self.samples_missing += k - self._last_index - 1
+            self.guard.warn(self.sub_imu.topic_name, "gap in the sample stamps (controller goes on)",
+                            f" (sample {k} after {self._last_index}; {self.samples_missing} missing so far)")
+        self._last_index = k
+        tau = self.servo.update(w, self.dt)
+        self._cmd.header.stamp = stamp
+        c.set_vec(self._cmd.vector, tau)
+        self.pub_cmd.publish(self._cmd)
+        self.commands += 1
+        self.acker.done(stamp)
+        self._t = c.stamp_to_sec(stamp)
+        if self._t >= self._next_diag - 1e-9:
+            self._next_diag = (math.floor(self._t / self.diag_period + 1e-9) + 1) * self.diag_period
+            self.publish_diagnostics()
+
+    def _on_angles(self, msg):
+        a = msg.vector
+        if not self.guard.check(self.sub_angles.topic_name, msg.header.stamp, (a.x, a.y, a.z)):
+            return
+        self.middle_deg = math.degrees(a.y)
+        self.max_middle_deg = max(self.max_middle_deg, abs(self.middle_deg))
+        near = abs(self.middle_deg) > self.lock_deg
+        if near:
+            self.get_logger().warning(
+                f"gimbal-lock proximity: middle gimbal angle {self.middle_deg:.2f} deg "
+                f"(|y| > {self.lock_deg:g} deg) at t = {c.stamp_to_sec(msg.header.stamp):.3f} s",
+                throttle_duration_sec=5.0)
+        if near != self.near_lock:
+            self.near_lock = near
+            self.lock_events += near
+            self.publish_diagnostics()
+
+    def diagnostic_values(self):
+        vals = {"commands_published": self.commands, "sim_time_s": self._t,
+                "samples_missing": self.samples_missing, "middle_gimbal_deg": self.middle_deg,
+                "max_abs_middle_gimbal_deg": self.max_middle_deg,
+                "gimbal_lock_warn_deg": self.lock_deg, "gimbal_lock_events": self.lock_events}
+        vals.update(self.guard.diagnostic_values())
+        return vals
+
+    def publish_diagnostics(self):
+        if self.near_lock:
+            level, text = DiagnosticStatus.WARN, (f"gimbal-lock proximity: middle gimbal "
+                                                  f"{self.middle_deg:.1f} deg")
+        elif self.guard.total:
+            level, text = DiagnosticStatus.WARN, f"{self.guard.total} input messages dropped"
+        else:
+            level, text = DiagnosticStatus.OK, "OK"
+        self.pub_diag.publish(c.diagnostic_array(self, "ssins: gimbal controller",
+                                                 self.diagnostic_values(), level=level, message=text))
+
+    def on_shutdown(self):
+        if self.context.ok():
+            self.publish_diagnostics()
+
+
+def main(args=None):
+    return c.run_node(GimbalControllerNode, args=args, name=NODE_NAME)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

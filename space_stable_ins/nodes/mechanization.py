@@ -1,0 +1,253 @@
+"""``mechanization`` node: the navigation computer (Eq. 5 - 8) on the IMU stream.
+
+A thin adapter over :class:`core.simulator.NavComputerCore`: every message on
+``/ssins/imu`` is one sample (``linear_acceleration`` = f^p, ``angular_velocity``
+= indicated rate, dt = 1 / imu_rate_hz of the scenario); every
+``samples_per_nav`` samples a navigation step completes and the node publishes,
+with the stamp of the IMU sample that completed it:
+
+* ``/ssins/nav/fix`` (NavSatFix, frame ``stable_element``, covariance
+  DIAGONAL_KNOWN from a simple error-model envelope: horizontal
+  sigma_h(t) = R |drift| t + R ARW sqrt(t) with R = 6.371e6 m, |drift| the norm
+  of ``sensors.drift_rate(errors)`` (rad/s) and ARW the norm of the gyro
+  white-noise densities (rad/sqrt(s)); vertical sigma_up = 1 m (depth-aided);
+  east and north variance sigma_h^2, up 1 m^2);
+* ``/ssins/nav/velocity`` (Vector3Stamped, NED m/s, frame ``ned``);
+* ``/ssins/nav/attitude`` (Vector3Stamped, roll, pitch, heading rad, frame
+  ``ned``): ``NavComputerCore.attitude`` with the gimbal angles of the same
+  stamp from ``/ssins/gimbal/angles`` (another topic, so they may come later:
+  the state of the step is kept until they do; after 5 s wall without them
+  the attitude of that step is given up and counted; with no publisher of
+  angles at all, no attitude);
+* an ack on ``/ssins/flow/ack`` once all outputs of the step (and of the
+  steps before it) are out.
+
+Stamp continuity: the sample index (``common.sample_index``) must be the next
+one.  A NaN/inf message, a duplicate or an out-of-order stamp is dropped
+(throttled warning, counted on ``/diagnostics``).  A gap of up to
+``max_gap_samples`` samples is reported and filled by holding the last valid
+sample (so the navigation steps stay aligned with the truth); a larger jump is
+dropped.
+"""
+
+import math
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Vector3Stamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import Imu, NavSatFix
+
+from ..core import mechanization as mech
+from ..core import sensors
+from ..core.simulator import C_bp_from_angles, NavComputerCore
+from . import common as c
+
+NODE_NAME = "mechanization"
+R_EARTH = 6.371e6           # m, for the covariance envelope only
+SIGMA_UP = 1.0              # m, depth-aided vertical channel
+ATTITUDE_WAIT_S = 5.0       # wall seconds a step waits for its gimbal angles before giving up
+
+
+def horizontal_sigma(t, drift_norm, arw_norm, R=R_EARTH):
+    """sigma_h(t) = R |drift| t + R ARW sqrt(t)  (m), the fix covariance envelope."""
+    return R * drift_norm * t + R * arw_norm * math.sqrt(max(t, 0.0))
+
+
+def attitude_from_state(x, t, gimbal_angles_rad):
+    """``NavComputerCore.attitude`` for a saved navigation state ``x``: roll, pitch, heading (rad)."""
+    C_pi = x[mech.C_].reshape(3, 3)
+    C_bn = mech.attitude_bn(x[mech.R_], t, C_pi, C_bp_from_angles(gimbal_angles_rad))
+    return Rotation.from_matrix(C_bn).as_euler("ZYX")[::-1]
+
+
+class MechanizationNode(Node):
+
+    def __init__(self, **node_kwargs):
+        super().__init__(NODE_NAME, **node_kwargs)
+        scn = c.load_scenario(self)
+        self.scn = scn
+        self.dt = 1.0 / scn.imu_rate
+        self.spn = scn.samples_per_nav
+        self.max_gap = c.declare(self, "max_gap_samples", 200, lambda v: v >= 1, "must be >= 1")
+        self.diag_period = c.declare(self, "diagnostics_period_s", 60.0, lambda v: v > 0, "must be > 0")
+        self.nav = NavComputerCore(scn)
+        self.drift_norm = float(np.linalg.norm(sensors.drift_rate(scn.errors)))
+        self.arw_norm = float(np.linalg.norm(scn.errors.gyro.white))
+        self.guard = c.InputGuard(self)
+        q = c.DATA_QOS
+        self.pub_fix = self.create_publisher(NavSatFix, c.TOPIC_NAV_FIX, q)
+        self.pub_vel = self.create_publisher(Vector3Stamped, c.TOPIC_NAV_VELOCITY, q)
+        self.pub_att = self.create_publisher(Vector3Stamped, c.TOPIC_NAV_ATTITUDE, q)
+        self.pub_diag = self.create_publisher(DiagnosticArray, c.TOPIC_DIAGNOSTICS, q)
+        self.sub_imu = self.create_subscription(Imu, c.TOPIC_IMU, self._on_imu, q)
+        self.sub_angles = self.create_subscription(Vector3Stamped, c.TOPIC_GIMBAL_ANGLES,
+                                                   self._on_angles, q)
+        self.acker = c.FlowAcker(self, inputs=[self.sub_imu], ack_every=1)
+        self._fix = NavSatFix()
+        self._fix.header.frame_id = c.FRAME_STABLE_ELEMENT
+        self._vel = Vector3Stamped()
+        self._vel.header.frame_id = c.FRAME_NED
+        self._att = Vector3Stamped()
+        self._att.header.frame_id = c.FRAME_NED
+        self._next = 0                      # index of the next expected sample
+        self._last_f = np.zeros(3)
+        self._last_w = np.zeros(3)
+        self._angles = {}                   # step-end sample index -> gimbal angles
+        self._steps = {}                    # step-end index -> [stamp, t, state, done] not acked yet
+        self._no_angles = 0
+        self._pending_since = None
+        self.create_timer(0.5, self._check_pending, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.steps = 0
+        self.samples_filled = 0
+        self.attitude_missing = 0
+        self._t = 0.0
+        self._next_diag = self.diag_period
+        self.get_logger().info(
+            f"navigation computer: {scn.imu_rate:g} Hz samples, {scn.nav_rate:g} Hz steps, input "
+            f"{self.sub_imu.topic_name}; fix sigma_h = R ({self.drift_norm:.3g} rad/s) t + "
+            f"R ({self.arw_norm:.3g} rad/sqrt(s)) sqrt(t)")
+
+    # ------------------------------------------------------------------ input
+    def _on_imu(self, msg):
+        a, v = msg.linear_acceleration, msg.angular_velocity
+        f = np.array((a.x, a.y, a.z))
+        w = np.array((v.x, v.y, v.z))
+        topic = self.sub_imu.topic_name
+        if not self.guard.finite(topic, f, w):
+            return
+        k = c.sample_index(msg.header.stamp, self.dt)
+        if k < self._next:
+            return self.guard.drop(topic, "duplicate stamp" if k == self._next - 1 else "out-of-order stamp",
+                                   f" (sample {k}, expected {self._next})")
+        if k - self._next > self.max_gap:
+            return self.guard.drop(topic, "stamp jump larger than max_gap_samples",
+                                   f" (sample {k}, expected {self._next})")
+        if k > self._next:
+            n_gap = k - self._next
+            self.samples_filled += n_gap
+            self.guard.warn(topic, "gap in the sample stamps, filled by holding the last sample",
+                            f" ({n_gap} missing before sample {k}; {self.samples_filled} filled so far)")
+            while self._next < k:
+                stamp = c.sec_to_stamp((self._next + 1) * self.dt, type(msg.header.stamp)())
+                self._process(self._last_f, self._last_w, stamp)
+        self._last_f, self._last_w = f, w
+        self._process(f, w, msg.header.stamp)
+
+    def _process(self, f, w, stamp):
+        k = self._next
+        self._next += 1
+        out = self.nav.add_sample(f, w, self.dt)
+        if out is None:
+            return
+        self.steps += 1
+        self._t = out.t
+        for m in (self._fix, self._vel):
+            m.header.stamp = stamp
+        sig = horizontal_sigma(out.t, self.drift_norm, self.arw_norm)
+        c.fill_fix(self._fix, out.llh, (sig * sig, sig * sig, SIGMA_UP ** 2))
+        c.set_vec(self._vel.vector, out.v_n)
+        self.pub_fix.publish(self._fix)
+        self.pub_vel.publish(self._vel)
+        # the attitude needs the gimbal angles of the same stamp (another topic: they may come later)
+        if self.sub_angles.get_publisher_count() == 0 and k not in self._angles:
+            self._no_angles += 1
+            if self._no_angles == 1:
+                self.get_logger().warning(f"nobody publishes {self.sub_angles.topic_name}: "
+                                          "navigation steps without attitude")
+            self._steps[k] = [stamp, out.t, None, True]
+        else:
+            self._steps[k] = [stamp, out.t, self.nav.x.copy(), False]
+            self._try_attitude(k)
+        self._ack()
+        if out.t >= self._next_diag - 1e-9:
+            self._next_diag = (math.floor(out.t / self.diag_period + 1e-9) + 1) * self.diag_period
+            self.publish_diagnostics()
+
+    def _on_angles(self, msg):
+        a = msg.vector
+        ang = (a.x, a.y, a.z)
+        topic = self.sub_angles.topic_name
+        if not self.guard.check(topic, msg.header.stamp, ang):
+            return
+        k = c.sample_index(msg.header.stamp, self.dt)
+        if (k + 1) % self.spn:
+            return                              # only the step ends are needed
+        if k in self._steps:
+            self._angles[k] = ang
+            self._try_attitude(k)
+            self._ack()
+        elif k >= self._next:                   # ahead of the IMU stream
+            self._angles[k] = ang
+            if len(self._angles) > 1000:        # nobody consumes them (no IMU input?): bound memory
+                del self._angles[min(self._angles)]
+
+    def _try_attitude(self, k):
+        step = self._steps[k]
+        ang = self._angles.pop(k, None)
+        if ang is None or step[3]:
+            return
+        stamp, t, x, _ = step
+        self._att.header.stamp = stamp
+        c.set_vec(self._att.vector, attitude_from_state(x, t, ang))
+        self.pub_att.publish(self._att)
+        step[3] = True
+
+    def _ack(self):
+        """Ack the last step up to which everything is published (steps complete in order)."""
+        last = None
+        while self._steps:
+            k = next(iter(self._steps))
+            if not self._steps[k][3]:
+                break
+            last = self._steps.pop(k)[0]
+        if last is not None:
+            self.acker.done(last)
+
+    def _check_pending(self):
+        """Steady timer: give up on attitudes whose angles did not come within ATTITUDE_WAIT_S."""
+        if not self._steps:
+            self._pending_since = None
+            return
+        first = next(iter(self._steps))
+        now = time.monotonic()
+        if self._pending_since is None or self._pending_since[0] != first:
+            self._pending_since = (first, now)
+        elif now - self._pending_since[1] > ATTITUDE_WAIT_S:
+            self.attitude_missing += 1
+            self.guard.warn(self.sub_angles.topic_name, "no gimbal angles for a navigation step",
+                            f" (sample {first}, waited {ATTITUDE_WAIT_S:g} s): attitude not published")
+            self._steps[first][3] = True
+            self._pending_since = None
+            self._ack()
+
+    # ------------------------------------------------------------------ diagnostics
+    def diagnostic_values(self):
+        vals = {"nav_steps": self.steps, "sim_time_s": self._t, "samples_processed": self._next,
+                "samples_filled": self.samples_filled, "attitude_missing": self.attitude_missing,
+                "sigma_h_m": horizontal_sigma(self._t, self.drift_norm, self.arw_norm)}
+        vals.update(self.guard.diagnostic_values())
+        return vals
+
+    def publish_diagnostics(self):
+        bad = self.guard.total + self.samples_filled + self.attitude_missing
+        self.pub_diag.publish(c.diagnostic_array(
+            self, "ssins: mechanization", self.diagnostic_values(),
+            level=DiagnosticStatus.WARN if bad else DiagnosticStatus.OK,
+            message=(f"{self.guard.total} dropped, {self.samples_filled} filled, "
+                     f"{self.attitude_missing} attitudes missing") if bad else "OK"))
+
+    def on_shutdown(self):
+        if self.context.ok():
+            self.publish_diagnostics()
+
+
+def main(args=None):
+    return c.run_node(MechanizationNode, args=args, name=NODE_NAME)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
