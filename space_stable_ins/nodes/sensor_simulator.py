@@ -64,6 +64,7 @@ import time
 import numpy as np
 import yaml
 from geometry_msgs.msg import Vector3Stamped
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, NavSatFix
@@ -219,6 +220,8 @@ class SensorSimulatorNode(Node):
         self._wait_for_consumers()
         self._wall0 = time.monotonic()
         while self.k < self.n:
+            if not self.context.ok():      # SIGINT/SIGTERM even when never blocked
+                raise ExternalShutdownException()
             self._drain()
             sent = 0
             reason = None
