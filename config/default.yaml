@@ -4,7 +4,7 @@
 name: default
 start: {latitude_deg: 40.0, longitude_deg: 116.3, altitude_m: -100.0}
 motion: {speed_mps: 0.0, course_deg: 0.0}
-duration_h: 0.25
+duration_h: 0.1
 imu_rate_hz: 200.0
 nav_rate_hz: 10.0
 output_interval_s: 10.0

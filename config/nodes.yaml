@@ -55,3 +55,16 @@ error_monitor:
   ros__parameters:
     summary_period_s: 60.0       # /diagnostics summary period, sim seconds (and at the end)
     summary_file: ""             # if set: the summary as JSON (atomic write) each time it is published
+
+bag_replay:
+  ros__parameters:
+    # Raw-data replay (Sect. 5.2): the scenario's `replay:` mapping, with overrides.
+    # Start it together with sensor_simulator -p use_replay:=true.
+    bag: ""                      # overrides replay.file
+    topic: ""                    # overrides replay.topic
+    level_deg_h: 0.0             # > 0 overrides replay.level_deg_h
+    window_samples: 400          # never more than this ahead of the simulator's /ssins/imu
+    simulator_node: sensor_simulator
+    start_timeout_s: 60.0
+    finish_timeout_s: 60.0
+    diagnostics_period_s: 60.0

@@ -1,4 +1,9 @@
-"""Launch the space_stable_ins node graph (ROS 2 Jazzy)."""
+"""Launch the space_stable_ins node graph on a real ROS 2 Jazzy install.
+
+    ros2 launch space_stable_ins ssins_graph.launch.py scenario_file:=/path/scenario.yaml record:=run_bag
+
+(`ssins graph` does the same without ros2 launch, with supervision and a summary.)
+"""
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
@@ -9,27 +14,31 @@ PACKAGE = 'space_stable_ins'
 
 
 def generate_launch_description():
-    default_params = PathJoinSubstitution(
-        [FindPackageShare(PACKAGE), 'config', 'default.yaml'])
+    share = FindPackageShare(PACKAGE)
     params_file = LaunchConfiguration('params_file')
+    scenario = {'scenario_file': LaunchConfiguration('scenario_file')}
 
-    def node(executable, use_sim_time=True):
+    def node(executable, use_sim_time=True, extra=None):
         return Node(
             package=PACKAGE,
             executable=executable,
             name=executable,
             output='screen',
-            parameters=[params_file, {'use_sim_time': use_sim_time}],
+            parameters=[params_file, scenario, {'use_sim_time': use_sim_time}, extra or {}],
         )
 
     return LaunchDescription([
         DeclareLaunchArgument(
-            'params_file', default_value=default_params,
-            description='YAML parameter file for all space_stable_ins nodes'),
+            'params_file', default_value=PathJoinSubstitution([share, 'config', 'nodes.yaml']),
+            description='ROS parameters of the nodes'),
+        DeclareLaunchArgument(
+            'scenario_file', default_value=PathJoinSubstitution([share, 'config', 'default.yaml']),
+            description='scenario YAML (errors, trajectory, rates)'),
+        DeclareLaunchArgument('record', default_value='ssins_bag', description='output bag'),
         # sensor_simulator publishes /clock, so it runs on wall time.
         node('sensor_simulator', use_sim_time=False),
         node('gimbal_controller'),
         node('mechanization'),
         node('error_monitor'),
-        node('bag_recorder'),
+        node('bag_recorder', extra={'output': LaunchConfiguration('record')}),
     ])
