@@ -10,7 +10,7 @@ from pathlib import Path
 
 def add_parser(subparsers):
     p = subparsers.add_parser("run-default", help="the main job: the node graph on config/default.yaml "
-                              "(0.25 h), bag + error plot + summary in out/")
+                              "(0.1 h), bag + error plot + summary in out/")
     p.add_argument("--out", default="out", help="output directory (default out/)")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: from the pid)")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
