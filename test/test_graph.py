@@ -45,8 +45,8 @@ SCENARIO = {
                "accel": {"bias_ug": [300.0, -200.0, 100.0], "vrw_ug_sqrt_hz": 5.0}},
 }
 
-PER_SAMPLE = ("/ssins/imu", "/ssins/gimbal/angles", "/ssins/gimbal/command")
-PER_STEP = ("/ssins/truth/fix", "/ssins/truth/velocity", "/ssins/truth/attitude", "/ssins/nav/fix",
+PER_SAMPLE = ("/ssins/imu", "/ssins/gimbal/command")
+PER_STEP = ("/ssins/gimbal/angles", "/ssins/truth/fix", "/ssins/truth/velocity", "/ssins/truth/attitude", "/ssins/nav/fix",
             "/ssins/nav/velocity", "/ssins/nav/attitude", "/ssins/error/position", "/ssins/error/analytic",
             "/clock")
 

@@ -124,7 +124,7 @@ def test_sensor_simulator_with_fake_consumer(ros_context, start_node, spin_until
     col.add(String, c.TOPIC_SCENARIO, qos=c.LATCHED_QOS)
     col.add(DiagnosticArray, c.TOPIC_DIAGNOSTICS)
     spinner = c.Spinner(node)
-    sim = start_node("sensor_simulator", params={
+    sim = start_node("sensor_simulator", params={"gimbal_angles_every_samples": 1,
         "duration_h": duration_h, "consumers": ["fake_consumer"], "window_samples": window,
         "closed_loop": False, "start_timeout_s": 20.0, "diagnostics_period_s": 1.0})
     assert spin_until(spinner, lambda: sim.returncode is not None, 40.0), sim.describe()

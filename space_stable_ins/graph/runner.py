@@ -466,6 +466,11 @@ def run_graph(opts, out=None):
                     if tail:
                         say(f"  --- last lines of {p.log_path} ---\n" + "\n".join("  " + x for x in tail.splitlines()))
             res.killed += sup.stop([n for n in (REPLAY, SIMULATOR) if n in sup.procs], timeout=opts.stop_timeout)
+        if not failure and REPLAY in sup.procs:         # bag_replay ends by itself after the last sample
+            deadline = time.monotonic() + opts.stop_timeout
+            while sup.procs[REPLAY].returncode is None and time.monotonic() < deadline:
+                sup.poll()
+                time.sleep(0.05)
         res.killed += sup.stop([n for n in CONSUMER_NODES + (REPLAY,) if n in sup.procs], timeout=opts.stop_timeout)
         res.killed += sup.stop([RECORDER], timeout=opts.stop_timeout)
     finally:

@@ -14,7 +14,10 @@ Published (QoS ``common.DATA_QOS``; ``/ssins/scenario`` latched):
   rate / acceleration covariances diagonal = per-sample variance of the error
   model (``ErrorModel.sample_variances``: white^2/dt + bias-instability sigma^2);
 * ``/ssins/gimbal/angles`` (Vector3Stamped, rad: x inner, y middle, z
-  stable-element axis), same stamp;
+  stable-element axis), same stamp, every ``gimbal_angles_every_samples``
+  samples (default 0 = once per navigation step: Eq. (8) needs them at the
+  navigation steps and the servo runs on the comagnetometer signals; one
+  message per sample fewer is a quarter of the graph's CPU);
 * per navigation step (every ``samples_per_nav`` samples) the truth:
   ``/ssins/truth/fix`` (NavSatFix, zero covariance, frame ``stable_element``),
   ``/ssins/truth/velocity`` (NED m/s, frame ``ned``), ``/ssins/truth/attitude``
@@ -112,6 +115,8 @@ class SensorSimulatorNode(Node):
         self.finish_timeout = c.declare(self, "finish_timeout_s", 60.0, lambda v: v > 0, "must be > 0")
         clock_every = c.declare(self, "clock_every_samples", 0, lambda v: v >= 0, "must be >= 0")
         self.clock_every = clock_every or spn
+        angles_every = c.declare(self, "gimbal_angles_every_samples", 0, lambda v: v >= 0, "must be >= 0")
+        self.angles_every = angles_every or spn
         self.diag_period = c.declare(self, "diagnostics_period_s", 60.0, lambda v: v > 0, "must be > 0")
         plant = ServoPlant(
             inertia=c.declare(self, "plant_inertia", ServoPlant.inertia, lambda v: v > 0, "must be > 0"),
@@ -280,11 +285,12 @@ class SensorSimulatorNode(Node):
         c.set_vec(imu.angular_velocity, s.omega_ind)
         c.set_vec(imu.linear_acceleration, s.f_p)
         self.pub_imu.publish(imu)
-        ang = self._ang
-        ang.header.stamp = imu.header.stamp
-        c.set_vec(ang.vector, s.gimbal_angles)
-        self.pub_angles.publish(ang)
         self.k = k + 1
+        if self.k % self.angles_every == 0:
+            ang = self._ang
+            ang.header.stamp = imu.header.stamp
+            c.set_vec(ang.vector, s.gimbal_angles)
+            self.pub_angles.publish(ang)
         if self.k % self.spn == 0:
             llh, v_n, euler = self.core.truth(s.t_end)
             for m in (self._fix, self._vel, self._att):
