@@ -62,3 +62,12 @@ def test_C_ie_rotates_with_the_earth():
     # a vector fixed in the i-frame appears to turn west (by -omega t) in the e-frame
     v = C @ np.array([1.0, 0.0, 0.0])
     assert np.arctan2(v[1], v[0]) == pytest.approx(-earth.OMEGA_IE * t)
+
+
+def test_skew_is_the_papers_bracket():
+    from space_stable_ins.core.transform import rotvec_to_matrix, skew
+    a, b = np.array([1.0, -2.0, 3.0]), np.array([0.5, 0.25, -1.0])
+    assert np.array_equal(skew(a), [[0, -3, -2], [3, 0, -1], [2, 1, 0]])
+    assert np.allclose(skew(a) @ b, np.cross(a, b))
+    small = 1e-9 * a
+    assert np.allclose(rotvec_to_matrix(small), np.eye(3) + skew(small), atol=1e-17)

@@ -76,11 +76,3 @@ def table1_law(term, t, L):
     if term not in unit:
         raise KeyError(f"unknown Table-1 term {term!r}; use one of {sorted(unit)}")
     return divergent_error(t, L, **unit[term])
-
-
-def envelope_growth(term, L):
-    """Growth rate of the error envelope |.|/t per unit error for a Table-1 term: (lat, east)."""
-    k = OMEGA if term in ("alpha_xz", "alpha_yz", "dS_z") else 1.0
-    lat = 0.0 if term in ("eps_z", "dS_z") else k
-    east = k * (np.cos(L) if term in ("eps_z", "dS_z") else np.sin(L))
-    return lat, east

@@ -146,17 +146,6 @@ def propagate(x, dv_p, dth_p, t0, h_ref, v_ref_e, p, out_every, out_r, out_v):
     return n_out
 
 
-def position_outputs(r_e):
-    """Eq. (6): latitude, longitude, altitude from r^e (exact, see earth.ecef_to_geodetic_scalar)."""
-    return earth.ecef_to_geodetic(r_e)
-
-
-def velocity_n(r_e, v_e):
-    """Eq. (7): v^n = C_e^n v^e."""
-    L, lam, _ = earth.ecef_to_geodetic(r_e)
-    return np.einsum("...ij,...j->...i", earth.C_en(L, lam), v_e)
-
-
 def attitude_bn(r_e, t, C_pi, C_bp):
     """Eq. (8): C_b^n = C_e^n C_p^e C_b^p, with C_p^e = C_i^e(t) C_p^i."""
     L, lam, _ = earth.ecef_to_geodetic(r_e)

@@ -51,16 +51,3 @@ def rotvec_into(x, y, z, R):
     R[2, 0] = -a * y + b * x * z
     R[1, 2] = -a * x + b * y * z
     R[2, 1] = a * x + b * y * z
-
-
-@njit(cache=True)
-def C_ie_scalar(w_t):
-    """C_i^e for the Earth rotation angle ``w_t`` = omega_ie t."""
-    c, s = math.cos(w_t), math.sin(w_t)
-    R = np.zeros((3, 3))
-    R[0, 0] = c
-    R[0, 1] = s
-    R[1, 0] = -s
-    R[1, 1] = c
-    R[2, 2] = 1.0
-    return R
