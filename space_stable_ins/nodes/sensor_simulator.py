@@ -67,6 +67,7 @@ import time
 import numpy as np
 import yaml
 from geometry_msgs.msg import Vector3Stamped
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -419,6 +420,9 @@ class SensorSimulatorNode(Node):
             self._spin.wait(0.01)
         wall = time.monotonic() - self._wall0
         self._publish_diagnostics()
+        # reliable data still in flight is lost if we exit first: let the recorder have it
+        for pub in self._data_pubs + [self.pub_diag]:
+            pub.wait_for_all_acked(Duration(seconds=2.0))
         self.get_logger().info(f"finished: {self.n} samples ({self.n * self.dt:g} s sim) in {wall:.2f} s "
                                f"wall, {self.n / max(wall, 1e-9):.0f} samples/s")
 
