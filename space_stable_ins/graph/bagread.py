@@ -153,6 +153,9 @@ def error_summary(series):
     return out
 
 
+SCHULER_PERIOD_S = 5064.0
+
+
 def plot_errors(path_png, series, title=None):
     """PNG of latitude / east error vs time: the graph's (from the bag) and the analytic Eq. (12)."""
     from .. import plots
@@ -163,6 +166,10 @@ def plot_errors(path_png, series, title=None):
         plots.error_axes(a1, a2, series["t_analytic"], series["analytic_lat"], series["analytic_lon"],
                          "analytic Eq. (12) (bag /ssins/error/analytic)", "--", lw=1)
     plots.finish_error_axes(a1, a2, title)
+    if len(series["t"]) and series["t"][-1] < 3 * SCHULER_PERIOD_S:
+        a2.text(0.01, 0.5, "Eq. (12) omits the Schuler transient (84 min): over a run this short it is the\n"
+                "steady state the error settles around, not the error itself.",
+                transform=a2.transAxes, fontsize=7, va="center", color="0.35")
     fig.tight_layout()
     Path(path_png).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path_png, dpi=110)
