@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import units as u
+from .earth import omega_ie_e
 
 _OFF_DIAG = {"xy": (0, 1), "xz": (0, 2), "yx": (1, 0), "yz": (1, 2), "zx": (2, 0), "zy": (2, 1)}
 INPUT_MODELS = ("paper", "physical")
@@ -86,7 +87,6 @@ class ErrorModel:
 
     def paper_drift(self):
         """Eq. (13) with omega_ie^e = [0, 0, omega_ie] (the ``paper`` input model)."""
-        from .earth import omega_ie_e
         return self.drift_constant(omega_ie_e)
 
     def sample_variances(self, dt):

@@ -181,33 +181,12 @@ def parse_config(cfg):
     if out["channel"] is not None and out["channel"] not in AXES:
         raise ReplayError(f"replay.channel: must be x, y or z, got {out['channel']!r}")
     level = cfg.get("level_deg_h")
-    if level is not None:
-        try:
-            level = float(level)
-        except (TypeError, ValueError):
-            raise ReplayError(f"replay.level_deg_h: expected a number, got {level!r}") from None
-        if not (math.isfinite(level) and level >= 0):
-            raise ReplayError(f"replay.level_deg_h: must be >= 0, got {level!r}")
-    out["level_deg_h"] = level
-    units = cfg.get("units", "rad/s")
-    if units not in UNITS:
-        raise ReplayError(f"replay.units: {units!r} is not one of {sorted(UNITS)}")
-    out["units"] = units
-    detrend = cfg.get("detrend", "linear")
-    if detrend not in DETRENDS:
-        raise ReplayError(f"replay.detrend: {detrend!r} is not one of {DETRENDS}")
-    out["detrend"] = detrend
-    recycle = cfg.get("recycle", "mirror")
-    if recycle not in RECYCLES:
-        raise ReplayError(f"replay.recycle: {recycle!r} is not one of {RECYCLES}")
-    out["recycle"] = recycle
-    try:
-        gap = float(cfg.get("max_gap_s", DEFAULT_MAX_GAP_S))
-    except (TypeError, ValueError):
-        raise ReplayError(f"replay.max_gap_s: expected a number, got {cfg.get('max_gap_s')!r}") from None
-    if not (math.isfinite(gap) and gap >= 0):
-        raise ReplayError("replay.max_gap_s: must be >= 0")
-    out["max_gap_s"] = gap
+    out["level_deg_h"] = None if level is None else _non_negative(cfg, "level_deg_h", level,
+                                                                  f"must be >= 0, got {level!r}")
+    out["units"] = _choice(cfg, "units", "rad/s", sorted(UNITS))
+    out["detrend"] = _choice(cfg, "detrend", "linear", DETRENDS)
+    out["recycle"] = _choice(cfg, "recycle", "mirror", RECYCLES)
+    out["max_gap_s"] = _non_negative(cfg, "max_gap_s", cfg.get("max_gap_s", DEFAULT_MAX_GAP_S), "must be >= 0")
     for key in ("thermal_regression", "allow_reorder", "allow_duplicates"):
         out[key] = _bool(cfg, key, False)
     ts = cfg.get("time_source", "auto")
@@ -215,6 +194,24 @@ def parse_config(cfg):
         raise ReplayError(f"replay.time_source: {ts!r} is not one of auto, header, log")
     out["time_source"] = ts
     return out
+
+
+def _non_negative(cfg, key, value, problem):
+    """A finite number >= 0 for replay.<key>; ``problem`` completes the message otherwise."""
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ReplayError(f"replay.{key}: expected a number, got {cfg.get(key)!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise ReplayError(f"replay.{key}: {problem}")
+    return value
+
+
+def _choice(cfg, key, default, allowed):
+    value = cfg.get(key, default)
+    if value not in allowed:
+        raise ReplayError(f"replay.{key}: {value!r} is not one of {allowed}")
+    return value
 
 
 def _axis_map(cfg, msgtype):
