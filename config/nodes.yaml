@@ -29,6 +29,7 @@ sensor_simulator:
     pacing: realtime
     real_time_factor: 1.0
     start_handshake: false       # realtime: wait for the consumers' hello before the first sample (ssins graph)
+    realtime_priority: 10        # realtime: SCHED_FIFO priority (else nice -10, if permitted); 0 leaves it alone
     consumers: [gimbal_controller, mechanization, error_monitor, bag_recorder]
     window_samples: 200          # >= IMU samples per navigation step
     # servo: auto = closed loop on the gimbal_controller's commands while one publishes, else an

@@ -40,7 +40,8 @@ def test_sample_queue_lockstep_and_realtime():
 
 def test_realtime_pacer_schedule_and_lateness_with_a_fake_clock():
     now = [100.0]
-    p = flow.RealtimePacer(dt=0.005, real_time_factor=2.0, spin_s=0.0, clock=lambda: now[0])
+    p = flow.RealtimePacer(dt=0.005, real_time_factor=2.0, spin_s=0.0, quiet_s=0.0, clock=lambda: now[0],
+                           sleep=lambda s: now.__setitem__(0, now[0] + s))
     p.start()
     assert p.due(0) == 100.0 and p.due(10) == pytest.approx(100.025)     # k dt / rtf
 

@@ -142,18 +142,20 @@ class RealtimePacer:
     """Realtime pacing: sample k is due at wall time t0 + k dt / ``real_time_factor``.
 
     ``sleep_until_due(k, wait)`` calls ``wait(seconds)`` (the node's executor,
-    so callbacks run meanwhile) until ``spin_s`` before the due time, then
-    busy-waits the rest: Python's sleep overshoots by 0.1-1 ms, the busy tail
+    so callbacks run meanwhile) until ``quiet_s`` before the due time (a callback
+    started later could make the sample late), sleeps until ``spin_s`` before it
+    and busy-waits the rest: Python's sleep overshoots by 0.1-1 ms, the busy tail
     keeps the publish within tens of microseconds of the schedule.  Nothing
     here waits for consumers.  ``published(k)`` records the lateness.
     """
 
-    def __init__(self, dt, real_time_factor=1.0, spin_s=5e-4, clock=time.monotonic, tolerance_s=1e-3):
+    def __init__(self, dt, real_time_factor=1.0, spin_s=5e-4, quiet_s=2e-3, clock=time.monotonic,
+                 tolerance_s=1e-3, sleep=time.sleep):
         if not real_time_factor > 0 or not math.isfinite(real_time_factor):
             raise ValueError(f"real_time_factor must be a finite number > 0, got {real_time_factor!r}")
         self.period = dt / real_time_factor
-        self.spin_s = spin_s
-        self.clock = clock
+        self.spin_s, self.quiet_s = spin_s, max(quiet_s, spin_s)
+        self.clock, self.sleep = clock, sleep
         self.t0 = None
         self.stats = LatenessStats(tolerance_s, self.period)
 
@@ -170,9 +172,12 @@ class RealtimePacer:
         """Wait (``wait(seconds)``, then a short busy tail) until wall time ``due``."""
         while True:
             left = due - self.clock()
-            if left <= self.spin_s:
+            if left <= self.quiet_s:
                 break
-            wait(left - self.spin_s)
+            wait(left - self.quiet_s)
+        left = due - self.clock()
+        if left > self.spin_s:
+            self.sleep(left - self.spin_s)
         while self.clock() < due:
             pass
 

@@ -7,6 +7,8 @@ consumers) or ``lockstep`` (the credit window of nodes/flow.py: deterministic, n
 ``ssins graph`` and the launch file use it).  It runs on wall time and publishes ``/clock``.
 """
 
+import gc
+import os
 import struct
 import time
 
@@ -45,6 +47,8 @@ class SensorSimulatorNode(Node):
         self.pacing = rt.declare_choice(self, "pacing", "realtime", flow.PACINGS)
         self.rtf = rt.declare(self, "real_time_factor", 1.0, lambda v: 0 < v < 1e6, "must be > 0")
         self.start_handshake = rt.declare(self, "start_handshake", False)
+        self.rt_priority = rt.declare(self, "realtime_priority", 10, lambda v: 0 <= v <= 99,
+                                      "must be in 0..99 (0: leave the scheduling alone)")
         self.consumers = list(rt.declare(self, "consumers", list(DEFAULT_CONSUMERS),
                                          lambda v: len(v) > 0 and all(v) and len(set(v)) == len(v),
                                          "expected a non-empty list of distinct node names"))
@@ -204,6 +208,8 @@ class SensorSimulatorNode(Node):
                 self.gate.blocked(self.k, lambda: self._describe(reason))
 
     def _run_realtime(self):
+        self._raise_priority()
+        gc.freeze()                 # what exists now is never scanned again: shorter collector pauses
         wait = self._spin.wait
         while self.k < self.n:
             self._check()
@@ -215,6 +221,22 @@ class SensorSimulatorNode(Node):
             self.pacer.published(s.index)
             if self.servo_mode == "auto" and self.k % int(round(1.0 / self.dt)) == 0:
                 self._resolve_servo()
+
+    def _raise_priority(self):
+        """Realtime pacing on a busy machine: SCHED_FIFO at ``realtime_priority`` (as real-time ROS
+        deployments run their drivers), so that other processes do not delay a publish; else nice -10."""
+        if not self.rt_priority:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+            self.get_logger().info(f"realtime: scheduling SCHED_FIFO, priority {self.rt_priority}")
+        except (OSError, AttributeError) as exc:
+            try:
+                os.nice(-10)
+                self.get_logger().info(f"realtime: nice -10 (SCHED_FIFO not permitted: {exc})")
+            except OSError:
+                self.get_logger().warning(f"realtime: cannot raise the scheduling priority ({exc}); on a busy "
+                                          "machine some samples will be late")
 
     def _resolve_servo(self):
         """``servo: auto``: closed loop while a gimbal controller publishes commands, else an ideal servo."""
