@@ -10,8 +10,8 @@ from space_stable_ins.studies import bandwidth
 
 def test_study_bandwidth_json_and_plots(tmp_path, capsys):
     out = tmp_path / "bw.json"
-    rc = cli.main(["study", "bandwidth", "--bandwidths", "10,100", "--modes", "rate", "--window-s", "150",
-                   "--hours", "1", "--json", str(out), "--plots", str(tmp_path / "plots")])
+    rc = cli.main(["study", "bandwidth", "--bandwidths", "10,100", "--modes", "rate", "--method", "window",
+                   "--window-s", "150", "--hours", "1", "--json", str(out), "--plots", str(tmp_path / "plots")])
     assert rc == 0
     text = capsys.readouterr().out
     assert "loop designed for the 100-Hz sensor" in text and "caged comagnetometer" in text
@@ -33,6 +33,18 @@ def test_study_bandwidth_json_and_plots(tmp_path, capsys):
     assert sat["caged_rate_attitude_error_deg"] > 0.01
     for name in ("bode.png", "isolation.png", "error_growth.png"):
         assert (tmp_path / "plots" / name).stat().st_size > 10_000
+
+
+def test_full_method_runs_the_servo_for_the_whole_duration(tmp_path):
+    from space_stable_ins.core import scenario
+    from space_stable_ins.resources import config_path
+    scn = scenario.load(config_path("platform_sea_state.yaml"))
+    row, cfg = bandwidth.run_row(scn, "angle", 100.0, bandwidth.StudyOptions(hours=0.05, full=True))
+    assert row.status == "ok" and cfg.sensor.mode == "angle"
+    t, x, D = row.series["knowledge"]
+    assert t[-1] == pytest.approx(0.05 * 3600 - 29.95)           # mean step-end time of the last 60-s average
+    nav_t, radial = row.series["nav"]
+    assert nav_t[-1] == pytest.approx(0.05 * 3600) and row.isolation_rms_arcsec > 0
 
 
 @pytest.mark.parametrize("argv, needle", [

@@ -18,10 +18,11 @@ def add_parser(sub):
                    help="base scenario with a platform: section (default: config/platform_sea_state.yaml)")
     q.add_argument("--bandwidths", default="1,3,10,30,100,300,1000", help="comma-separated, Hz")
     q.add_argument("--modes", default="rate,angle", help="comma-separated: rate, angle")
-    q.add_argument("--window-s", type=float, default=3600.0, help="servo-on window per row (s)")
     q.add_argument("--hours", type=float, default=168.0, help="navigation duration (h)")
-    q.add_argument("--full", action="store_true",
-                   help="run the servo for the whole duration instead of window + extension (slow)")
+    q.add_argument("--method", choices=("full", "window"), default="full",
+                   help="full: the servo on for the whole duration (default; minutes per row); window: the servo "
+                        "on for --window-s, extended as a drift + random walk (fast, approximate)")
+    q.add_argument("--window-s", type=float, default=3600.0, help="servo-on window of --method window (s)")
     q.add_argument("--json", metavar="FILE", help="write the rows as JSON")
     q.add_argument("--plots", metavar="DIR", help="write bode.png, isolation.png, error_growth.png into DIR")
     q.set_defaults(func=run_bandwidth)
@@ -48,7 +49,7 @@ def run_bandwidth(args):
             raise cli.CommandError(f"--{name.replace('_', '-')}: must be > 0, got {getattr(args, name)!r}")
     scn = scenario.load(args.scenario or config_path("platform_sea_state.yaml"))
     options = bandwidth.StudyOptions(bandwidths=_floats(args.bandwidths, "bandwidths"), modes=modes,
-                                     window_s=args.window_s, hours=args.hours, full=args.full)
+                                     window_s=args.window_s, hours=args.hours, full=args.method == "full")
     bar = Progress("study bandwidth")
 
     def progress(label, fraction):

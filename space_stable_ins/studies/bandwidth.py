@@ -4,24 +4,22 @@ For every (mode, bandwidth) the servo is designed for that sensor (the highest
 loop frequency with the design margins, servo.design_loop_hz) and then:
 
 1. margins of the discrete loop (servo.margins);
-2. a servo-on batch run of ``window_s`` under the scenario's sea state
-   (batch.run_platform, at the servo rate): isolation error (stable-element
-   residual |theta_res| rms / max after the settling time), saturation, and
-   the attitude knowledge error psi(t) (navigation computer vs true stable
-   element), once with and once without the read-out noise;
-3. the platform's effective errors: the deterministic drift d = slope of
-   psi without noise (``drift_deg_h`` = |d|), and the random walk D of the
-   noise-driven part (psi with - psi without noise: E[x^2] = D^2 t fitted);
-4. navigation over ``hours`` (24 h and 168 h figures): the ideal-servo batch
-   engine with the platform's drift and random walk added to the scenario's
-   error model.  For a vehicle holding station under a stationary sea state
-   the gimbal geometry is fixed to the Earth, so in the p-frame the whole
-   platform turns about the polar axis at Earth rate: the drift's x/y part
-   turns with it, d(t) = R_z(omega_ie (t - t_w)) d (t_w the window's middle),
-   its z part is constant, and the random walk is stationary.  This extends
-   the window for a drift and a random walk; a moving vehicle changes the
-   geometry (use ``full=True``, which runs the servo-on batch engine for the
-   whole duration: bench/bench_platform.py gives its cost).
+2. ``method="full"`` (default): the servo-on batch engine for the whole
+   navigation duration (batch.run_platform, at the servo rate): isolation
+   error (stable-element residual |theta_res| rms / max after the settling
+   time), saturation, the attitude knowledge error psi(t) (navigation computer
+   vs true stable element) and the navigation error at 24 h and 168 h; the
+   platform's drift is the least-squares slope of psi (``drift_deg_h``), its
+   random walk D the structure function of what is left;
+3. ``method="window"`` (fast, approximate): the servo-on engine for
+   ``window_s`` only, with and without the read-out noise; drift d = slope of
+   psi without noise, D from the noise-driven part; navigation from the
+   ideal-servo batch engine with d (x/y part turning at Earth rate about z_p,
+   as the whole gimbal geometry does for a vehicle holding station) and D
+   added to the error model.  This assumes the platform's drift stationary;
+   with Coulomb friction it is not (it wanders over hours): measured for the
+   10-Hz rate-mode row, the 24-h radial error is 0.37 nmile from a 1-h window
+   and 0.20 nmile from the full run.
 
 Also: the loop the 100-Hz sensor allows (``reference_hz``) run with every
 other bandwidth (does the prototype's 10 Hz carry the loop a platform needs?),
@@ -47,9 +45,9 @@ ROW_KEYS = ("bandwidth_hz", "mode", "phase_margin_deg", "gain_margin_db", "isola
 class StudyOptions:
     bandwidths: tuple = DEFAULT_BANDWIDTHS
     modes: tuple = DEFAULT_MODES
-    window_s: float = 3600.0           # servo-on window (s)
+    window_s: float = 3600.0           # servo-on window (s) of method "window"
     hours: float = 168.0               # navigation duration
-    full: bool = False                 # servo on for the whole duration instead of the window + extension
+    full: bool = True                  # method "full": the servo on for the whole duration (else "window")
     nav_imu_rate_hz: float = 200.0     # IMU rate of the extension runs (the servo's errors are rate-independent)
     reference_hz: float = 100.0        # the sensor whose loop is tried with all bandwidths
     severe_roll_deg: float = 30.0      # saturation test, closed loop
@@ -180,6 +178,7 @@ def _radial_figures(res):
 
 
 def run_row(scn, mode, bandwidth_hz, options, progress=None):
+    """One (mode, bandwidth) of the study: a :class:`Row`, and the platform config (None without a design)."""
     row = Row(bandwidth_hz=float(bandwidth_hz), mode=mode)
     try:
         cfg = scenario.platform_from_mapping(_platform_mapping(scn, mode, bandwidth_hz), scn.imu_rate)
@@ -191,7 +190,8 @@ def run_row(scn, mode, bandwidth_hz, options, progress=None):
     row.phase_margin_deg, row.gain_margin_db = m.phase_margin_deg, m.gain_margin_db
     hours = options.hours if options.full else options.window_s / units.HOUR
     try:
-        res = batch.run_platform(_with_platform(scn, cfg, hours), progress=progress)
+        res = batch.run_platform(_with_platform(scn, cfg, hours), progress=progress,
+                                 knowledge_every_s=60.0 if options.full else 10.0)
         det = None if options.full or cfg.sensor.noise == 0 else \
             batch.run_platform(_with_platform(scn, platform.replace_sensor(cfg, noise=0.0), hours))
     except platform.PlatformDivergence as exc:
@@ -207,6 +207,7 @@ def run_row(scn, mode, bandwidth_hz, options, progress=None):
         d_vec = slope(t[settle], psi[settle])
         x = psi - np.outer(t, d_vec)
         row.max_radial_nmi_24h, row.max_radial_nmi_168h = _radial_figures(res)
+        row.series["nav"] = (res.t, np.hypot(res.lat_err_nmi, res.lon_err_nmi))
     else:
         psi_det = det.platform.knowledge_error if det is not None else psi
         d_vec = slope(t[settle], psi_det[settle])
@@ -223,7 +224,7 @@ def run_row(scn, mode, bandwidth_hz, options, progress=None):
         row.max_radial_nmi_168h = math.nan
     if options.hours < 24.0 - 1e-9:
         row.max_radial_nmi_24h = math.nan
-    row.series["knowledge"] = (t, np.linalg.norm(x, axis=1), D)
+    row.series["knowledge"] = (t, np.linalg.norm(psi if options.full else x, axis=1), D)
     return row, cfg
 
 
@@ -296,7 +297,13 @@ def run_bandwidth_study(scn, options=None, progress=None):
         for j, bw in enumerate(options.bandwidths):
             if progress is not None:
                 progress(f"{mode} mode, {bw:g} Hz", (i * len(options.bandwidths) + j) / total)
-            row, cfg = run_row(scn, mode, bw, options)
+            sub = None
+            if progress is not None:
+                done = (i * len(options.bandwidths) + j) / total
+
+                def sub(fr, label=f"{mode} mode, {bw:g} Hz", done=done):
+                    progress(label, done + fr / total)
+            row, cfg = run_row(scn, mode, bw, options, sub)
             rows.append(row)
             if cfg is not None:
                 loops.append((f"{mode} {bw:g} Hz (loop {cfg.servo.loop_hz:.3g} Hz)",
@@ -323,7 +330,9 @@ def format_table(result):
              f"{ss['pitch_period_s']:g} s, yaw {ss['yaw_deg']:g} deg / {ss['yaw_period_s']:g} s; "
              f"{c['speed_mps']:g} m/s at {c['latitude_deg']:g} deg N; servo {c['servo_rate_hz']:g} Hz, command delay "
              f"{c['command_delay_samples']} sample(s); servo-on window {o.window_s:g} s"
-             + (" (whole run)" if o.full else f", navigation {o.hours:g} h"),
+             .replace(f"servo-on window {o.window_s:g} s", "servo on for the whole run" if o.full
+                      else f"servo-on window {o.window_s:g} s + extension")
+             + f", navigation {o.hours:g} h",
              f"{'mode':5s} {'bw Hz':>6s} {'loop Hz':>7s} {'xover':>6s} {'PM deg':>6s} {'GM dB':>6s} "
              f"{'iso rms':>8s} {'iso max':>8s} {'drift deg/h':>11s} {'RW deg/rt-h':>11s} {'24h nmi':>8s} "
              f"{'168h nmi':>8s}  status"]
@@ -334,8 +343,9 @@ def format_table(result):
                      f"{_f(r.drift_deg_h, '11.2e')} {_f(r.random_walk_deg_sqrt_h, '11.2e')} "
                      f"{_f(r.max_radial_nmi_24h, '8.4f')} {_f(r.max_radial_nmi_168h, '8.4f')}  "
                      f"{r.status if len(r.status) < 100 else r.status[:97] + '...'}")
-    lines.append(f"isolation = stable-element residual |theta_res| in arcsec after settle; drift = |slope| of the "
-                 f"attitude knowledge error without read-out noise; RW = its random walk from the read-out noise")
+    lines.append("isolation = stable-element residual |theta_res| (arcsec) after settle; drift = |slope| of the "
+                 "attitude knowledge error (platform vs navigation computer); RW = random walk of the rest"
+                 + ("" if o.full else " (window method: drift without read-out noise, RW from the noise)"))
     lines.append(f"loop designed for the {o.reference_hz:g}-Hz sensor (loop {result.reference_loop_hz:.3g} Hz) "
                  "with each bandwidth:")
     for bw, m in result.reference_rows:
