@@ -31,9 +31,9 @@ def build_parser():
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
-    from .core.scenario import ScenarioError
-    from .core.platform import PlatformError
     from .bags.errors import BagError
+    from .core.platform import PlatformError
+    from .core.scenario import ScenarioError
     try:
         return args.func(args) or 0
     except (CommandError, ScenarioError, FileNotFoundError, BagError, PlatformError) as exc:

@@ -23,8 +23,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from space_stable_ins.core import (batch, comagnetometer, earth, platform, scenario, servo, simulator,
-                                   trajectory, units)
+from space_stable_ins.core import batch, comagnetometer, earth, platform, scenario, servo, simulator, trajectory, units
 
 TOLERANCE_NMI = 1e-9
 
@@ -264,7 +263,7 @@ def test_comagnetometer_eq2_stable_form_bandwidth_and_range():
     assert np.all(np.roots(printed).real > 0)
     w = 2 * math.pi * 10.0
     assert abs(num[0] / (-(w ** 2) + 1j * den[1] * w + den[2])) == pytest.approx(2 ** -0.5, rel=1e-9)
-    b, a = s.discrete_tf(1e-3)
+    _, a = s.discrete_tf(1e-3)
     assert np.all(np.abs(np.roots(a)) < 1)
     p = s.params(1e-3)
     x, y = np.zeros(6), np.zeros(3)
@@ -287,7 +286,7 @@ def test_manoeuvres_keep_truth_and_specific_force_consistent():
     scn = scenario.from_mapping(raw)
     traj = scn.trajectory
     t = np.array([10.0, 45.0, 80.0, 200.0])
-    r, v, a = traj.kinematics(t)
+    _, v, a = traj.kinematics(t)
     h = 1e-3
     rp, vp, _ = traj.kinematics(t + h)
     rm, vm, _ = traj.kinematics(t - h)

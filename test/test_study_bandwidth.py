@@ -41,9 +41,9 @@ def test_full_method_runs_the_servo_for_the_whole_duration(tmp_path):
     scn = scenario.load(config_path("platform_sea_state.yaml"))
     row, cfg = bandwidth.run_row(scn, "angle", 100.0, bandwidth.StudyOptions(hours=0.05, full=True))
     assert row.status == "ok" and cfg.sensor.mode == "angle"
-    t, x, D = row.series["knowledge"]
+    t, _, _ = row.series["knowledge"]
     assert t[-1] == pytest.approx(0.05 * 3600 - 29.95)           # mean step-end time of the last 60-s average
-    nav_t, radial = row.series["nav"]
+    nav_t, _ = row.series["nav"]
     assert nav_t[-1] == pytest.approx(0.05 * 3600) and row.isolation_rms_arcsec > 0
 
 

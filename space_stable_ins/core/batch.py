@@ -23,8 +23,8 @@ from numba import njit
 
 from . import analytic, comagnetometer, earth, mechanization, platform, sensors, servo, units
 from .noise import CHUNK_S, NoiseStream
-from .transform import matmul3_into, rotvec_into, rotvec_to_matrix
 from .trajectory import hull_cache, hull_grid_step, hull_sample, hull_state, integrated_specific_force_i
+from .transform import matmul3_into, rotvec_into, rotvec_to_matrix
 
 LON_CONVENTION = "east distance (R_N + h) cos(L) d_lambda"
 
@@ -359,14 +359,14 @@ def run_platform(scn, progress=None, extra_gyro_noise=None, check=True, knowledg
     stats = np.zeros(ST_SIZE)
     stats[ST_MINLOCK] = np.inf
     stats[ST_STOP] = -1
-    settle_k = int(round(cfg.settle_s * scn.imu_rate))
+    settle_k = round(cfg.settle_s * scn.imu_rate)
     n_out_total = n_nav // out_every
     out_r = np.empty((n_out_total + 1, 3))
     out_v = np.empty((n_out_total + 1, 3))
     written = 0
-    steps_per_chunk = int(round(CHUNK_S * scn.nav_rate))
+    steps_per_chunk = round(CHUNK_S * scn.nav_rate)
     n_chunks = -(-n_nav // steps_per_chunk)
-    rec = max(1, int(round(knowledge_every_s * scn.nav_rate)))
+    rec = max(1, round(knowledge_every_s * scn.nav_rate))
     C_ind = C_comp.copy()
     kn_acc = np.zeros(3)
     k_t, k_err = [], []

@@ -223,7 +223,7 @@ def delay_samples(config, command_delay_s):
     if abs(d - round(d)) > 1e-6 or round(d) < 1:
         raise PlatformError(f"command delay {command_delay_s!r} s is not a whole number >= 1 of samples "
                             f"at {config.sample_rate_hz:g} Hz")
-    return int(round(d))
+    return round(d)
 
 
 def check_loop(config, command_delay_s):

@@ -32,7 +32,6 @@ margins.
 """
 
 import math
-
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -40,7 +39,7 @@ from numba import njit
 from scipy.optimize import brentq
 from scipy.signal import freqz
 
-from .comagnetometer import MODE_ANGLE, Comagnetometer
+from .comagnetometer import MODE_ANGLE
 
 
 @dataclass

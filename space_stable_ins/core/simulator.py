@@ -30,8 +30,8 @@ from scipy.spatial.transform import Rotation
 from . import comagnetometer, earth, mechanization, platform, sensors
 from .batch import nominal_C_pi
 from .noise import NoiseStream
-from .transform import rotvec_to_matrix
 from .trajectory import hull_cache, hull_grid_step, hull_sample, hull_state, integrated_specific_force_i
+from .transform import rotvec_to_matrix
 
 
 @dataclass

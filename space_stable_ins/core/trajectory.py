@@ -22,6 +22,7 @@ samples in between (the sea state has periods of seconds: the interpolation
 error is ~ (2 pi f / HULL_RATE_HZ)^2 / 8, 5e-6 of the motion at 0.1 Hz).
 """
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -59,7 +60,7 @@ def build_segments(course, speed, manoeuvres):
     events = sorted(manoeuvres, key=lambda m: m.t_start)
     for kind in ("turn", "speed"):
         own = [m for m in events if m.kind == kind]
-        for m0, m1 in zip(own, own[1:]):
+        for m0, m1 in itertools.pairwise(own):
             if m1.t_start < m0.t_end - 1e-9:
                 raise ValueError(f"{kind} at {m1.t_start:g} s starts before the {kind} at {m0.t_start:g} s "
                                  f"ends ({m0.t_end:g} s)")
@@ -298,7 +299,7 @@ def _piecewise_specific_force_i(traj, t0, T):
             a, b = flat[k], flat[k] + T
             cuts = np.concatenate([[a], bps[(bps > a) & (bps < b)], [b]])
             out[k] = sum(_gauss_specific_force_i(traj, np.array([lo]), hi - lo)[0]
-                         for lo, hi in zip(cuts[:-1], cuts[1:]))
+                         for lo, hi in itertools.pairwise(cuts))
     return out.reshape(t0.shape + (3,))
 
 
@@ -312,7 +313,7 @@ def hull_state(t, hp, seg, C_bi, w_b, work):
     -L_dot, -lambda_dot sin L) and the ZYX Euler-rate relation for omega_nb^b.
     ``work``: a (3, 3, 3) scratch array.
     """
-    psi_c, r, v, a, N, E = course_state(seg, t)
+    psi_c, r, v, _, N, E = course_state(seg, t)
     L = hp[0] + N * hp[2]
     lam = hp[1] + E * hp[3]
     Ld = v * math.cos(psi_c) * hp[2]
@@ -354,7 +355,7 @@ def hull_state(t, hp, seg, C_bi, w_b, work):
 
 def hull_grid_step(imu_rate):
     """Samples between exact :func:`hull_state` evaluations of :func:`hull_sample`."""
-    return max(1, int(round(imu_rate / HULL_RATE_HZ)))
+    return max(1, round(imu_rate / HULL_RATE_HZ))
 
 
 def hull_cache():

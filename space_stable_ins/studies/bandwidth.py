@@ -326,16 +326,14 @@ def format_table(result):
     o = result.options
     c = describe_conditions(result.scenario, o)
     ss = c["sea_state"]
-    lines = [f"sea state: roll {ss['roll_deg']:g} deg / {ss['roll_period_s']:g} s, pitch {ss['pitch_deg']:g} deg / "
-             f"{ss['pitch_period_s']:g} s, yaw {ss['yaw_deg']:g} deg / {ss['yaw_period_s']:g} s; "
-             f"{c['speed_mps']:g} m/s at {c['latitude_deg']:g} deg N; servo {c['servo_rate_hz']:g} Hz, command delay "
-             f"{c['command_delay_samples']} sample(s); servo-on window {o.window_s:g} s"
-             .replace(f"servo-on window {o.window_s:g} s", "servo on for the whole run" if o.full
-                      else f"servo-on window {o.window_s:g} s + extension")
-             + f", navigation {o.hours:g} h",
-             f"{'mode':5s} {'bw Hz':>6s} {'loop Hz':>7s} {'xover':>6s} {'PM deg':>6s} {'GM dB':>6s} "
-             f"{'iso rms':>8s} {'iso max':>8s} {'drift deg/h':>11s} {'RW deg/rt-h':>11s} {'24h nmi':>8s} "
-             f"{'168h nmi':>8s}  status"]
+    how = "servo on for the whole run" if o.full else f"servo-on window {o.window_s:g} s + extension"
+    lines = [(f"sea state: roll {ss['roll_deg']:g} deg / {ss['roll_period_s']:g} s, pitch {ss['pitch_deg']:g} deg / "
+              f"{ss['pitch_period_s']:g} s, yaw {ss['yaw_deg']:g} deg / {ss['yaw_period_s']:g} s; "
+              f"{c['speed_mps']:g} m/s at {c['latitude_deg']:g} deg N; servo {c['servo_rate_hz']:g} Hz, command delay "
+              f"{c['command_delay_samples']} sample(s); {how}, navigation {o.hours:g} h"),
+             (f"{'mode':5s} {'bw Hz':>6s} {'loop Hz':>7s} {'xover':>6s} {'PM deg':>6s} {'GM dB':>6s} "
+              f"{'iso rms':>8s} {'iso max':>8s} {'drift deg/h':>11s} {'RW deg/rt-h':>11s} {'24h nmi':>8s} "
+              f"{'168h nmi':>8s}  status")]
     for r in result.rows:
         lines.append(f"{r.mode:5s} {r.bandwidth_hz:6g} {_f(r.loop_hz, '7.3g')} {_f(r.crossover_hz, '6.3g')} "
                      f"{_f(r.phase_margin_deg, '6.1f')} {_f(r.gain_margin_db, '6.1f')} "
