@@ -407,7 +407,7 @@ def plant_step(s, p, C_pi, C_bi, w_ib_b, tau_cmd, f_p, noise, dt, wm, wv):
     _solve3(Mx, rhs, s)
     for i in range(3):
         s[3 + i] += dt * s[i]
-    # gimbal outputs: pick-offs (unwrapped), bearing rates, geometry metrics
+    # gimbal outputs: outer angle and rate, inner pick-off, bearing rates, geometry metrics
     s[6] += dt * out_rate
     s[7] = out_rate
     s[24] = inner
