@@ -30,12 +30,15 @@ rate a_out - SE rate).  So:
   +-width (the SE's own residual rate is negligible beside the hull's; stiction
   is not modelled);
 * disturbance: a constant torque plus mass unbalance (m r) x f^p;
-* J d(omega_res)/dt = sum of the above; theta_res = int omega_res dt is the
-  SE's rotation off its gyro reference (small-angle vector).  Near gimbal lock
+* J d(omega_res)/dt = sum of the above; theta_res is the SE's rotation
+  vector off its gyro reference, integrated from omega_res to second order
+  (Bortz: d theta = (omega + theta x omega / 2) dt, the coning term).  Near gimbal lock
   the b_k grow without bound: the hull drags the SE through the friction.
 The comagnetometers (comagnetometer.py) measure omega_res (rate mode) or
 theta_res (angle mode); the configured instrument errors (errors.py) remain
-the drift of the reference.
+the drift of the reference.  The indicated rate for the navigation computer is
+the rate output, or in angle mode the rotation between consecutive measured
+attitudes per dt (so composing the increments gives the measured attitude).
 
 Loop check (:func:`check_loop`): margins of the discrete loop (servo.margins)
 from bandwidth, gains and command delay; an unstable loop or one below the
@@ -55,6 +58,7 @@ from scipy.spatial.transform import Rotation
 from . import comagnetometer as cm
 from . import servo as sv
 from . import units as u
+from .transform import rotvec_into
 
 
 class PlatformError(ValueError):
@@ -311,6 +315,20 @@ def _solve3(M, r, x):
     x[0], x[1], x[2] = x0, x1, x2
 
 
+@njit(cache=True, nogil=True)
+def _relative_rotvec(ax, ay, az, bvec, Ra, Rb, M, out):
+    """out = rotation vector of exp([a])^T exp([b]) (scratch 3x3 arrays Ra, Rb, M)."""
+    rotvec_into(ax, ay, az, Ra)
+    rotvec_into(bvec[0], bvec[1], bvec[2], Rb)
+    for i in range(3):
+        for j in range(3):
+            M[i, j] = Ra[0, i] * Rb[0, j] + Ra[1, i] * Rb[1, j] + Ra[2, i] * Rb[2, j]
+    vx, vy, vz = 0.5 * (M[2, 1] - M[1, 2]), 0.5 * (M[0, 2] - M[2, 0]), 0.5 * (M[1, 0] - M[0, 1])
+    sn = math.sqrt(vx * vx + vy * vy + vz * vz)
+    k = math.asin(min(sn, 1.0)) / sn if sn > 1e-12 else 1.0
+    out[0], out[1], out[2] = k * vx, k * vy, k * vz
+
+
 def workspace():
     """Scratch arrays for :func:`plant_step` (allocate once per run, not per sample)."""
     return np.empty((4, 3, 3)), np.empty((8, 3))
@@ -405,8 +423,13 @@ def plant_step(s, p, C_pi, C_bi, w_ib_b, tau_cmd, f_p, noise, dt, wm, wv):
         rhs[i] = p[i] * s[i] + dt * T[i] + Mx[i, 0] * uu[0] + Mx[i, 1] * uu[1] + Mx[i, 2] * uu[2]
         Mx[i, i] += p[i]
     _solve3(Mx, rhs, s)
-    for i in range(3):
-        s[3 + i] += dt * s[i]
+    # theta_res: the rotation vector of the SE off its reference (Bortz, to second order: the coning term)
+    c0 = s[4] * s[2] - s[5] * s[1]
+    c1 = s[5] * s[0] - s[3] * s[2]
+    c2 = s[3] * s[1] - s[4] * s[0]
+    s[3] += dt * (s[0] + 0.5 * c0)
+    s[4] += dt * (s[1] + 0.5 * c1)
+    s[5] += dt * (s[2] + 0.5 * c2)
     # gimbal outputs: outer angle and rate, inner pick-off, bearing rates, geometry metrics
     s[6] += dt * out_rate
     s[7] = out_rate
@@ -421,10 +444,14 @@ def plant_step(s, p, C_pi, C_bi, w_ib_b, tau_cmd, f_p, noise, dt, wm, wv):
     for i in range(3):
         sens_in[i] = s[3 + i] if angle_mode else s[i]
     n_sat = cm.sensor_step(ps, s[8:14], sens_in, noise, y)
+    if angle_mode:
+        # indicated rate: the rotation from the previous measured attitude to this one, per dt (composing
+        # these increments gives the measured attitude exactly, not a sum of angle differences)
+        _relative_rotvec(s[14], s[15], s[16], y, Cb, a, b, rhs)
+        for i in range(3):
+            s[32 + i] = rhs[i] / dt
     for i in range(3):
-        if angle_mode:
-            s[32 + i] = (y[i] - s[14 + i]) / dt
-        else:
+        if not angle_mode:
             s[32 + i] = y[i]
         s[17 + i] = s[14 + i]
         s[14 + i] = y[i]
