@@ -9,7 +9,7 @@ import importlib
 import sys
 
 COMMANDS = ("run", "run_default", "reproduce", "graph", "raw", "allan", "bag", "compare",
-            "budget", "montecarlo", "covariance", "attribute", "report")
+            "budget", "montecarlo", "covariance", "attribute", "report", "study")
 
 
 class CommandError(Exception):
@@ -32,11 +32,12 @@ def build_parser():
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
-    from .core.scenario import ScenarioError
     from .bags.errors import BagError
+    from .core.platform import PlatformError
+    from .core.scenario import ScenarioError
     try:
         return args.func(args) or 0
-    except (CommandError, ScenarioError, FileNotFoundError, BagError) as exc:
+    except (CommandError, ScenarioError, FileNotFoundError, BagError, PlatformError) as exc:
         print(f"ssins {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

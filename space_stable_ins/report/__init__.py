@@ -1,1 +1,1 @@
-"""Plots of the studies and the self-contained HTML report."""
+"""Plots of the studies and the self-contained HTML report (PNG, matplotlib Agg)."""

@@ -1,1 +1,1 @@
-"""Studies built on the core: requirement allocation, physics, Monte Carlo, covariance, attribution."""
+"""Studies built on the core: requirements, physics, Monte Carlo, covariance, attribution, bandwidth."""
