@@ -29,14 +29,9 @@ SCENARIO = {
 }
 
 
-def test_bag_layer_names_equal_the_node_contract():
-    """bags/runbag.py repeats the contract (bags/ must not import rclpy): it must stay equal to nodes/contract.py."""
+def test_batch_bags_use_the_node_contract():
+    """Batch bags declare the topics' types and QoS as the nodes do (bags/ holds a QoS copy without rclpy)."""
     from space_stable_ins.nodes import contract as c
-    for name in ("TOPIC_SCENARIO", "TOPIC_ERROR_POSITION", "TOPIC_ERROR_ANALYTIC", "TOPIC_DIAGNOSTICS", "TOPIC_IMU",
-                 "TOPIC_NAV_FIX", "TOPIC_NAV_VELOCITY", "TOPIC_NAV_ATTITUDE", "TOPIC_TRUTH_FIX",
-                 "TOPIC_TRUTH_VELOCITY", "TOPIC_TRUTH_ATTITUDE", "FRAME_STABLE_ELEMENT", "FRAME_NED", "FRAME_ERROR",
-                 "NAVSATFIX", "VECTOR3_STAMPED"):
-        assert getattr(runbag, name) == getattr(c, name), name
     for topic, (msgtype, _frame) in runbag.RESULT_TOPICS.items():
         assert c.TOPIC_TYPES[topic] == msgtype, topic
     assert c.TOPIC_TYPES[runbag.TOPIC_SCENARIO] == runbag.STRING

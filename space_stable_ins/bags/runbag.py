@@ -10,6 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from ..core import units
+from ..topics import (FRAME_ERROR, FRAME_NED, FRAME_STABLE_ELEMENT, NAVSATFIX, TOPIC_DIAGNOSTICS,  # noqa: F401
+                      TOPIC_ERROR_ANALYTIC, TOPIC_ERROR_POSITION, TOPIC_IMU, TOPIC_NAV_ATTITUDE, TOPIC_NAV_FIX,
+                      TOPIC_NAV_VELOCITY, TOPIC_RUN, TOPIC_SCENARIO, TOPIC_TRUTH_ATTITUDE, TOPIC_TRUTH_FIX,
+                      TOPIC_TRUTH_VELOCITY, VECTOR3_STAMPED)
 from . import reader
 from .errors import BagError, MessageTypeError, TopicNotFoundError
 
@@ -27,25 +31,6 @@ REPAIR_KEY = "ssins.repair"
 #: custom_data key of the engine that made the bag ("batch"; graph bags have none, they have /ssins/imu)
 ENGINE_KEY = "ssins.engine"
 
-# The node graph's topic contract as far as the bag layer needs it (bags/ must not import nodes/:
-# it would pull in rclpy); test_batchbag.py checks these equal nodes/contract.py.
-TOPIC_SCENARIO = "/ssins/scenario"
-TOPIC_RUN = "/ssins/run"
-TOPIC_ERROR_POSITION = "/ssins/error/position"
-TOPIC_ERROR_ANALYTIC = "/ssins/error/analytic"
-TOPIC_DIAGNOSTICS = "/diagnostics"
-TOPIC_IMU = "/ssins/imu"
-TOPIC_NAV_FIX = "/ssins/nav/fix"
-TOPIC_NAV_VELOCITY = "/ssins/nav/velocity"
-TOPIC_NAV_ATTITUDE = "/ssins/nav/attitude"
-TOPIC_TRUTH_FIX = "/ssins/truth/fix"
-TOPIC_TRUTH_VELOCITY = "/ssins/truth/velocity"
-TOPIC_TRUTH_ATTITUDE = "/ssins/truth/attitude"
-FRAME_STABLE_ELEMENT = "stable_element"
-FRAME_NED = "ned"
-FRAME_ERROR = "north_east_up"
-NAVSATFIX = "sensor_msgs/msg/NavSatFix"
-VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
 STRING = "std_msgs/msg/String"
 #: the result topics of a run (graph or batch bag): topic -> (message type, frame_id)
 RESULT_TOPICS = {

@@ -1,0 +1,85 @@
+"""The graph's topic contract without ROS: names, message types, frames, who publishes what.
+
+Shared by the nodes (``nodes/contract.py`` adds the QoS) and the bag layer, which must not import
+rclpy; the README tabulates it.  Remapping with ``-r`` changes a name at run time, not here.
+"""
+
+TOPIC_IMU = "/ssins/imu"
+TOPIC_GIMBAL_ANGLES = "/ssins/gimbal/angles"
+TOPIC_GIMBAL_COMMAND = "/ssins/gimbal/command"
+TOPIC_NAV_FIX = "/ssins/nav/fix"
+TOPIC_NAV_VELOCITY = "/ssins/nav/velocity"
+TOPIC_NAV_ATTITUDE = "/ssins/nav/attitude"
+TOPIC_TRUTH_FIX = "/ssins/truth/fix"
+TOPIC_TRUTH_VELOCITY = "/ssins/truth/velocity"
+TOPIC_TRUTH_ATTITUDE = "/ssins/truth/attitude"
+TOPIC_ERROR_POSITION = "/ssins/error/position"
+TOPIC_ERROR_ANALYTIC = "/ssins/error/analytic"
+TOPIC_REPLAY_GYRO = "/ssins/replay/gyro"
+TOPIC_ACK = "/ssins/flow/ack"
+TOPIC_SCENARIO = "/ssins/scenario"
+TOPIC_RUN = "/ssins/run"
+TOPIC_DIAGNOSTICS = "/diagnostics"
+TOPIC_CLOCK = "/clock"
+
+FRAME_STABLE_ELEMENT = "stable_element"
+FRAME_NED = "ned"
+FRAME_ERROR = "north_east_up"
+
+IMU = "sensor_msgs/msg/Imu"
+VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
+NAVSATFIX = "sensor_msgs/msg/NavSatFix"
+
+#: topic -> ROS 2 message type
+TOPIC_TYPES = {
+    TOPIC_IMU: IMU,
+    TOPIC_GIMBAL_ANGLES: VECTOR3_STAMPED,
+    TOPIC_GIMBAL_COMMAND: VECTOR3_STAMPED,
+    TOPIC_NAV_FIX: NAVSATFIX,
+    TOPIC_NAV_VELOCITY: VECTOR3_STAMPED,
+    TOPIC_NAV_ATTITUDE: VECTOR3_STAMPED,
+    TOPIC_TRUTH_FIX: NAVSATFIX,
+    TOPIC_TRUTH_VELOCITY: VECTOR3_STAMPED,
+    TOPIC_TRUTH_ATTITUDE: VECTOR3_STAMPED,
+    TOPIC_ERROR_POSITION: VECTOR3_STAMPED,
+    TOPIC_ERROR_ANALYTIC: VECTOR3_STAMPED,
+    TOPIC_REPLAY_GYRO: IMU,
+    TOPIC_ACK: "std_msgs/msg/Header",
+    TOPIC_SCENARIO: "std_msgs/msg/String",
+    TOPIC_RUN: "std_msgs/msg/String",
+    TOPIC_DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
+    TOPIC_CLOCK: "rosgraph_msgs/msg/Clock",
+}
+
+#: topics stamped with IMU sample end times (k+1) dt: one message per sample or per navigation step
+SAMPLE_STAMPED_TOPICS = (TOPIC_IMU, TOPIC_GIMBAL_ANGLES, TOPIC_GIMBAL_COMMAND, TOPIC_NAV_FIX,
+                         TOPIC_NAV_VELOCITY, TOPIC_NAV_ATTITUDE, TOPIC_TRUTH_FIX, TOPIC_TRUTH_VELOCITY,
+                         TOPIC_TRUTH_ATTITUDE, TOPIC_ERROR_POSITION, TOPIC_ERROR_ANALYTIC,
+                         TOPIC_REPLAY_GYRO, TOPIC_CLOCK)
+
+#: frame_id of the messages on each sample-stamped topic (nodes and the recorder drop other frames)
+TOPIC_FRAMES = {topic: FRAME_STABLE_ELEMENT for topic in (
+    TOPIC_IMU, TOPIC_GIMBAL_ANGLES, TOPIC_GIMBAL_COMMAND, TOPIC_NAV_FIX, TOPIC_TRUTH_FIX, TOPIC_REPLAY_GYRO)}
+TOPIC_FRAMES.update({TOPIC_NAV_VELOCITY: FRAME_NED, TOPIC_NAV_ATTITUDE: FRAME_NED, TOPIC_TRUTH_VELOCITY: FRAME_NED,
+                     TOPIC_TRUTH_ATTITUDE: FRAME_NED, TOPIC_ERROR_POSITION: FRAME_ERROR,
+                     TOPIC_ERROR_ANALYTIC: FRAME_ERROR})
+
+#: the node names of the graph and who may publish each data topic (a run's own publishers)
+SIMULATOR, CONTROLLER, MECHANIZATION, MONITOR = "sensor_simulator", "gimbal_controller", "mechanization", \
+    "error_monitor"
+RECORDER, REPLAY, PLAY = "bag_recorder", "bag_replay", "bag_play"
+PUBLISHERS = {
+    TOPIC_IMU: {SIMULATOR, PLAY},
+    TOPIC_GIMBAL_ANGLES: {SIMULATOR, PLAY},
+    TOPIC_TRUTH_FIX: {SIMULATOR, PLAY},
+    TOPIC_TRUTH_VELOCITY: {SIMULATOR, PLAY},
+    TOPIC_TRUTH_ATTITUDE: {SIMULATOR, PLAY},
+    TOPIC_CLOCK: {SIMULATOR, PLAY},
+    TOPIC_GIMBAL_COMMAND: {CONTROLLER, PLAY},
+    TOPIC_NAV_FIX: {MECHANIZATION, PLAY},
+    TOPIC_NAV_VELOCITY: {MECHANIZATION, PLAY},
+    TOPIC_NAV_ATTITUDE: {MECHANIZATION, PLAY},
+    TOPIC_ERROR_POSITION: {MONITOR, PLAY},
+    TOPIC_ERROR_ANALYTIC: {MONITOR, PLAY},
+    TOPIC_REPLAY_GYRO: {REPLAY, PLAY},
+}
