@@ -5,7 +5,7 @@ mechanization, error_monitor and bag_recorder as separate processes on config/de
 200 Hz IMU / 10 Hz navigation, recording an mcap bag.  Reports
 
 * IMU msg/s (samples / wall time from the first /clock to the simulator's exit) and the
-  real-time factor; target >= 2000 IMU msg/s;
+  real-time factor; target >= 3000 IMU msg/s (goal 5000);
 * dropped messages: IMU samples published (the simulator's final diagnostics) vs recorded (in
   the bag) vs processed by each consumer (gimbal commands, navigation steps x samples per step,
   matched error fixes x samples per step, the nodes' own 'dropped' counters): must all be 0;
@@ -30,7 +30,7 @@ from space_stable_ins.bags import runbag
 from space_stable_ins.graph.runner import GraphOptions, format_report, run_graph
 from space_stable_ins.resources import config_path
 
-TARGET = 2000.0
+TARGET = 3000.0
 STANDIN = [sys.executable, "-m", "space_stable_ins.graph.standin"]
 STANDIN_TOPICS = ["/ssins/imu", "/ssins/gimbal/angles", "/ssins/truth/fix", "/clock", "/ssins/gimbal/command",
                   "/ssins/nav/fix", "/ssins/error/position", "/ssins/error/analytic", "/ssins/flow/ack"]
