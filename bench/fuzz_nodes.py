@@ -27,6 +27,8 @@ def main():
     args = ap.parse_args()
     with lease_domain(None, environ={}) as lease, tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, **ROS_ENV, ROS_DOMAIN_ID=str(lease.domain))
+        print(f"fuzz: starting a {args.hours:g}-h lockstep graph on domain {lease.domain} and sending "
+              f"{args.per_topic} malformed messages per input topic (several minutes) ...", flush=True)
         t0 = time.monotonic()
         r = fuzz_graph(tmp, env, n_per_topic=args.per_topic, hours=args.hours, seed=args.seed, timeout_s=1800)
         wall = time.monotonic() - t0
