@@ -35,7 +35,8 @@ sensor_simulator:
     # servo: auto = closed loop on the gimbal_controller's commands while one publishes, else an
     # ideal servo (as the batch engine); closed_loop; ideal; open_loop (zero torque)
     servo: auto
-    command_delay_samples: 10    # >= 1; lockstep: the command computed from sample j is applied at j + delay
+    command_delay_samples: 0     # lockstep: the command computed from sample j is applied at j + delay; 0: the
+                                 # scenario's platform.servo.command_delay_samples (without platform: 10)
     use_replay: false            # wait for the additive gyro drift of sample k on /ssins/replay/gyro
     start_timeout_s: 30.0        # consumers must say hello within this (else exit status 1)
     finish_timeout_s: 60.0       # ... and ack the last sample within this after it
@@ -52,7 +53,7 @@ gimbal_controller:
     servo_integral_ratio: 0.1    # w_i / w_n
     servo_inertia: 0.05          # kg m^2, must match the simulator's plant_inertia
     ack_every: 20                # Header ack every N IMU messages (and 0.1 s after the last)
-    gimbal_lock_warn_deg: 80.0   # warn when |middle gimbal angle| exceeds this
+    gimbal_lock_warn_deg: 80.0   # warn when |middle gimbal angle| (platform: inner) exceeds this
     diagnostics_period_s: 60.0   # sim seconds
 
 mechanization:

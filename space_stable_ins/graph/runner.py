@@ -23,6 +23,7 @@ from pathlib import Path
 from ..bags import runbag
 from ..bags.errors import BagError
 from ..bags.writer import check_new_bag_path, is_bag_dir
+from ..core import platform
 from ..core import scenario as scenario_mod
 from ..core import units
 from ..nodes import contract as t
@@ -195,6 +196,7 @@ def prepare(opts):
                                          ("nav_rate_hz", opts.nav_rate)) if v is not None}
     if changes:
         scn = scn.with_changes(**changes)
+    check_platform_loop(opts, scn)
     if opts.replay == "on" and not scn.replay:
         raise GraphError(f"--replay on: scenario {opts.scenario_file} has no replay: mapping")
     if with_replay(opts, scn):
@@ -221,6 +223,18 @@ def prepare(opts):
         scenario_file = log_dir / "scenario.yaml"
         scenario_file.write_text(text)
     return scn, str(Path(scenario_file).resolve()), record, summary, log_dir
+
+
+def check_platform_loop(opts, scn):
+    """A ``platform:`` scenario with ``--param sensor_simulator.command_delay_samples=N``: the loop with that
+    command delay must have its margins (platform.check_loop), as the simulator checks at its start."""
+    delay = (opts.node_params or {}).get(SIMULATOR, {}).get("command_delay_samples")
+    if scn.platform is None or not delay:
+        return
+    try:
+        platform.check_loop(scn.platform, int(delay) / scn.imu_rate)
+    except (platform.PlatformError, TypeError, ValueError) as exc:
+        raise GraphError(f"--param {SIMULATOR}.command_delay_samples={delay}: {exc}") from None
 
 
 def with_replay(opts, scn):

@@ -36,7 +36,9 @@ DEFAULT_TOPICS = list(t.TOPIC_TYPES)
 #: topics stamped with IMU sample stamps up to the last one: recorded completely before the final ack
 DEFAULT_COMPLETE_TOPICS = [x for x in t.SAMPLE_STAMPED_TOPICS if x not in (t.TOPIC_IMU, t.TOPIC_REPLAY_GYRO)]
 #: topics the standard graph publishes from the start: wait for a matched publisher before hello
-DEFAULT_WAIT_FOR = [x for x in DEFAULT_TOPICS if x not in (t.TOPIC_SCENARIO, t.TOPIC_REPLAY_GYRO, t.TOPIC_RUN)]
+#: (the platform topics only exist with a ``platform:`` scenario: matched when the simulator has them)
+DEFAULT_WAIT_FOR = [x for x in DEFAULT_TOPICS
+                    if x not in (t.TOPIC_SCENARIO, t.TOPIC_REPLAY_GYRO, t.TOPIC_RUN) + t.PLATFORM_TOPICS]
 #: numeric payload of the checked types: (float64 offset rule, count) after the header
 _PAYLOAD = {t.IMU: ("rest", None), t.VECTOR3_STAMPED: ("rest", None), t.NAVSATFIX: ("fix", 12)}
 

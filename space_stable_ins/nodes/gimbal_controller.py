@@ -1,5 +1,10 @@
 """``gimbal_controller`` node: the platform servo (core/servo.py), nulling the comagnetometer-indicated
 rotation; one torque command per IMU sample, and a gimbal-lock watch on the middle gimbal angle.
+
+With a ``platform:`` scenario (four gimbals, Sect. 3.1): ``servo.PlatformController`` on the
+comagnetometer signal (Eq. 2 output, ``/ssins/comag/signal``) instead of the single-inertia PID on
+the IMU rate, the scenario's servo design (``servo_*`` parameters unused), its divergence monitor
+(``platform.ControllerMonitor``: the run fails), the gimbal-lock watch on the inner gimbal pick-off.
 """
 
 import math
@@ -10,7 +15,8 @@ from geometry_msgs.msg import Vector3Stamped
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
-from ..core.servo import ServoController, ServoGains
+from ..core import platform as pf
+from ..core.servo import PlatformController, ServoController, ServoGains
 from . import adapters as ad
 from . import contract as t
 from . import flow
@@ -31,10 +37,12 @@ class GimbalControllerNode(Node):
             bandwidth_hz=rt.declare(self, "servo_bandwidth_hz", d.bandwidth_hz),
             zeta=rt.declare(self, "servo_zeta", d.zeta),
             integral_ratio=rt.declare(self, "servo_integral_ratio", d.integral_ratio))
+        self.platform = scn.platform
         try:
-            self.servo = ServoController(gains)
+            self.servo = ServoController(gains) if self.platform is None else PlatformController(self.platform)
         except ValueError as exc:
             raise rt.NodeParameterError(f"parameters 'servo_*': {exc}") from None
+        self.monitor = pf.ControllerMonitor(self.platform) if self.platform is not None else None
         ack_every = rt.declare(self, "ack_every", 20, lambda v: v >= 1, "must be >= 1")
         self.lock_deg = rt.declare(self, "gimbal_lock_warn_deg", 80.0, lambda v: 0 < v < 90,
                                   "must be in (0, 90) deg")
@@ -42,12 +50,18 @@ class GimbalControllerNode(Node):
         q = t.DATA_QOS
         self.pub_cmd = self.create_publisher(Vector3Stamped, t.TOPIC_GIMBAL_COMMAND, q)
         self.pub_diag = self.create_publisher(DiagnosticArray, t.TOPIC_DIAGNOSTICS, q)
-        self.sub_imu = self.create_subscription(Imu, t.TOPIC_IMU, self._on_imu, q, raw=True)
-        self.sub_angles = self.create_subscription(Vector3Stamped, t.TOPIC_GIMBAL_ANGLES,
-                                                   self._on_angles, q)
+        if self.platform is None:
+            topic_in, what, topic_lock, self.lock_gimbal = t.TOPIC_IMU, "sensor_msgs/Imu", t.TOPIC_GIMBAL_ANGLES, \
+                "middle"
+            self.sub_imu = self.create_subscription(Imu, t.TOPIC_IMU, self._on_imu, q, raw=True)
+        else:
+            topic_in, what, topic_lock, self.lock_gimbal = t.TOPIC_COMAG_SIGNAL, \
+                "geometry_msgs/Vector3Stamped", t.TOPIC_GIMBAL_PICKOFFS, "inner"
+            self.sub_imu = self.create_subscription(Vector3Stamped, topic_in, self._on_signal, q, raw=True)
+        self.sub_angles = self.create_subscription(Vector3Stamped, topic_lock, self._on_angles, q)
         self.guard, self.acker, self.roster, self.waiting = rt.consumer_io(
-            self, scn, {self.sub_imu: t.TOPIC_IMU, self.sub_angles: t.TOPIC_GIMBAL_ANGLES}, [self.sub_imu],
-            ack_every=ack_every, waits_for=f"{self.sub_imu.topic_name} (sensor_msgs/Imu from sensor_simulator "
+            self, scn, {self.sub_imu: topic_in, self.sub_angles: topic_lock}, [self.sub_imu],
+            ack_every=ack_every, waits_for=f"{self.sub_imu.topic_name} ({what} from sensor_simulator "
             "or bag play)")
         self._cmd = Vector3Stamped()
         self._cmd.header.frame_id = t.FRAME_STABLE_ELEMENT
@@ -56,14 +70,15 @@ class GimbalControllerNode(Node):
         self.commands = 0
         self._t = 0.0
         self._next_diag = self.diag_period
-        self.middle_deg = 0.0
-        self.max_middle_deg = 0.0
+        self.lock_angle_deg = 0.0             # the watched gimbal: middle (single inertia) or inner (platform)
+        self.max_lock_angle_deg = 0.0
         self.near_lock = False
         self.lock_events = 0
-        self.get_logger().info(
-            f"servo: bandwidth {gains.bandwidth_hz:g} Hz, zeta {gains.zeta:g}, integral ratio "
-            f"{gains.integral_ratio:g}, inertia {gains.inertia:g} kg m^2, dt {self.dt:g} s; "
-            f"input {self.sub_imu.topic_name}, output {self.pub_cmd.topic_name}")
+        design = (f"bandwidth {gains.bandwidth_hz:g} Hz, zeta {gains.zeta:g}, integral ratio "
+                  f"{gains.integral_ratio:g}, inertia {gains.inertia:g} kg m^2" if self.platform is None else
+                  f"four-gimbal platform, {pf.describe(self.platform)} (the scenario's; servo_* unused)")
+        self.get_logger().info(f"servo: {design}, dt {self.dt:g} s; input {self.sub_imu.topic_name}, output "
+                               f"{self.pub_cmd.topic_name}")
 
     def _on_imu(self, data):
         """A serialized sensor_msgs/Imu, read in place (raw subscription); the command goes out raw."""
@@ -75,12 +90,32 @@ class GimbalControllerNode(Node):
             return self.guard.drop(topic, "unreadable message")
         if not self.guard.check_parts(topic, ns, frame, w):
             return
+        self._command(ns, self.servo.update(w, self.dt))
+
+    def _on_signal(self, data):
+        """A serialized Vector3Stamped comagnetometer signal (platform scenario), read in place."""
+        topic = self.sub_imu.topic_name
+        self.waiting.arrived = True
+        try:
+            ns, frame, y = ad.vector3_from_cdr(data)
+        except (struct.error, ValueError):
+            return self.guard.drop(topic, "unreadable message")
+        if not self.guard.check_parts(topic, ns, frame, y):
+            return
+        tau = self.servo.update(y)
+        try:
+            self.monitor.check(y, self.servo.theta_hat, ns * 1e-9)
+        except pf.PlatformDivergence as exc:
+            raise rt.NodeRuntimeError(str(exc)) from None
+        self._command(ns, tau)
+
+    def _command(self, ns, tau):
+        """Publish the torque command (N m) computed from the sample stamped ``ns``; ack it."""
         k = ad.index_of_ns(ns, self.dt)
         missed = self.gaps.see(k)
         if missed:
             self.guard.warn(self.sub_imu.topic_name, "gap in the sample stamps (controller goes on)",
                             f" ({missed} missed before sample {k}; {self.gaps.missed} so far)")
-        tau = self.servo.update(w, self.dt)
         self.pub_cmd.publish(self._cmd_writer.encode(ns, tau))
         self.commands += 1
         self.acker.done(ns)
@@ -93,13 +128,14 @@ class GimbalControllerNode(Node):
         a = msg.vector
         if not self.guard.check(self.sub_angles.topic_name, msg.header, (a.x, a.y, a.z)):
             return
-        self.middle_deg = math.degrees(a.y)
-        self.max_middle_deg = max(self.max_middle_deg, abs(self.middle_deg))
-        near = abs(self.middle_deg) > self.lock_deg
+        self.lock_angle_deg = math.degrees(a.y if self.platform is None else a.x)
+        self.max_lock_angle_deg = max(self.max_lock_angle_deg, abs(self.lock_angle_deg))
+        near = abs(self.lock_angle_deg) > self.lock_deg
         if near:
+            axis = "y" if self.platform is None else "x"
             self.get_logger().warning(
-                f"gimbal-lock proximity: middle gimbal angle {self.middle_deg:.2f} deg "
-                f"(|y| > {self.lock_deg:g} deg) at t = {ad.stamp_to_sec(msg.header.stamp):.3f} s",
+                f"gimbal-lock proximity: {self.lock_gimbal} gimbal angle {self.lock_angle_deg:.2f} deg "
+                f"(|{axis}| > {self.lock_deg:g} deg) at t = {ad.stamp_to_sec(msg.header.stamp):.3f} s",
                 throttle_duration_sec=5.0)
         if near != self.near_lock:
             self.near_lock = near
@@ -107,9 +143,10 @@ class GimbalControllerNode(Node):
             self.publish_diagnostics()
 
     def diagnostic_values(self):
+        g = self.lock_gimbal
         vals = {"commands_published": self.commands, "sim_time_s": self._t,
-                "samples_missing": self.gaps.missed, "middle_gimbal_deg": self.middle_deg,
-                "max_abs_middle_gimbal_deg": self.max_middle_deg,
+                "samples_missing": self.gaps.missed, f"{g}_gimbal_deg": self.lock_angle_deg,
+                f"max_abs_{g}_gimbal_deg": self.max_lock_angle_deg,
                 "gimbal_lock_warn_deg": self.lock_deg, "gimbal_lock_events": self.lock_events}
         vals.update(self.guard.diagnostic_values())
         vals.update(self.roster.diagnostic_values())
@@ -117,8 +154,8 @@ class GimbalControllerNode(Node):
 
     def publish_diagnostics(self):
         if self.near_lock:
-            level, text = DiagnosticStatus.WARN, (f"gimbal-lock proximity: middle gimbal "
-                                                  f"{self.middle_deg:.1f} deg")
+            level, text = DiagnosticStatus.WARN, (f"gimbal-lock proximity: {self.lock_gimbal} gimbal "
+                                                  f"{self.lock_angle_deg:.1f} deg")
         elif self.guard.total:
             level, text = DiagnosticStatus.WARN, f"{self.guard.total} input messages dropped"
         else:

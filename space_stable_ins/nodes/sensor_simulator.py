@@ -1,6 +1,10 @@
 """``sensor_simulator`` node: vehicle truth, stable element and instruments (README: topics, pacing).
 
-A thin adapter over :class:`core.simulator.SensorSimulatorCore`, one IMU sample per step.
+A thin adapter over :class:`core.simulator.SensorSimulatorCore`, one IMU sample per step; with a
+``platform:`` scenario over :class:`core.simulator.PlatformSensorSimulatorCore` (the four-gimbal
+platform, Sect. 3.1): the comagnetometer signal (Eq. 2) goes out per sample for the
+gimbal_controller, whose torque command of sample k is applied at sample k + delay, the loop
+refused at start without margin (platform.check_loop), stopped when it diverges.
 Pacing (parameter ``pacing``): ``realtime`` (the node's default, so that a node started by hand
 just runs: sample k goes out at wall time t0 + k dt / ``real_time_factor``, nothing waits for
 consumers) or ``lockstep`` (the credit window of nodes/flow.py: deterministic, nothing dropped;
@@ -22,8 +26,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, NavSatFix
 from std_msgs.msg import Header, String
 
+from ..core import platform as pf
 from ..core import units
-from ..core.simulator import SensorSimulatorCore, ServoPlant
+from ..core.simulator import ServoPlant, make_sensor_simulator
 from . import contract as t
 from . import flow
 from . import runtime as rt
@@ -32,6 +37,7 @@ from .adapters import CdrWriter, fill_fix, index_of_ns, ns_to_stamp, sample_inde
 NODE_NAME = t.SIMULATOR
 DEFAULT_CONSUMERS = [t.CONTROLLER, t.MECHANIZATION, t.MONITOR, t.RECORDER]
 SERVO_MODES = ("auto", "closed_loop", "ideal", "open_loop")
+LEGACY_COMMAND_DELAY = 10   # samples, command_delay_samples: 0 without platform: (50 ms at 200 Hz)
 BURST = 64                  # lockstep: samples published between two drains of the callbacks
 
 
@@ -55,8 +61,19 @@ class SensorSimulatorNode(Node):
         window = rt.declare(self, "window_samples", 200, lambda v: v >= spn,
                             f"must be >= the IMU samples per navigation step ({spn}): "
                             "the navigation-rate consumers ack once per step")
-        self.delay = rt.declare(self, "command_delay_samples", 10, lambda v: v >= 1, "must be >= 1")
+        self.platform = scn.platform
+        self.delay = command_delay(scn, rt.declare(self, "command_delay_samples", 0, lambda v: v >= 0,
+                                                   "must be >= 1 (or 0: the scenario's)"))
         self.servo_mode = rt.declare_choice(self, "servo", "auto", SERVO_MODES)
+        self.margins = None
+        if self.platform is not None:
+            if self.servo_mode == "ideal":
+                raise rt.NodeParameterError("parameter 'servo': ideal: the platform: scenario's plant has no "
+                                            "ideal servo (a scenario without platform: has)")
+            try:
+                self.margins = pf.check_loop(self.platform, self.delay * self.dt)
+            except pf.PlatformError as exc:
+                raise rt.NodeParameterError(f"parameter 'command_delay_samples' ({self.delay}): {exc}") from None
         self.use_replay = rt.declare(self, "use_replay", False)
         self.start_timeout = rt.declare(self, "start_timeout_s", 30.0, lambda v: v > 0, "must be > 0")
         self.finish_timeout = rt.declare(self, "finish_timeout_s", 60.0, lambda v: v > 0, "must be > 0")
@@ -68,7 +85,7 @@ class SensorSimulatorNode(Node):
             inertia=rt.declare(self, "plant_inertia", ServoPlant.inertia, lambda v: v > 0, "must be > 0"),
             friction=rt.declare(self, "plant_friction", ServoPlant.friction, lambda v: v >= 0, "must be >= 0"))
         run_id = rt.declare_run_id(self)
-        self.core = SensorSimulatorCore(scn, plant=plant)
+        self.core = make_sensor_simulator(scn, plant=plant)
         self.guard = rt.InputGuard(self, dt=self.dt, n_samples=self.n)
         self.window = flow.CreditWindow(self.consumers, window)
         self.commands = flow.SampleQueue(lag=self.delay, keep=self.pacing == "lockstep")
@@ -86,6 +103,10 @@ class SensorSimulatorNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, t.TOPIC_DIAGNOSTICS, q)
         self._data_pubs = [self.pub_imu, self.pub_angles, self.pub_fix, self.pub_vel, self.pub_att,
                            self.pub_clock]
+        if self.platform is not None:
+            self.pub_signal, self.pub_pickoffs, self.pub_rates = (
+                self.create_publisher(Vector3Stamped, topic, q) for topic in t.PLATFORM_TOPICS)
+            self._data_pubs += [self.pub_signal, self.pub_pickoffs, self.pub_rates]
         self.sub_ack = self.create_subscription(Header, t.TOPIC_ACK, self._on_ack, q)
         self.sub_cmd = self.create_subscription(Vector3Stamped, t.TOPIC_GIMBAL_COMMAND, self._on_command, q,
                                                 raw=True)
@@ -97,6 +118,7 @@ class SensorSimulatorNode(Node):
         self._foreign = []
         watch = [t.TOPIC_IMU, t.TOPIC_ACK, t.TOPIC_GIMBAL_COMMAND] + ([t.TOPIC_REPLAY_GYRO] if self.use_replay
                                                                       else [])
+        watch += list(t.PLATFORM_TOPICS) if self.platform is not None else []
         self.roster = rt.RunRoster(self, run_id, watch=watch, on_foreign=self._foreign.append)
 
         gyro_var, accel_var = scn.errors.sample_variances(self.dt)
@@ -131,7 +153,9 @@ class SensorSimulatorNode(Node):
             f"{scn.imu_rate:g} Hz, {spn} per navigation step); pacing {self.pacing}"
             + (f" (real-time factor {self.rtf:g}, nothing waits for consumers)" if self.pacer else
                f" (consumers {self.consumers}, window {window}, command delay {self.delay})")
-            + f"; servo {self.servo_mode}{', raw-data replay' if self.use_replay else ''}")
+            + f"; servo {self.servo_mode}{', raw-data replay' if self.use_replay else ''}"
+            + (f"; four-gimbal platform, {pf.describe(self.platform)}, loop {self.margins.describe()}"
+               if self.platform is not None else ""))
 
     # ------------------------------------------------------------------ callbacks
     def _on_ack(self, msg):
@@ -239,15 +263,18 @@ class SensorSimulatorNode(Node):
                                           "machine some samples will be late")
 
     def _resolve_servo(self):
-        """``servo: auto``: closed loop while a gimbal controller publishes commands, else an ideal servo."""
+        """``servo: auto``: closed loop while a gimbal controller publishes commands, else an ideal servo
+        (a ``platform:`` scenario: zero torque, the plant has no ideal servo; its monitor stops the run)."""
         if self.servo_mode != "auto":
             return
         ideal = self.count_publishers(t.TOPIC_GIMBAL_COMMAND) == 0 and (
             self.pacer is not None or t.CONTROLLER not in self.consumers)
         if ideal != self.ideal or self.k == 0:
-            self.get_logger().info(
-                "no gimbal_controller publishes on " + t.TOPIC_GIMBAL_COMMAND
-                + ": holding the platform with an ideal servo (omega_res = 0, as the batch engine)"
+            without = ("zero torque on the four-gimbal platform (it has no ideal servo; the platform monitor "
+                       "stops the run when it drifts off)" if self.platform is not None else
+                       "holding the platform with an ideal servo (omega_res = 0, as the batch engine)")
+            log = self.get_logger().warning if ideal and self.platform is not None else self.get_logger().info
+            log("no gimbal_controller publishes on " + t.TOPIC_GIMBAL_COMMAND + ": " + without
                 if ideal else f"closed loop on the gimbal commands from {t.TOPIC_GIMBAL_COMMAND}")
         self.ideal = ideal
 
@@ -285,8 +312,13 @@ class SensorSimulatorNode(Node):
             if drift is None:
                 self.guard.drop(self.sub_replay.topic_name, "replay sample missing, zero drift used",
                                 f" (sample {k})")
-        return self.core.step(torque_cmd=torque, extra_drift=drift,
-                              ideal_servo=self.ideal or self.servo_mode == "ideal")
+        if self.platform is None:
+            return self.core.step(torque_cmd=torque, extra_drift=drift,
+                                  ideal_servo=self.ideal or self.servo_mode == "ideal")
+        try:
+            return self.core.step(torque_cmd=torque, extra_drift=drift, angles=(k + 1) % self.angles_every == 0)
+        except pf.PlatformDivergence as exc:        # the run fails here, before the mechanization sees it
+            raise rt.NodeRuntimeError(f"{exc} (sample {k}/{self.n})") from None
 
     def _step_and_publish(self):
         self._publish(self._step())
@@ -295,6 +327,8 @@ class SensorSimulatorNode(Node):
         k = s.index
         ns = int(round(s.t_end * 1e9))
         self.pub_imu.publish(self._imu_writer.encode(ns, s.omega_ind, s.f_p))     # raw: no message conversion
+        if self.platform is not None:
+            self.pub_signal.publish(self._ang_writer.encode(ns, s.comag_signal))
         if self._closed_loop:
             self._sent_wall[k] = time.monotonic()
             if len(self._sent_wall) > 10000:
@@ -302,6 +336,9 @@ class SensorSimulatorNode(Node):
         self.k = k + 1
         if self.k % self.angles_every == 0:
             self.pub_angles.publish(self._ang_writer.encode(ns, s.gimbal_angles))
+            if self.platform is not None:       # inner, middle, outer (the SE angle: C_b^p and outer)
+                self.pub_pickoffs.publish(self._ang_writer.encode(ns, s.pickoffs[[0, 1, 3]]))
+                self.pub_rates.publish(self._ang_writer.encode(ns, s.gimbal_rates[[0, 1, 3]]))
         if self.k % self.spn == 0:
             llh, v_n, euler = self.core.truth(s.t_end)
             for m in (self._fix, self._vel, self._att):
@@ -354,10 +391,15 @@ class SensorSimulatorNode(Node):
         vals = {"samples_published": self.k, "n_samples": self.n, "sim_time_s": self.k * self.dt,
                 "wall_time_s": wall, "samples_per_wall_s": self.k / wall if wall > 0 else 0.0,
                 "pacing": self.pacing, "real_time_factor": self.rtf, "window_samples": self.window.window,
-                "command_delay_samples": self.delay, "servo": self.servo_mode, "ideal_servo": self.ideal,
+                "command_delay_samples": self.delay, "servo": self.servo_mode,
+                "ideal_servo": self.ideal and self.platform is None,
                 "use_replay": self.use_replay, "commands_missing": self.commands.missing,
                 "replay_missing": self.replay.missing, "acks_from_unknown_nodes": self.window.unknown_acks,
                 "acks_refused": self.window.refused_acks}
+        if self.margins is not None:
+            vals.update({"platform_phase_margin_deg": self.margins.phase_margin_deg,
+                         "platform_gain_margin_db": self.margins.gain_margin_db,
+                         "platform_crossover_hz": self.margins.crossover_hz})
         if self.latency.n:
             vals.update({"command_latency_mean_ms": 1e3 * self.latency.sum_s / self.latency.n,
                          "command_latency_max_ms": 1e3 * self.latency.worst_s,
@@ -383,6 +425,14 @@ class SensorSimulatorNode(Node):
     def on_shutdown(self):
         if self.context.ok():
             self._publish_diagnostics()
+
+
+def command_delay(scn, value):
+    """The command delay in samples for parameter value ``value`` (0: the scenario's
+    ``platform.servo.command_delay_samples``, without ``platform:`` LEGACY_COMMAND_DELAY)."""
+    if value:
+        return int(value)
+    return scn.platform.command_delay_samples if scn.platform is not None else LEGACY_COMMAND_DELAY
 
 
 def main(args=None):
