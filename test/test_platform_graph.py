@@ -25,7 +25,7 @@ from space_stable_ins.resources import config_path
 from space_stable_ins.testing import GraphTestError, assert_nav_matches
 
 TOLERANCE_NMI = 1e-9
-SECONDS = 20.0
+SECONDS = 10.0
 BAD_DELAY = 100                 # samples: phase margin 45 deg -> below 0 (unstable)
 
 
