@@ -25,7 +25,7 @@ def main():
           f"{args.hours:g} h")
     for rate in (float(r) for r in args.rates.split(",")):
         scn = base.with_changes(imu_rate_hz=rate, duration_h=args.hours)
-        batch.run(scn.with_changes(duration_h=0.01))                      # numba compile / cache load
+        batch.run(scn.with_changes(duration_h=0.02))      # numba compile / cache load (>= one 60-s output)
         n = scn.n_nav * scn.samples_per_nav
         t0 = time.perf_counter()
         res = batch.run(scn)

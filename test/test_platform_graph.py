@@ -7,9 +7,11 @@ rotation (/ssins/imu angular_velocity = Sample.omega_ind) as NavComputerCore doe
 
 * config/platform_sea_state.yaml (four gimbals, 10-Hz rate-mode comagnetometer, 10 deg roll
   sea state, 1 kHz, delay 1 sample) for SECONDS s: the graph's navigation fixes equal
-  ``batch.run`` with the servo on to TOLERANCE_NMI = 1e-9 nmile at every output (measured:
-  about 5e-12 nmile, the stepper's own difference from the batch kernel, test_platform.py; the
-  navigation error itself reaches 2e-6 nmile); the signal and the command are recorded per sample;
+  ``batch.run`` with the servo on to TOLERANCE_NMI = 1e-9 nmile at every 1-s output (measured:
+  1.6e-12 nmile over 10 s, 2.8e-12 over 20 s: the stepper's own difference from the batch kernel,
+  test_platform.py; the navigation error itself reaches 4.4e-7 nmile in 10 s); the signal and the
+  command are recorded per sample.  Wall time: about 23 s for the run, 16 s of it the simulator's
+  lockstep loop (~600 samples/s: one DDS round trip per sample with delay 1, 2 cores);
 * a command delay that takes the margin away (``command_delay_samples`` 100 samples = 100 ms) is
   refused by ``ssins graph`` before anything starts and by the simulator at its start (exit 2),
   the computed margins in the one line;
@@ -49,8 +51,8 @@ def test_platform_graph_equals_batch_with_the_servo_on(ssins_graph, tmp_path):
     ref = batch.run(scn)
     assert ref.platform is not None and max(abs(ref.lon_err_nmi)) > 1e-7        # something to compare
     worst = assert_nav_matches(run, ref, TOLERANCE_NMI)
-    print(f"graph vs batch (servo on): {worst:.3g} nmile over {len(ref.t)} fixes; "
-          f"graph wall {run.result.wall_s:.1f} s")
+    print(f"graph vs batch (servo on): {worst:.3g} nmile over {len(ref.t)} fixes; graph wall "
+          f"{run.result.wall_s:.1f} s, simulator loop {run.result.run_wall_s:.1f} s")
 
 
 def test_a_loop_without_margin_is_refused_at_start(ssins_graph, ssins_node, tmp_path):
