@@ -37,7 +37,7 @@ from .adapters import CdrWriter, fill_fix, index_of_ns, ns_to_stamp, sample_inde
 NODE_NAME = t.SIMULATOR
 DEFAULT_CONSUMERS = [t.CONTROLLER, t.MECHANIZATION, t.MONITOR, t.RECORDER]
 SERVO_MODES = ("auto", "closed_loop", "ideal", "open_loop")
-LEGACY_COMMAND_DELAY = 10   # samples, command_delay_samples: 0 without platform: (50 ms at 200 Hz)
+LEGACY_COMMAND_DELAY = 10   # samples: command_delay_samples 0 without platform: (50 ms at 200 Hz)
 BURST = 64                  # lockstep: samples published between two drains of the callbacks
 
 
