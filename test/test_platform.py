@@ -52,7 +52,7 @@ def test_C_bp_from_gimbals_equals_scipy_rotations():
         back = platform.gimbals_from_C_bp(C, outer)
         assert np.allclose(np.angle(np.exp(1j * (np.array(back) - [se, inner, middle]))), 0.0, atol=1e-12)
         # Eq. (8) only needs C_b^p: the legacy ZYX angles rebuild it
-        assert np.allclose(simulator.C_bp_from_angles(platform.zyx_angles(C)), C, atol=1e-13)
+        assert np.allclose(simulator.C_bp_from_angles(simulator.euler_zyx(C)), C, atol=1e-13)
         # the axes are the derivative: d C / d angle_k = [a_k] C
         axes = platform.gimbal_axes(se, inner, middle, outer)
         h = 1e-6

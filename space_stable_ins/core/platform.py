@@ -115,23 +115,6 @@ def lock_metric(se, inner, middle, outer=0.0):
     return abs(np.linalg.det(gimbal_axes(se, inner, middle, outer)[:, :3]))
 
 
-def zyx_angles(C_bp):
-    """ZYX angles [x, y, z] of C_b^p: the legacy /ssins/gimbal/angles content (simulator.euler_zyx)."""
-    C = np.asarray(C_bp, float)
-    return np.array([math.atan2(C[2, 1], C[2, 2]), -math.asin(max(-1.0, min(1.0, C[2, 0]))),
-                     math.atan2(C[1, 0], C[0, 0])])
-
-
-def angle_to_quaternion(theta):
-    """Angle-mode signal (small rotation vector, rad) as a quaternion (x, y, z, w) for sensor_msgs/Imu."""
-    return Rotation.from_rotvec(np.asarray(theta, float)).as_quat()
-
-
-def quaternion_to_angle(q):
-    """Inverse of :func:`angle_to_quaternion`."""
-    return Rotation.from_quat(np.asarray(q, float)).as_rotvec()
-
-
 # ---------------------------------------------------------------------------------------------
 # configuration
 

@@ -260,11 +260,6 @@ class AxisLoop:
         return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
-def loop_response(inertia, viscous, sensor, design, dt, delay_samples, f):
-    """Open-loop frequency response of :class:`AxisLoop` (complex, at f Hz)."""
-    return AxisLoop(inertia, viscous, sensor, design, dt, delay_samples).response(f)
-
-
 @dataclass(frozen=True)
 class LoopMargins:
     """Stability margins of the discrete platform loop (one axis, the worst of three)."""
