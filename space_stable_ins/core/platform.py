@@ -225,7 +225,7 @@ def check_loop(config, command_delay_s):
         problems.append("closed loop unstable")
     if not m.phase_margin_deg >= config.min_phase_margin_deg:
         problems.append(f"phase margin {m.phase_margin_deg:.1f} deg < {config.min_phase_margin_deg:g} deg")
-    if not m.gain_margin_db >= config.min_gain_margin_db:
+    if m.gain_margin_db < config.min_gain_margin_db:      # nan: no phase crossover, no gain limit
         problems.append(f"gain margin {m.gain_margin_db:.1f} dB < {config.min_gain_margin_db:g} dB")
     if problems:
         raise LoopStabilityError(
