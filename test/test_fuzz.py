@@ -71,6 +71,30 @@ def test_raw_payload_check_matches_the_values(vec, frame, sec, nsec):
     assert adapters.cdr_frame_id(data) == frame.encode()
 
 
+def test_a_stray_future_stamp_does_not_block_the_run_s_own_messages():
+    """Found by bench/fuzz_nodes.py: a foreign command stamped 10,000 samples ahead was dropped as
+    'not published yet' only after it had become the topic's last stamp, so every real command
+    after it was 'out of order' and the lockstep graph deadlocked."""
+    from space_stable_ins.nodes.runtime import InputGuard
+
+    class Logger:
+        def warning(self, _msg):
+            pass
+
+    class Node:
+        def get_logger(self):
+            return Logger()
+
+    dt = 0.005
+    guard = InputGuard(Node(), dt=dt, n_samples=21600)
+    ns = [round((k + 1) * dt * 1e9) for k in range(10600)]
+    topic = "/ssins/gimbal/command"
+    assert guard.check_parts(topic, ns[530], "", (0.0, 0.0, 0.0), max_index=540)
+    assert not guard.check_parts(topic, ns[10519], "", (0.0, 0.0, 0.0), max_index=540)
+    assert guard.check_parts(topic, ns[531], "", (0.0, 0.0, 0.0), max_index=540)
+    assert guard.counts[(topic, "stamp of a sample not published yet")] == 1
+
+
 def test_malformed_messages_into_every_node_of_a_running_graph(ros_env, tmp_path):
     from space_stable_ins.testing import fuzz_graph
     r = fuzz_graph(tmp_path, ros_env, n_per_topic=300, hours=0.01)

@@ -375,12 +375,19 @@ class InputGuard:
     def check(self, topic, header, *arrays):
         return self.check_parts(topic, stamp_ns(header.stamp), header.frame_id, *arrays)
 
-    def check_parts(self, topic, ns, frame_id, *arrays):
-        """:meth:`check` for a stamp (ns) and frame_id read from the serialized message."""
+    def check_parts(self, topic, ns, frame_id, *arrays, max_index=None):
+        """:meth:`check` for a stamp (ns) and frame_id read from the serialized message.
+
+        ``max_index``: the newest sample this message may be about (e.g. the last one published);
+        checked before the stamp becomes the topic's last, so a stray future stamp cannot make
+        the run's own messages look out of order."""
         if not all_finite(*arrays):
             return self.drop(topic, "non-finite value (NaN/inf)")
         if self.stamp(topic, ns, frame_id) is None:
             return False
+        if max_index is not None and index_of_ns(ns, self._dt) > max_index:
+            return self.drop(topic, "stamp of a sample not published yet",
+                             f" (sample {index_of_ns(ns, self._dt)}, last published {max_index})")
         last = self._last_ns.get(topic)
         if last is not None and ns <= last:
             return self.drop(topic, "duplicate stamp" if ns == last else "out-of-order stamp",

@@ -171,12 +171,9 @@ class SensorSimulatorNode(Node):
         except (struct.error, ValueError):
             self.guard.drop(self.sub_cmd.topic_name, "unreadable message")
             return
-        if not self.guard.check_parts(self.sub_cmd.topic_name, ns, frame, tau):
+        if not self.guard.check_parts(self.sub_cmd.topic_name, ns, frame, tau, max_index=self.k - 1):
             return
         j = index_of_ns(ns, self.dt)
-        if j > self.k - 1:
-            self.guard.drop(self.sub_cmd.topic_name, "command for a sample not published yet", f" (sample {j})")
-            return
         sent = self._sent_wall.pop(j, None)
         if sent is not None:
             self.latency.add(time.monotonic() - sent)
