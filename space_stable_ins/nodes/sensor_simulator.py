@@ -370,6 +370,11 @@ class SensorSimulatorNode(Node):
         """Until the consumers acked the last sample (realtime: those present in the graph)."""
         self.gate.finish(self.n - 1, strict=self.pacer is None)
         wall = time.monotonic() - self._wall0
+        # a short run can end before discovery has matched a /diagnostics reader (a loaded
+        # machine): give it 2 s, so the final figures reach whoever listens
+        t_end = time.monotonic() + 2.0
+        while self.pub_diag.get_subscription_count() == 0 and time.monotonic() < t_end:
+            self._spin.wait(0.05)
         self._publish_diagnostics()
         # reliable data still in flight is lost if we exit first: let the recorder have it
         for pub in self._data_pubs + [self.pub_diag]:
