@@ -238,8 +238,7 @@ class SensorSimulatorNode(Node):
             if self.pacer.t0 is None:           # after the first step's set-up (noise chunk, truth block)
                 self.pacer.start()
             self.pacer.sleep_until_due(self.k, wait)
-            self._publish(s)
-            self.pacer.published(s.index)
+            self.pacer.published(s.index, self._publish(s))
             if self.servo_mode == "auto" and self.k % int(round(1.0 / self.dt)) == 0:
                 self._resolve_servo()
 
@@ -321,13 +320,15 @@ class SensorSimulatorNode(Node):
         self._publish(self._step())
 
     def _publish(self, s):
+        """Sample ``s`` and what goes with it; returns the wall time its IMU message went out."""
         k = s.index
         ns = int(round(s.t_end * 1e9))
         self.pub_imu.publish(self._imu_writer.encode(ns, s.omega_ind, s.f_p))     # raw: no message conversion
+        t_out = time.monotonic()
         if self.platform is not None:
             self.pub_signal.publish(self._ang_writer.encode(ns, s.comag_signal))
         if self._closed_loop:
-            self._sent_wall[k] = time.monotonic()
+            self._sent_wall[k] = t_out
             if len(self._sent_wall) > 10000:
                 del self._sent_wall[min(self._sent_wall)]
         self.k = k + 1
@@ -357,6 +358,7 @@ class SensorSimulatorNode(Node):
             wall = time.monotonic() - self._wall0
             self.get_logger().info(f"sim t = {s.t_end / units.HOUR:.3g} h: {self.k}/{self.n} samples, "
                                    f"{self.k / wall:.0f} samples/s")
+        return t_out
 
     def _describe(self, reason):
         if reason == flow.WINDOW:
