@@ -105,6 +105,16 @@ def analytic_prediction(scn, t):
     return analytic.to_nmile(dL, dE, L, scn.trajectory.h0)
 
 
+def initial_state(scn):
+    """C_p^i of the navigation computer (nominal), of the true stable element (psi0 off
+    it), and the navigation state (Eq. 5) at t = 0."""
+    traj = scn.trajectory
+    C_comp = nominal_C_pi(traj.lam0)
+    C_true = C_comp @ rotvec_to_matrix(np.asarray(scn.errors.psi0, float))
+    r0, v0, _ = traj.kinematics(np.zeros(1))
+    return C_comp, C_true, mechanization.initial_state(r0[0], v0[0], C_comp)
+
+
 def run(scn, progress=None, extra_gyro_noise=None):
     """Run scenario ``scn``; ``progress(fraction)`` is called once per chunk.
 
@@ -126,10 +136,7 @@ def run(scn, progress=None, extra_gyro_noise=None):
     out_every = scn.nav_per_output
     params = scn.damping.params(T)
     stream = NoiseStream(err, scn.imu_rate, scn.seed)
-    C_comp = nominal_C_pi(traj.lam0)
-    C_true = C_comp @ rotvec_to_matrix(np.asarray(err.psi0, float))
-    r0, v0, _ = traj.kinematics(np.zeros(1))
-    x = mechanization.initial_state(r0[0], v0[0], C_comp)
+    C_comp, C_true, x = initial_state(scn)
     D = sensors.drift_rate(err)
     n_out_total = n_nav // out_every
     out_r = np.empty((n_out_total + 1, 3))
@@ -366,10 +373,7 @@ def run_platform(scn, progress=None, extra_gyro_noise=None, check=True, knowledg
     params = scn.damping.params(T)
     stream = NoiseStream(err, scn.imu_rate, scn.seed)
     readout = comagnetometer.ReadoutNoise(cfg.sensor.noise_std(dt), stream.n_chunk, scn.seed)
-    C_comp = nominal_C_pi(traj.lam0)
-    C_true = C_comp @ rotvec_to_matrix(np.asarray(err.psi0, float))
-    r0, v0, _ = traj.kinematics(np.zeros(1))
-    x = mechanization.initial_state(r0[0], v0[0], C_comp)
+    C_comp, C_true, x = initial_state(scn)
     physical = err.input_model != "paper"
     drift_const = err.gyro.bias.copy() if physical else sensors.drift_rate(err)
     K_phys = err.gyro.dS_plus_M.copy() if physical else np.zeros((3, 3))
