@@ -53,15 +53,15 @@ class GimbalControllerNode(Node):
         if self.platform is None:
             topic_in, what, topic_lock, self.lock_gimbal = t.TOPIC_IMU, "sensor_msgs/Imu", t.TOPIC_GIMBAL_ANGLES, \
                 "middle"
-            self.sub_imu = self.create_subscription(Imu, t.TOPIC_IMU, self._on_imu, q, raw=True)
+            self.sub_in = self.create_subscription(Imu, t.TOPIC_IMU, self._on_imu, q, raw=True)
         else:
             topic_in, what, topic_lock, self.lock_gimbal = t.TOPIC_COMAG_SIGNAL, \
                 "geometry_msgs/Vector3Stamped", t.TOPIC_GIMBAL_PICKOFFS, "inner"
-            self.sub_imu = self.create_subscription(Vector3Stamped, topic_in, self._on_signal, q, raw=True)
+            self.sub_in = self.create_subscription(Vector3Stamped, topic_in, self._on_signal, q, raw=True)
         self.sub_angles = self.create_subscription(Vector3Stamped, topic_lock, self._on_angles, q)
         self.guard, self.acker, self.roster, self.waiting = rt.consumer_io(
-            self, scn, {self.sub_imu: topic_in, self.sub_angles: topic_lock}, [self.sub_imu],
-            ack_every=ack_every, waits_for=f"{self.sub_imu.topic_name} ({what} from sensor_simulator "
+            self, scn, {self.sub_in: topic_in, self.sub_angles: topic_lock}, [self.sub_in],
+            ack_every=ack_every, waits_for=f"{self.sub_in.topic_name} ({what} from sensor_simulator "
             "or bag play)")
         self._cmd = Vector3Stamped()
         self._cmd.header.frame_id = t.FRAME_STABLE_ELEMENT
@@ -77,12 +77,12 @@ class GimbalControllerNode(Node):
         design = (f"bandwidth {gains.bandwidth_hz:g} Hz, zeta {gains.zeta:g}, integral ratio "
                   f"{gains.integral_ratio:g}, inertia {gains.inertia:g} kg m^2" if self.platform is None else
                   f"four-gimbal platform, {pf.describe(self.platform)} (the scenario's; servo_* unused)")
-        self.get_logger().info(f"servo: {design}, dt {self.dt:g} s; input {self.sub_imu.topic_name}, output "
+        self.get_logger().info(f"servo: {design}, dt {self.dt:g} s; input {self.sub_in.topic_name}, output "
                                f"{self.pub_cmd.topic_name}")
 
     def _on_imu(self, data):
         """A serialized sensor_msgs/Imu, read in place (raw subscription); the command goes out raw."""
-        topic = self.sub_imu.topic_name
+        topic = self.sub_in.topic_name
         self.waiting.arrived = True
         try:
             ns, frame, w, _f = ad.imu_from_cdr(data)
@@ -94,7 +94,7 @@ class GimbalControllerNode(Node):
 
     def _on_signal(self, data):
         """A serialized Vector3Stamped comagnetometer signal (platform scenario), read in place."""
-        topic = self.sub_imu.topic_name
+        topic = self.sub_in.topic_name
         self.waiting.arrived = True
         try:
             ns, frame, y = ad.vector3_from_cdr(data)
@@ -114,7 +114,7 @@ class GimbalControllerNode(Node):
         k = ad.index_of_ns(ns, self.dt)
         missed = self.gaps.see(k)
         if missed:
-            self.guard.warn(self.sub_imu.topic_name, "gap in the sample stamps (controller goes on)",
+            self.guard.warn(self.sub_in.topic_name, "gap in the sample stamps (controller goes on)",
                             f" ({missed} missed before sample {k}; {self.gaps.missed} so far)")
         self.pub_cmd.publish(self._cmd_writer.encode(ns, tau))
         self.commands += 1
