@@ -63,7 +63,7 @@ class SensorSimulatorNode(Node):
                             "the navigation-rate consumers ack once per step")
         self.platform = scn.platform
         self.delay = command_delay(scn, rt.declare(self, "command_delay_samples", 0, lambda v: v >= 0,
-                                                   "must be >= 1 (or 0: the scenario's)"))
+                                                   "must be >= 0 (0: the scenario's, or 10 without platform:)"))
         self.servo_mode = rt.declare_choice(self, "servo", "auto", SERVO_MODES)
         self.margins = None
         if self.platform is not None:
