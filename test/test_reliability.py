@@ -117,8 +117,10 @@ def test_foreign_messages_during_a_run_fail_it_and_stay_out_of_the_bag(ssins_gra
         for _ in range(5):
             box["ack"].publish(ack)
 
+    # 0.05 h (about 10 s of wall time): a foreign publisher is reported once it has persisted 2 s; a
+    # run that ends sooner (0.01 h took 2.2 s on an idle machine) ends "OK with warnings", its drops listed
     with pytest.raises(GraphTestError, match=r"foreign data source.*intruder") as info:
-        ssins_graph(SHORT, hours=0.01, hook=hook)
+        ssins_graph(SHORT, hours=0.05, hook=hook)
     node.destroy_node()
     run_dir = tmp_path / "graph1"
     report = json.loads((run_dir / "run.mcap.counts.json").read_text())
