@@ -105,6 +105,48 @@ def analytic_prediction(scn, t):
     return analytic.to_nmile(dL, dE, L, scn.trajectory.h0)
 
 
+@dataclass
+class NavChunk:
+    """One 600-s chunk of navigation steps, with what every engine needs for it."""
+
+    index: int
+    count: int               # chunks in the run
+    k0: int                  # first navigation step (0-based, of the run)
+    steps: int
+    t0: float                # s, start of the chunk
+    F_i: np.ndarray          # (steps, 3) integrated specific force per step, i-frame
+    h_ref: np.ndarray        # (steps,) altitude reference of the vertical damping
+    v_ref: np.ndarray        # (steps, 3) e-frame velocity reference of the horizontal damping (zeros without)
+
+    @property
+    def progress(self):
+        return (self.index + 1) / self.count
+
+
+def steps_per_chunk(scn):
+    return int(round(CHUNK_S * scn.nav_rate))
+
+
+def chunk_count(scn):
+    return -(-scn.n_nav // steps_per_chunk(scn))
+
+
+def nav_chunks(scn):
+    """The run's navigation steps in 600-s chunks (the grid of the noise streams), truth per chunk."""
+    traj = scn.trajectory
+    T = 1.0 / scn.nav_rate
+    per, count = steps_per_chunk(scn), chunk_count(scn)
+    for c in range(count):
+        k0 = c * per
+        steps = min(per, scn.n_nav - k0)
+        t0 = k0 * T
+        t_start = t0 + np.arange(steps) * T
+        v_ref = traj.kinematics(t_start + T)[1].reshape(steps, 3) if scn.damping.horizontal \
+            else np.zeros((steps, 3))
+        yield NavChunk(c, count, k0, steps, t0, integrated_specific_force_i(traj, t_start, T),
+                       np.full(steps, traj.h0), v_ref)
+
+
 def initial_state(scn):
     """C_p^i of the navigation computer (nominal), of the true stable element (psi0 off
     it), and the navigation state (Eq. 5) at t = 0."""
@@ -128,7 +170,7 @@ def run(scn, progress=None, extra_gyro_noise=None):
                             f"output_interval_s ({scn.output_interval:g} s): the batch run would have no output")
     if scn.platform is not None:
         return run_platform(scn, progress, extra_gyro_noise)
-    traj, err = scn.trajectory, scn.errors
+    err = scn.errors
     T = 1.0 / scn.nav_rate
     dt = 1.0 / scn.imu_rate
     m = scn.samples_per_nav
@@ -143,35 +185,26 @@ def run(scn, progress=None, extra_gyro_noise=None):
     out_v = np.empty((n_out_total + 1, 3))
     out_C = np.empty((n_out_total + 1, 3, 3))        # true C_p^i at the output times
     written = 0
-    steps_per_chunk = int(round(CHUNK_S * scn.nav_rate))
-    n_chunks = -(-n_nav // steps_per_chunk)
+    n_chunks = chunk_count(scn)
     # white noise is the bulk of the work: two worker threads draw chunks ahead
     pool = ThreadPoolExecutor(max_workers=2) if stream.has_white else None
     white = [pool.submit(stream.white_sums, c, m) for c in range(min(3, n_chunks))] if pool else None
     try:
-        for c in range(n_chunks):
-            k0 = c * steps_per_chunk
-            steps = min(steps_per_chunk, n_nav - k0)
-            t0 = k0 * T
-            t_start = t0 + np.arange(steps) * T
-            F_i = integrated_specific_force_i(traj, t_start, T)
+        for ch in nav_chunks(scn):
+            steps = ch.steps
             dtheta = np.broadcast_to(D * T, (steps, 3)).copy()
-            noise_sum = _noise_sums(stream, white, pool, c, n_chunks, steps, m, extra_gyro_noise)
+            noise_sum = _noise_sums(stream, white, pool, ch.index, n_chunks, steps, m, extra_gyro_noise)
             noise_sum *= dt
             dtheta += noise_sum[:, :3]
             dv_true = np.empty((steps, 3))
-            sensors.platform_increments_sampled(C_true, dtheta, F_i, dv_true, k0, out_every, out_C[written:])
+            sensors.platform_increments_sampled(C_true, dtheta, ch.F_i, dv_true, ch.k0, out_every,
+                                                out_C[written:])
             dv_meas = sensors.measured_dv(err, dv_true, T, noise_sum[:, 3:])
             dth_ind = np.zeros((steps, 3))            # ideal servo: comagnetometers indicate no residual
-            h_ref = np.full(steps, traj.h0)
-            if scn.damping.horizontal:
-                v_ref = traj.kinematics(t_start + T)[1].reshape(steps, 3)
-            else:
-                v_ref = np.zeros((steps, 3))
-            written += mechanization.propagate(x, dv_meas, dth_ind, t0, h_ref, v_ref, params, out_every,
-                                               out_r[written:], out_v[written:], k0)
+            written += mechanization.propagate(x, dv_meas, dth_ind, ch.t0, ch.h_ref, ch.v_ref, params, out_every,
+                                               out_r[written:], out_v[written:], ch.k0)
             if progress is not None:
-                progress((c + 1) / n_chunks)
+                progress(ch.progress)
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)
@@ -395,18 +428,12 @@ def run_platform(scn, progress=None, extra_gyro_noise=None, check=True, knowledg
     out_r = np.empty((n_out_total + 1, 3))
     out_v = np.empty((n_out_total + 1, 3))
     written = 0
-    steps_per_chunk = round(CHUNK_S * scn.nav_rate)
-    n_chunks = -(-n_nav // steps_per_chunk)
     rec = max(1, round(knowledge_every_s * scn.nav_rate))
     C_ind = C_comp.copy()
     kn_acc = np.zeros(3)
     k_t, k_err = [], []
-    for c in range(n_chunks):
-        k0 = c * steps_per_chunk
-        steps = min(steps_per_chunk, n_nav - k0)
-        t0 = k0 * T
-        t_start = t0 + np.arange(steps) * T
-        F_i = integrated_specific_force_i(traj, t_start, T)
+    for ch in nav_chunks(scn):
+        c, k0, steps = ch.index, ch.k0, ch.steps
         rows = stream.next_chunk() if stream.enabled else np.zeros((stream.n_chunk, 6))
         if extra_gyro_noise is not None:
             rows[:, :3] += extra_gyro_noise(c, stream.n_chunk)
@@ -415,24 +442,22 @@ def run_platform(scn, progress=None, extra_gyro_noise=None, check=True, knowledg
         dth_ind = np.zeros((steps, 3))
         kn = np.zeros((steps // rec + 1, 3))
         code = _platform_chunk(k0 * m, n, m, dt, hh, hc, hp, seg, ps, pp, cs, cp, ring, C_true, rows, readout.chunk(c),
-                               F_i, drift_const, K_phys, lim, settle_k, stats, dv_true, dth_ind, C_ind, rec, kn_acc, kn)
+                               ch.F_i, drift_const, K_phys, lim, settle_k, stats, dv_true, dth_ind, C_ind, rec, kn_acc,
+                               kn)
         if code:
             t_stop = (stats[ST_STOP] + 1) * dt
             raise platform.PlatformDivergence(platform.divergence_message(code, t_stop, ps, cfg, cs[0:3]),
                                               code, t_stop)
         noise_acc = rows[:n, 3:].reshape(steps, m, 3).sum(axis=1) * dt
         dv_meas = sensors.measured_dv(err, dv_true, T, noise_acc)
-        h_ref = np.full(steps, traj.h0)
-        v_ref = traj.kinematics(t_start + T)[1].reshape(steps, 3) if scn.damping.horizontal \
-            else np.zeros((steps, 3))
-        written += mechanization.propagate(x, dv_meas, dth_ind, t0, h_ref, v_ref, params, out_every,
+        written += mechanization.propagate(x, dv_meas, dth_ind, ch.t0, ch.h_ref, ch.v_ref, params, out_every,
                                            out_r[written:], out_v[written:], k0)
         first = -(-(k0 + 1) // rec) * rec           # first recorded step (1-based) in this chunk
         rec_steps = np.arange(first, k0 + steps + 1, rec)
         k_t.append((rec_steps - 0.5 * (rec - 1)) * T)       # middle of the averaging interval
         k_err.append(kn[:len(rec_steps)])
         if progress is not None:
-            progress((c + 1) / n_chunks)
+            progress(ch.progress)
     t = (np.arange(written) + 1) * out_every * T
     res = _result(scn, t, out_r[:written], out_v[:written])
     nst = max(stats[ST_N], 1.0)

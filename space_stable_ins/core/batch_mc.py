@@ -27,12 +27,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from . import mechanization, sensors
-from .batch import errors_vs_truth, nominal_C_pi
+from . import sensors
+from .batch import errors_vs_truth, initial_state, nav_chunks, steps_per_chunk
 from .earth import OMEGA_IE, ecef_to_geodetic_warm, gravity_xyz
 from .noise import CHUNK_S, SLOW_DT, NoiseStream
-from .trajectory import integrated_specific_force_i
-from .transform import rotvec_to_matrix
 
 GEO_EVERY = 10
 
@@ -245,31 +243,22 @@ def run_many(scns, progress=None):
     params = ref.damping.params(T)
     R = len(scns)
     streams = [NoiseStream(s.errors, s.imu_rate, s.seed) for s in scns]
-    C_comp = nominal_C_pi(traj.lam0)
+    starts = [initial_state(s) for s in scns]          # same trajectory (_check_common): one C_comp
+    C_comp = starts[0][0]
     C_nav = np.repeat(C_comp[None], R, axis=0)
-    C_true = np.array([C_comp @ rotvec_to_matrix(np.asarray(s.errors.psi0, float)) for s in scns])
+    C_true = np.array([C for _, C, _ in starts])
     D_T = np.array([sensors.drift_rate(s.errors) for s in scns]) * T
     K = np.array([s.errors.accel.dS_plus_M for s in scns])
     b_T = np.array([s.errors.accel.bias for s in scns]) * T
-    r0, v0, _ = traj.kinematics(np.zeros(1))
-    X = np.array([mechanization.initial_state(r0[0], v0[0], C_comp) for _ in scns])
+    X = np.array([x for _, _, x in starts])
     n_out_total = n_nav // out_every
     out_r = np.empty((R, n_out_total + 1, 3))
     out_v = np.empty((R, n_out_total + 1, 3))
     written = 0
-    steps_per_chunk = int(round(CHUNK_S * ref.nav_rate))
-    n_chunks = -(-n_nav // steps_per_chunk)
-    noise = np.zeros((R, steps_per_chunk, 6))
+    noise = np.zeros((R, steps_per_chunk(ref), 6))
     slow = SlowBlock(streams, [s.seed for s in scns])
-    for c in range(n_chunks):
-        k0 = c * steps_per_chunk
-        steps = min(steps_per_chunk, n_nav - k0)
-        t0 = k0 * T
-        t_start = t0 + np.arange(steps) * T
-        F_i = integrated_specific_force_i(traj, t_start, T)
-        h_ref = np.full(steps, traj.h0)
-        v_ref = traj.kinematics(t_start + T)[1].reshape(steps, 3) if ref.damping.horizontal \
-            else np.zeros((steps, 3))
+    for ch in nav_chunks(ref):
+        c, steps = ch.index, ch.steps
         for j, (s, st) in enumerate(zip(scns, streams)):
             if st.has_white:
                 white_step_sums(st, s.seed, c, steps, m, out=noise[j, :steps])
@@ -281,11 +270,11 @@ def run_many(scns, progress=None):
         if c:
             U, _, Vt = np.linalg.svd(C_true)          # re-orthonormalise the true C_p^i (polar factor)
             C_true[:] = U @ Vt
-        n = _advance(X, C_true, C_nav, D_T, noise[:, :steps], F_i, K, b_T, dt, t0, h_ref, v_ref, params,
+        n = _advance(X, C_true, C_nav, D_T, noise[:, :steps], ch.F_i, K, b_T, dt, ch.t0, ch.h_ref, ch.v_ref, params,
                      out_every, GEO_EVERY, out_r[:, written:], out_v[:, written:])
         written += n
         if progress is not None:
-            progress((c + 1) / n_chunks)
+            progress(ch.progress)
     t = (np.arange(written) + 1) * out_every * T
     out = []
     for j in range(R):
