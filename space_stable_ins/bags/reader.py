@@ -184,12 +184,7 @@ def _topic_infos(p, reader):
 
 def bag_topics(path):
     """``{topic: TopicInfo}`` of a bag."""
-    p = _bag_paths(path)
-    reader = _open(p)
-    try:
-        return _topic_infos(p, reader)
-    finally:
-        reader.close()
+    return bag_info(path)[0]
 
 
 def bag_info(path):
