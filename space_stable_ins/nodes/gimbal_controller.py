@@ -82,32 +82,33 @@ class GimbalControllerNode(Node):
 
     def _on_imu(self, data):
         """A serialized sensor_msgs/Imu, read in place (raw subscription); the command goes out raw."""
-        topic = self.sub_in.topic_name
-        self.waiting.arrived = True
-        try:
-            ns, frame, w, _f = ad.imu_from_cdr(data)
-        except (struct.error, ValueError):
-            return self.guard.drop(topic, "unreadable message")
-        if not self.guard.check_parts(topic, ns, frame, w):
-            return
-        self._command(ns, self.servo.update(w, self.dt))
+        got = self._checked(data, ad.imu_from_cdr)
+        if got is not None:
+            self._command(got[0], self.servo.update(got[1], self.dt))
 
     def _on_signal(self, data):
         """A serialized Vector3Stamped comagnetometer signal (platform scenario), read in place."""
-        topic = self.sub_in.topic_name
-        self.waiting.arrived = True
-        try:
-            ns, frame, y = ad.vector3_from_cdr(data)
-        except (struct.error, ValueError):
-            return self.guard.drop(topic, "unreadable message")
-        if not self.guard.check_parts(topic, ns, frame, y):
+        got = self._checked(data, ad.vector3_from_cdr)
+        if got is None:
             return
+        ns, y = got
         tau = self.servo.update(y)
         try:
             self.monitor.check(y, self.servo.theta_hat, ns * 1e-9)
         except pf.PlatformDivergence as exc:
             raise rt.NodeRuntimeError(str(exc)) from None
         self._command(ns, tau)
+
+    def _checked(self, data, decode):
+        """(stamp ns, vector) of a raw message on the input topic, or None (dropped and counted)."""
+        topic = self.sub_in.topic_name
+        self.waiting.arrived = True
+        try:
+            ns, frame, v = decode(data)[:3]
+        except (struct.error, ValueError):
+            self.guard.drop(topic, "unreadable message")
+            return None
+        return (ns, v) if self.guard.check_parts(topic, ns, frame, v) else None
 
     def _command(self, ns, tau):
         """Publish the torque command (N m) computed from the sample stamped ``ns``; ack it."""
