@@ -76,7 +76,11 @@ def test_a_second_graph_on_a_busy_domain_is_refused(tmp_path, ros_env, ros_domai
     finally:
         a.send_signal(signal.SIGINT)
         a.wait(60)
-    assert a.returncode == 130 and "FAILED: interrupted (SIGINT)" in a_log.read_text()
+    a_out = a_log.read_text()
+    # A is interrupted, or, when C's nodes did start on A's domain, A has already failed on them
+    a_interrupted = a.returncode == 130 and "FAILED: interrupted (SIGINT)" in a_out
+    a_saw_c = failed and a.returncode == 1 and "FAILED: foreign data source in this run: node '" in a_out
+    assert a_interrupted or a_saw_c, a_out
 
 
 def test_a_foreign_publisher_at_start_is_refused(ssins_graph, ros_context):
