@@ -49,9 +49,24 @@ def ros_context(ros_domain):
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=ros_domain, signal_handler_options=SignalHandlerOptions.NO)
     yield ctx
-    gc.collect()                        # the test's nodes (reference cycles) go first, then the context,
+    _destroy_entities(ctx)              # the test's executors and nodes go first, then the context,
     rclpy.try_shutdown(context=ctx)     # so that its DDS participant leaves the domain before the next test
     ctx.destroy()
+
+
+def _destroy_entities(ctx):
+    """Shut down the executors and destroy the nodes left on ``ctx``, executors first.  Left to the
+    garbage collector, their reference cycles go in any order, and rclpy once segfaulted there
+    (gc.get_objects still holds the unreachable ones, so they are found before any collection)."""
+    from rclpy.executors import Executor
+    from rclpy.node import Node
+    left = [o for o in gc.get_objects() if isinstance(o, (Executor, Node)) and o.context is ctx]
+    for executor in (o for o in left if isinstance(o, Executor)):
+        executor.shutdown(timeout_sec=1.0)
+    for node in (o for o in left if isinstance(o, Node)):
+        node.destroy_node()
+    del left
+    gc.collect()
 
 
 @pytest.fixture
