@@ -30,19 +30,41 @@ def test_fast_path_equals_batch_engine_without_noise():
     assert np.max(np.abs(fast.lon_err_nmi - ref.lon_err_nmi)) < 1e-6
 
 
+def _step_noise(white, scale, knots, M):
+    R, steps = white.shape[0], M.shape[0]
+    return batch_mc.step_noise(white, scale, knots, M.indptr, M.indices, M.data, np.empty((R, steps, 6)))
+
+
 def test_step_sums_have_the_per_sample_statistics():
     """Drawn navigation-step sums vs sums of the per-sample path's 200-Hz draws: same mean and variance."""
     scn = _scn({"gyro": {"arw_deg_sqrt_h": 1e-3}, "accel": {"vrw_ug_sqrt_hz": 10.0}})
     st = noise.NoiseStream(scn.errors, scn.imu_rate, scn.seed)
     m = scn.samples_per_nav
+    M = st._interp_matrix(m)
     per_sample = np.concatenate([st.white_sums(c, m) * st.white for c in range(4)])
-    fast = np.concatenate([batch_mc.white_step_sums(st, scn.seed, c, 6000, m) for c in range(4)])
+    scale = (np.sqrt(m) * st.white)[None]
+    fast = np.concatenate([_step_noise(batch_mc.white_step_normals(scn.seed, c, np.empty((1, 6000, 6), np.float32)),
+                                       scale, np.empty((1, 0, 6)), M)[0] for c in range(4)])
     n = len(fast)
     for ch in range(6):
         sd = st.white[ch] * np.sqrt(m)
         for x in (per_sample[:, ch], fast[:, ch]):
             assert abs(np.mean(x)) < 4 * sd / np.sqrt(n)
             assert np.var(x) / sd ** 2 == pytest.approx(1.0, abs=4 * np.sqrt(2.0 / n))
+
+
+def test_step_noise_sums_the_slow_knots_as_the_per_sample_interpolation():
+    """The fused kernel's slow part equals the sparse interpolation matrix applied to the knots."""
+    scn = _scn({"gyro": {"bias_instability_deg_h": 1e-3}}, nav_rate_hz=0.4)    # 2.5-s steps span 3-4 knots
+    st = noise.NoiseStream(scn.errors, scn.imu_rate, scn.seed)
+    M = st._interp_matrix(scn.samples_per_nav)
+    rng = np.random.default_rng(1)
+    knots = rng.standard_normal((2, M.shape[1], 6))
+    white = rng.standard_normal((2, M.shape[0], 6)).astype(np.float32)
+    scale = rng.uniform(0.5, 2.0, (2, 6))
+    got = _step_noise(white, scale, knots, M)
+    for j in range(2):
+        assert np.allclose(got[j], white[j] * scale[j] + M @ knots[j], rtol=1e-13, atol=1e-13)
 
 
 def test_fast_and_per_sample_paths_give_the_same_error_statistics():

@@ -7,7 +7,8 @@ with m times the per-sample variance, so it is drawn directly (one draw per
 channel and step, 20x fewer at 200 Hz / 10 Hz).  Bias instability and rate
 random walk follow the per-sample path's model (exact AR(1) and random walk
 on a 1-s grid, linearly interpolated to the samples: ``noise.NoiseStream``),
-drawn for all runs of a block at once (:class:`SlowBlock`).
+drawn for all runs of a block at once (:class:`SlowBlock`); :func:`step_noise`
+adds both per step in one pass.
 
 Runs are vectorised: every run of a block shares the scenario's trajectory,
 rates and damping (the truth is computed once per chunk) and differs in its
@@ -30,6 +31,7 @@ from numba import njit
 from . import sensors
 from .batch import errors_vs_truth, initial_state, nav_chunks, steps_per_chunk
 from .earth import OMEGA_IE, ecef_to_geodetic_warm, gravity_xyz
+from .mechanization import damp
 from .noise import CHUNK_S, SLOW_DT, NoiseStream
 
 GEO_EVERY = 10
@@ -48,11 +50,30 @@ def white_sum_rng(seed, chunk):
     return np.random.Generator(np.random.SFC64(np.random.SeedSequence([int(seed), int(chunk), 2])))
 
 
-def white_step_sums(stream, seed, chunk, steps, m, out=None):
-    """Sums over m samples of the per-sample white noise, (steps, 6): N(0, m) * per-sample std, drawn directly."""
-    out = np.empty((steps, 6)) if out is None else out
-    white_sum_rng(seed, chunk).standard_normal(out=out)
-    out *= math.sqrt(m) * stream.white
+def white_step_normals(seed, chunk, out):
+    """Standard normals of a chunk's white step sums, drawn into float32 ``out`` (steps, 6): the sum of
+    m per-sample draws is N(0, m) per-sample variance (scaled in :func:`step_noise`).  float32 is
+    ~25 % cheaper to draw and its 2^-24 resolution is immaterial to a noise sample."""
+    white_sum_rng(seed, chunk).standard_normal(out=out, dtype=np.float32)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def step_noise(white, white_scale, knots, M_indptr, M_indices, M_data, out):
+    """Random sums per navigation step, (R, steps, 6) into ``out``: white standard normals times
+    white_scale (R, 6) = sqrt(m) x per-sample std, plus the slow processes' knots (R, n_knots + 1, 6)
+    interpolated and summed by the sparse matrix M (CSR arrays, ``NoiseStream._interp_matrix``;
+    ``knots`` of zero length: no slow processes).  One pass, no temporaries."""
+    slow = knots.shape[1] > 0
+    for j in range(out.shape[0]):
+        for k in range(out.shape[1]):
+            for ch in range(6):
+                out[j, k, ch] = white[j, k, ch] * white_scale[j, ch]
+            if slow:
+                for q in range(M_indptr[k], M_indptr[k + 1]):
+                    wq, i = M_data[q], M_indices[q]
+                    for ch in range(6):
+                        out[j, k, ch] += wq * knots[j, i, ch]
     return out
 
 
@@ -76,7 +97,7 @@ def _advance(X, C_true, C_nav, D_T, noise, F_i, K, b_T, dt, t0, h_ref, v_ref, p,
     noise (R, steps, 6): white + slow sums per step (rad/s * samples, m/s^2 * samples), times dt here.
     Returns the number of output rows written per run.
     """
-    T, k1, k2, k3, c_h = p[0], p[1], p[2], p[3], p[4]
+    T = p[0]
     vertical, horizontal = p[5] > 0.5, p[6] > 0.5
     w = OMEGA_IE
     n_steps = F_i.shape[0]
@@ -142,23 +163,8 @@ def _advance(X, C_true, C_nav, D_T, noise, F_i, K, b_T, dt, t0, h_ref, v_ref, p,
                 sx, sy, sz = rx, ry, rz
                 g_sx, g_sy, g_sz = gravity_xyz(sx, sy, sz)
             if vertical or horizontal:
-                hh = h + ux * (rx - sx) + uy * (ry - sy) + uz * (rz - sz)
-                if vertical:
-                    e = hh - h_ref[k]
-                    rx -= k1 * e * T * ux
-                    ry -= k1 * e * T * uy
-                    rz -= k1 * e * T * uz
-                    a = (k2 * e + b) * T
-                    vx -= a * ux
-                    vy -= a * uy
-                    vz -= a * uz
-                    b += k3 * e * T
-                if horizontal:
-                    ex, ey, ez = vx - v_ref[k, 0], vy - v_ref[k, 1], vz - v_ref[k, 2]
-                    dd = ex * ux + ey * uy + ez * uz
-                    vx -= c_h * T * (ex - dd * ux)
-                    vy -= c_h * T * (ey - dd * uy)
-                    vz -= c_h * T * (ez - dd * uz)
+                dh = h + ux * (rx - sx) + uy * (ry - sy) + uz * (rz - sz) - h_ref[k]
+                rx, ry, rz, vx, vy, vz, b = damp(rx, ry, rz, vx, vy, vz, b, dh, v_ref[k], ux, uy, uz, p)
             if (k + 1) % out_every == 0:
                 out_r[j, n_out, 0], out_r[j, n_out, 1], out_r[j, n_out, 2] = rx, ry, rz
                 out_v[j, n_out, 0], out_v[j, n_out, 1], out_v[j, n_out, 2] = vx, vy, vz
@@ -182,7 +188,7 @@ def _ar1_rw(gm0, rw0, phi, q, step, w, out):
 
 
 class SlowBlock:
-    """Bias instability and rate random walk of a block of runs, summed per navigation step.
+    """Bias instability and rate random walk of a block of runs: their 1-s knots, chunk by chunk.
 
     Same model as ``noise.NoiseStream.next_slow`` (1-s knots, exact AR(1),
     linear interpolation to the sample mid-times), one draw per knot; every
@@ -198,24 +204,25 @@ class SlowBlock:
         self.gm = None
         self.rw = np.zeros((len(streams), 6))
         self.chunk = 0
+        n_knots = int(round(CHUNK_S / SLOW_DT))
+        # buffers reused chunk after chunk: fresh megabytes per chunk cost page faults (20 % of the
+        # run time under Dask, whose workers run with MALLOC_TRIM_THRESHOLD_=65536)
+        self.w = np.empty((len(streams), 2, n_knots, 6))
+        self.knots = np.empty((len(streams), n_knots + 1, 6))
 
-    def next(self, group):
-        """(R, steps, 6) sums of the next chunk, or None without slow processes."""
+    def next_knots(self):
+        """Knot values (R, n_knots + 1, 6) of the next chunk, or None without slow processes."""
         if not self.active:
             return None
-        st0 = self.streams[0]
-        n_knots = int(round(CHUNK_S / SLOW_DT))
         rngs = [np.random.Generator(np.random.SFC64(np.random.SeedSequence([s, self.chunk, 3])))
                 for s in self.seeds]
         if self.gm is None:
             self.gm = np.array([st.gm_sigma * rng.standard_normal(6) for st, rng in zip(self.streams, rngs)])
-        w = np.array([rng.standard_normal((2, n_knots, 6)) for rng in rngs])
-        knots = np.empty((len(rngs), n_knots + 1, 6))
-        _ar1_rw(self.gm, self.rw, self.phi, self.q, self.step, w, knots)
+        for j, rng in enumerate(rngs):
+            rng.standard_normal(out=self.w[j])
+        _ar1_rw(self.gm, self.rw, self.phi, self.q, self.step, self.w, self.knots)
         self.chunk += 1
-        M = st0._interp_matrix(group)
-        flat = M @ knots.transpose(1, 0, 2).reshape(n_knots + 1, -1)
-        return flat.reshape(M.shape[0], len(rngs), 6).transpose(1, 0, 2)
+        return self.knots
 
 
 def _check_common(scns):
@@ -255,18 +262,21 @@ def run_many(scns, progress=None):
     out_r = np.empty((R, n_out_total + 1, 3))
     out_v = np.empty((R, n_out_total + 1, 3))
     written = 0
-    noise = np.zeros((R, steps_per_chunk(ref), 6))
+    n_steps = steps_per_chunk(ref)
+    white = np.zeros((R, n_steps, 6), np.float32)     # stays zero for runs without white noise
+    white_scale = np.array([math.sqrt(m) * st.white for st in streams])
+    noise = np.empty((R, n_steps, 6))
     slow = SlowBlock(streams, [s.seed for s in scns])
+    M = streams[0]._interp_matrix(m)
+    no_knots = np.empty((R, 0, 6))
     for ch in nav_chunks(ref):
         c, steps = ch.index, ch.steps
         for j, (s, st) in enumerate(zip(scns, streams)):
             if st.has_white:
-                white_step_sums(st, s.seed, c, steps, m, out=noise[j, :steps])
-            else:
-                noise[j, :steps] = 0.0
-        slow_sums = slow.next(m)
-        if slow_sums is not None:
-            noise[:, :steps] += slow_sums[:, :steps]
+                white_step_normals(s.seed, c, white[j, :steps])
+        knots = slow.next_knots()
+        step_noise(white[:, :steps], white_scale, no_knots if knots is None else knots,
+                   M.indptr, M.indices, M.data, noise[:, :steps])
         if c:
             U, _, Vt = np.linalg.svd(C_true)          # re-orthonormalise the true C_p^i (polar factor)
             C_true[:] = U @ Vt

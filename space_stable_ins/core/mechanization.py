@@ -69,6 +69,29 @@ def initial_state(r_e, v_e, C_pi):
     return x
 
 
+@njit(cache=True, nogil=True, inline="always")
+def damp(rx, ry, rz, vx, vy, vz, b, dh, v_ref, ux, uy, uz, p):
+    """One step of the vertical and horizontal damping loops (module docstring), after the Heun step:
+    dh = h - h_ref, v_ref^e the velocity reference, u the local up.  Returns r^e, v^e and the loop state b."""
+    T, k1, k2, k3, c_h = p[0], p[1], p[2], p[3], p[4]
+    if p[5] > 0.5:
+        rx -= k1 * dh * T * ux
+        ry -= k1 * dh * T * uy
+        rz -= k1 * dh * T * uz
+        a = (k2 * dh + b) * T
+        vx -= a * ux
+        vy -= a * uy
+        vz -= a * uz
+        b += k3 * dh * T
+    if p[6] > 0.5:
+        ex, ey, ez = vx - v_ref[0], vy - v_ref[1], vz - v_ref[2]
+        d = ex * ux + ey * uy + ez * uz
+        vx -= c_h * T * (ex - d * ux)
+        vy -= c_h * T * (ey - d * uy)
+        vz -= c_h * T * (ez - d * uz)
+    return rx, ry, rz, vx, vy, vz, b
+
+
 @njit(cache=True, nogil=True)
 def propagate(x, dv_p, dth_p, t0, h_ref, v_ref_e, p, out_every, out_r, out_v, k_first=0):
     """Advance state ``x`` (in place) by len(dv_p) steps from time t0 (Eq. 5).
@@ -78,7 +101,7 @@ def propagate(x, dv_p, dth_p, t0, h_ref, v_ref_e, p, out_every, out_r, out_v, k_
     number of rows written.  Scalar code without allocations in
     the loop: this is the hot loop of 168-h runs.
     """
-    T, k1, k2, k3, c_h = p[0], p[1], p[2], p[3], p[4]
+    T = p[0]
     vertical, horizontal = p[5] > 0.5, p[6] > 0.5
     w = OMEGA_IE
     n_out = 0
@@ -122,22 +145,7 @@ def propagate(x, dv_p, dth_p, t0, h_ref, v_ref_e, p, out_every, out_r, out_v, k_
             L_prev = L
             iters = 2
             ux, uy, uz = math.cos(L) * math.cos(lam), math.cos(L) * math.sin(lam), math.sin(L)
-            if vertical:
-                e = h - h_ref[k]
-                rx -= k1 * e * T * ux
-                ry -= k1 * e * T * uy
-                rz -= k1 * e * T * uz
-                a = (k2 * e + b) * T
-                vx -= a * ux
-                vy -= a * uy
-                vz -= a * uz
-                b += k3 * e * T
-            if horizontal:
-                ex, ey, ez = vx - v_ref_e[k, 0], vy - v_ref_e[k, 1], vz - v_ref_e[k, 2]
-                d = ex * ux + ey * uy + ez * uz
-                vx -= c_h * T * (ex - d * ux)
-                vy -= c_h * T * (ey - d * uy)
-                vz -= c_h * T * (ez - d * uz)
+            rx, ry, rz, vx, vy, vz, b = damp(rx, ry, rz, vx, vy, vz, b, h - h_ref[k], v_ref_e[k], ux, uy, uz, p)
         if (k_first + k + 1) % out_every == 0:
             out_r[n_out, 0], out_r[n_out, 1], out_r[n_out, 2] = rx, ry, rz
             out_v[n_out, 0], out_v[n_out, 1], out_v[n_out, 2] = vx, vy, vz
