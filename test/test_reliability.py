@@ -48,6 +48,13 @@ def _wait_for(proc, path, needle, timeout=30.0):
     return False
 
 
+def _failed_on_another_run(out):
+    """The FAILED line names a node of another run: seen by the launcher's roster, or first by a node,
+    which then stops and the launcher reports its death."""
+    line = next((x for x in out.splitlines() if "FAILED:" in x), "")
+    return "foreign data source in this run: node '" in line and "of another run" in line
+
+
 def test_a_second_graph_on_a_busy_domain_is_refused(tmp_path, ros_env, ros_domain):
     """Graph A runs on domain D.  Graph B on D is refused: from this machine's lock (another ssins
     process), or, with its own lock directory (another user), from the probe that finds A's nodes."""
@@ -68,8 +75,7 @@ def test_a_second_graph_on_a_busy_domain_is_refused(tmp_path, ros_env, ros_domai
         # refused at start (the probe sees A's nodes), or, if discovery is slower than the probe on a
         # loaded machine, failed as soon as A's announcements arrive: never run on A's domain unnoticed
         refused = other.returncode == 2 and f"ROS_DOMAIN_ID {ros_domain} is in use: nodes /" in other.stderr
-        failed = other.returncode == 1 and "FAILED: foreign data source in this run: node '" in other.stdout \
-            and "of another run" in other.stdout
+        failed = other.returncode == 1 and _failed_on_another_run(other.stdout)
         assert refused or failed, other.stdout + other.stderr
         assert "Traceback" not in same.stderr + other.stderr
         assert not (tmp_path / "b.mcap").exists()
@@ -79,7 +85,7 @@ def test_a_second_graph_on_a_busy_domain_is_refused(tmp_path, ros_env, ros_domai
     a_out = a_log.read_text()
     # A is interrupted, or, when C's nodes did start on A's domain, A has already failed on them
     a_interrupted = a.returncode == 130 and "FAILED: interrupted (SIGINT)" in a_out
-    a_saw_c = failed and a.returncode == 1 and "FAILED: foreign data source in this run: node '" in a_out
+    a_saw_c = failed and a.returncode == 1 and _failed_on_another_run(a_out)
     assert a_interrupted or a_saw_c, a_out
 
 

@@ -484,11 +484,13 @@ def _run(opts, scn, scenario_file, record, summary_path, log_dir, domain, say):
                     why = sup.last_error(p.name)
                     failure = failure or f"node '{p.name}' died ({describe_exit(p.returncode)})" + \
                         (f": {why}" if why else "")
+                    if why and why.startswith(t.FOREIGN_FAILURE):     # seen by the node before our roster
+                        res.foreign.append(why[len(t.FOREIGN_FAILURE):].split("; stopping")[0])
                 elif state.phase == "run" and p.name != REPLAY:      # bag_replay ends after the last sample
                     early[p.name] = now
             if watch.foreign:
-                res.foreign = list(watch.foreign)
-                failure = failure or f"foreign data source in this run: {watch.foreign[0]}"
+                res.foreign = list(dict.fromkeys(res.foreign + watch.foreign))
+                failure = failure or f"{t.FOREIGN_FAILURE}{watch.foreign[0]}"
             if state.phase == "run":
                 cpu_hist.append((now, {n: q.cpu_s for n, q in sup.procs.items()}, machine_cpu_seconds()))
             if watch.sim_s is not None and watch.sim_s != last_sim:

@@ -108,7 +108,7 @@ class BagPlayNode(Node):
     def _check(self):
         self._spin.check_stop()
         if self._foreign and self.roster.run_id:
-            raise rt.NodeRuntimeError(f"foreign data source in this run: {self._foreign[0]}; stopping")
+            raise rt.NodeRuntimeError(f"{t.FOREIGN_FAILURE}{self._foreign[0]}; stopping")
 
     def run(self):
         self._spin = rt.Spinner(self)

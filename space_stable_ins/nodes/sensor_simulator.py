@@ -208,7 +208,7 @@ class SensorSimulatorNode(Node):
     def _check(self):
         self._spin.check_stop()
         if self._foreign and self.roster.run_id:
-            raise rt.NodeRuntimeError(f"foreign data source in this run: {self._foreign[0]}; stopping "
+            raise rt.NodeRuntimeError(f"{t.FOREIGN_FAILURE}{self._foreign[0]}; stopping "
                                       f"at sample {self.k}/{self.n}")
 
     def _run_lockstep(self):
