@@ -24,14 +24,15 @@ TOPIC_REPLAY_GYRO = "/ssins/replay/gyro"
 TOPIC_ACK = "/ssins/flow/ack"
 TOPIC_SCENARIO = "/ssins/scenario"
 TOPIC_RUN = "/ssins/run"
-#: how a node that stops for a foreign data source begins its error (the launcher lists the source)
-FOREIGN_FAILURE = "foreign data source in this run: "
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_CLOCK = "/clock"
 
 FRAME_STABLE_ELEMENT = "stable_element"
 FRAME_NED = "ned"
 FRAME_ERROR = "north_east_up"
+
+#: how a node that stops for a foreign data source begins its error (the launcher lists the source)
+FOREIGN_FAILURE = "foreign data source in this run: "
 
 IMU = "sensor_msgs/msg/Imu"
 VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
