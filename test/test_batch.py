@@ -94,6 +94,24 @@ def test_initial_attitude_error_follows_eq12():
     assert np.max(np.abs(res.lon_err_nmi - res.analytic_lon_nmi)[late]) < 0.03 * peak + 1e-3
 
 
+def run_steppers(scn, sim, nav, command, delay, on_sample=None):
+    """The node graph's per-sample loop in one process: simulator, the servo command ``command(sample)``
+    applied ``delay`` samples later, nav computer.  Returns the latitude and east errors (nmile) at the
+    navigation outputs and their count."""
+    pending, outs = [], []
+    for _ in range(sim.n_samples):
+        smp = sim.step(pending.pop(0) if len(pending) >= delay else None)
+        pending.append(command(smp))
+        if on_sample is not None:
+            on_sample(smp)
+        out = nav.add_sample(smp.f_p, smp.omega_ind, sim.dt)
+        if out:
+            outs.append(out)
+    lat, lon, *_ = batch.errors_vs_truth(np.array([o.t for o in outs]), np.array([o.r_e for o in outs]),
+                                         scn.trajectory)
+    return lat, lon, len(outs)
+
+
 def test_steppers_equal_batch_engine():
     """The node graph's per-sample core (simulator + servo + nav computer) equals the batch engine."""
     scn = _scn({"gyro": {"bias_deg_h": [1e-3, 2e-3, 1e-3], "arw_deg_sqrt_h": 1e-3},
@@ -101,16 +119,8 @@ def test_steppers_equal_batch_engine():
                hours=0.02, nav_rate=10.0, imu_rate_hz=100.0, output_interval_s=0.1)
     ref = batch.run(scn)
     sim, nav, ctl = simulator.SensorSimulatorCore(scn), simulator.NavComputerCore(scn), servo.ServoController()
-    delay, pending, outs = 5, [], []
-    for _ in range(sim.n_samples):
-        smp = sim.step(pending.pop(0) if len(pending) >= delay else None)
-        pending.append(ctl.update(smp.omega_ind, sim.dt))
-        out = nav.add_sample(smp.f_p, smp.omega_ind, sim.dt)
-        if out:
-            outs.append(out)
-    lat, lon, *_ = batch.errors_vs_truth(np.array([o.t for o in outs]), np.array([o.r_e for o in outs]),
-                                         scn.trajectory)
-    assert len(outs) == len(ref.t)
+    lat, lon, n_out = run_steppers(scn, sim, nav, lambda smp: ctl.update(smp.omega_ind, sim.dt), delay=5)
+    assert n_out == len(ref.t)
     assert np.max(np.abs(lat - ref.lat_err_nmi)) < 1e-6
     assert np.max(np.abs(lon - ref.lon_err_nmi)) < 1e-6
 

@@ -23,6 +23,7 @@ from collections import deque
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from test_batch import run_steppers
 
 from space_stable_ins.core import batch, comagnetometer, earth, platform, scenario, servo, simulator, trajectory, units
 
@@ -218,17 +219,10 @@ def test_stepper_equals_batch_with_servo_on(mode):
     ref = batch.run(scn)
     sim, nav = simulator.make_sensor_simulator(scn), simulator.NavComputerCore(scn)
     ctl = servo.PlatformController(scn.platform)
-    delay, pending, outs, th = 2, [], [], []
-    for _ in range(sim.n_samples):
-        smp = sim.step(pending.pop(0) if len(pending) >= delay else None)
-        pending.append(ctl.update(smp.comag_signal))
-        th.append(np.linalg.norm(smp.residual))
-        out = nav.add_sample(smp.f_p, smp.omega_ind, sim.dt)
-        if out:
-            outs.append(out)
-    lat, lon, *_ = batch.errors_vs_truth(np.array([o.t for o in outs]), np.array([o.r_e for o in outs]),
-                                         scn.trajectory)
-    assert len(outs) == len(ref.t)
+    th = []
+    lat, lon, n_out = run_steppers(scn, sim, nav, lambda smp: ctl.update(smp.comag_signal), delay=2,
+                                   on_sample=lambda smp: th.append(np.linalg.norm(smp.residual)))
+    assert n_out == len(ref.t)
     assert np.max(np.abs(lat - ref.lat_err_nmi)) < TOLERANCE_NMI
     assert np.max(np.abs(lon - ref.lon_err_nmi)) < TOLERANCE_NMI
     assert np.max(np.abs(ref.lat_err_nmi)) > 1e-5                   # something to compare
