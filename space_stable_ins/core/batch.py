@@ -353,16 +353,16 @@ def _platform_chunk(k0, n, m, dt, hh, hc, hp, seg, ps, pp, cs, cp, ring, C_pi, n
         # statistics
         if k >= settle_k:
             th2 = ps[3] * ps[3] + ps[4] * ps[4] + ps[5] * ps[5]
-            stats[0] += 1.0
-            stats[1] += th2
-            stats[2] = max(stats[2], np.sqrt(th2))
-        stats[3] = max(stats[3], np.sqrt(ps[0] * ps[0] + ps[1] * ps[1] + ps[2] * ps[2]))
-        stats[4] = max(stats[4], abs(y[0]), abs(y[1]), abs(y[2]))
-        stats[5] += ps[28] > 0
-        stats[6] += ps[29] > 0
-        stats[7] = min(stats[7], ps[26])
-        stats[8] = max(stats[8], np.sqrt(tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2]))
-        stats[10] = max(stats[10], abs(ps[20]), abs(ps[21]), abs(ps[22]))
+            stats[ST_N] += 1.0
+            stats[ST_SUM2] += th2
+            stats[ST_MAX] = max(stats[ST_MAX], np.sqrt(th2))
+        stats[ST_MAXW] = max(stats[ST_MAXW], np.sqrt(ps[0] * ps[0] + ps[1] * ps[1] + ps[2] * ps[2]))
+        stats[ST_MAXY] = max(stats[ST_MAXY], abs(y[0]), abs(y[1]), abs(y[2]))
+        stats[ST_NSAT] += ps[28] > 0
+        stats[ST_NTSAT] += ps[29] > 0
+        stats[ST_MINLOCK] = min(stats[ST_MINLOCK], ps[26])
+        stats[ST_MAXTAU] = max(stats[ST_MAXTAU], np.sqrt(tau[0] * tau[0] + tau[1] * tau[1] + tau[2] * tau[2]))
+        stats[ST_MAXGR] = max(stats[ST_MAXGR], abs(ps[20]), abs(ps[21]), abs(ps[22]))
         if (j + 1) % m == 0:
             rotvec_into(dth_out[st, 0], dth_out[st, 1], dth_out[st, 2], R)
             matmul3_into(C_ind, R, tmp)
@@ -380,7 +380,7 @@ def _platform_chunk(k0, n, m, dt, hh, hc, hp, seg, ps, pp, cs, cp, ring, C_pi, n
                 n_rec += 1
         code = platform.status_code(ps, lim, cs[0:3])
         if code != 0:
-            stats[9] = k
+            stats[ST_STOP] = k
             return code
     return 0
 
