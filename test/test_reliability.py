@@ -39,6 +39,13 @@ def _graph_cmd(tmp_path, name, *extra):
                     "--record", str(tmp_path / f"{name}.mcap")] + list(extra)
 
 
+def _wait_until(condition, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not condition():
+        time.sleep(0.1)
+    return condition()
+
+
 def _wait_for(proc, path, needle, timeout=30.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and proc.poll() is None:
@@ -61,8 +68,9 @@ def test_a_second_graph_on_a_busy_domain_is_refused(tmp_path, ros_env, ros_domai
     env = dict(ros_env, SSINS_DOMAIN_LOCK_DIR=str(tmp_path / "locks_a"))
     a_log = tmp_path / "a.out"
     with open(a_log, "w") as out:
-        a = subprocess.Popen(_graph_cmd(tmp_path, "a", "--domain-id", str(ros_domain)), env=env, stdout=out,
-                             stderr=subprocess.STDOUT)
+        # 1 h: still running when C starts on a loaded machine (0.05 h could end first); interrupted below
+        a = subprocess.Popen(_graph_cmd(tmp_path, "a", "--domain-id", str(ros_domain), "--hours", "1"), env=env,
+                             stdout=out, stderr=subprocess.STDOUT)
     try:
         assert _wait_for(a, a_log, "sim 0.0"), a_log.read_text()
         same = subprocess.run(_graph_cmd(tmp_path, "b", "--domain-id", str(ros_domain)), env=env,
@@ -72,6 +80,7 @@ def test_a_second_graph_on_a_busy_domain_is_refused(tmp_path, ros_env, ros_domai
         other = subprocess.run(_graph_cmd(tmp_path, "c"), env=dict(env, SSINS_DOMAIN_LOCK_DIR=str(tmp_path / "b"),
                                                                    ROS_DOMAIN_ID=str(ros_domain)),
                                capture_output=True, text=True, timeout=60)
+        assert a.poll() is None, "graph A ended before C was tried: " + a_log.read_text()
         # refused at start (the probe sees A's nodes), or, if discovery is slower than the probe on a
         # loaded machine, failed as soon as A's announcements arrive: never run on A's domain unnoticed
         refused = other.returncode == 2 and f"ROS_DOMAIN_ID {ros_domain} is in use: nodes /" in other.stderr
@@ -154,17 +163,27 @@ def test_foreign_messages_during_a_run_fail_it_and_stay_out_of_the_bag(ssins_gra
 
 def test_sigterm_and_sigint_exit_143_and_130_with_one_failed_line(tmp_path, ros_env):
     env = {k: v for k, v in ros_env.items() if k != "ROS_DOMAIN_ID"}       # the launcher finds a free domain
-    for sig, code in ((signal.SIGTERM, 143), (signal.SIGINT, 130)):
-        log = tmp_path / f"{sig.name}.out"
+    # signalled while recording (the bag is open), and while the nodes are still starting
+    for sig, code, when in ((signal.SIGTERM, 143, "recording"), (signal.SIGINT, 130, "recording"),
+                            (signal.SIGTERM, 143, "starting")):
+        name = f"{sig.name}-{when}"
+        log, bag = tmp_path / f"{name}.out", tmp_path / f"{name}.mcap"
         with open(log, "w") as out:
-            p = subprocess.Popen(_graph_cmd(tmp_path, sig.name), env=env, stdout=out, stderr=subprocess.STDOUT)
-        assert _wait_for(p, log, "sim 0.0"), log.read_text()
+            p = subprocess.Popen(_graph_cmd(tmp_path, name), env=env, stdout=out, stderr=subprocess.STDOUT)
+        if when == "recording":     # "sim 0.0" comes 3 s after the start, and a loaded machine may not record yet
+            assert _wait_for(p, log, "sim 0.0") and _wait_until(lambda: (bag / "metadata.yaml").exists()
+                                                                or any(bag.glob("*.mcap"))), log.read_text()
+        else:
+            assert _wait_for(p, log, "ssins graph: scenario"), log.read_text()
         p.send_signal(sig)
         assert p.wait(60) == code, log.read_text()
         text = log.read_text()
         assert text.count("FAILED") == 1 and f"FAILED: interrupted ({sig.name})" in text, text
         assert "Traceback" not in text
-        assert (tmp_path / f"{sig.name}.mcap" / "metadata.yaml").exists()       # the bag was closed
+        if when == "recording":
+            assert (bag / "metadata.yaml").exists(), text       # the bag was closed
+        else:       # closed, or never opened, and the report says which
+            assert (bag / "metadata.yaml").exists() or ("none recorded" in text and not bag.exists()), text
 
 
 @pytest.mark.parametrize("argv, needle", [

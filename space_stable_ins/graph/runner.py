@@ -10,6 +10,7 @@ bag is read back: counts, errors, plot, and every node's dropped or refused mess
 the final line is ``OK``, ``OK with warnings: ...`` or ``FAILED: ...``.
 """
 
+import contextlib
 import json
 import os
 import shutil
@@ -427,17 +428,45 @@ def run_graph(opts, out=None):
             out.flush()
 
     scn, scenario_file, record, summary_path, log_dir = prepare(opts)
+    with _stop_signals() as interrupted:        # from here on, also during the domain probe
+        try:
+            lease = lease_domain(opts.domain_id, probe_s=opts.probe_s)
+        except DomainError as exc:
+            raise GraphError(str(exc)) from None
+        try:
+            if interrupted:
+                return _interrupted_before_start(opts, scn, record, summary_path, log_dir, lease.domain,
+                                                 interrupted[0])
+            return _run(opts, scn, scenario_file, record, summary_path, log_dir, lease.domain, say, interrupted)
+        finally:
+            lease.release()
+
+
+def _interrupted_before_start(opts, scn, record, summary_path, log_dir, domain, signum):
+    res = GraphResult(ok=False, failure=f"interrupted ({signal.Signals(signum).name}) before the nodes started",
+                      scenario=scn, n_samples=int(round(scn.n_nav * scn.samples_per_nav)), n_nav=scn.n_nav,
+                      domain_id=domain, record=record, summary_path=summary_path, log_dir=log_dir,
+                      interrupted=signum, bag_error="none recorded")
+    _write_summary(res)
+    return res
+
+
+@contextlib.contextmanager
+def _stop_signals():
+    """SIGINT/SIGTERM append to the yielded list instead of ending the launcher (main thread only)."""
+    interrupted = []
+    old_handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        for s in (signal.SIGINT, signal.SIGTERM):
+            old_handlers[s] = signal.signal(s, lambda signum, _f: interrupted.append(signum))
     try:
-        lease = lease_domain(opts.domain_id, probe_s=opts.probe_s)
-    except DomainError as exc:
-        raise GraphError(str(exc)) from None
-    try:
-        return _run(opts, scn, scenario_file, record, summary_path, log_dir, lease.domain, say)
+        yield interrupted
     finally:
-        lease.release()
+        for s, h in old_handlers.items():
+            signal.signal(s, h)
 
 
-def _run(opts, scn, scenario_file, record, summary_path, log_dir, domain, say):
+def _run(opts, scn, scenario_file, record, summary_path, log_dir, domain, say, interrupted):
     n_samples = int(round(scn.n_nav * scn.samples_per_nav))
     run_id = new_run_id(scn.raw)
     res = GraphResult(ok=False, failure=None, scenario=scn, n_samples=n_samples, n_nav=scn.n_nav,
@@ -451,11 +480,6 @@ def _run(opts, scn, scenario_file, record, summary_path, log_dir, domain, say):
         f"recording {record} ({opts.storage}); logs {log_dir}")
     sup = Supervisor(node_specs(opts, scenario_file, record, summary_path, run_id, replay),
                      graph_env(domain, opts.dds_profile, log_dir), log_dir)
-    interrupted = []
-    old_handlers = {}
-    if threading.current_thread() is threading.main_thread():
-        for s in (signal.SIGINT, signal.SIGTERM):
-            old_handlers[s] = signal.signal(s, lambda signum, _f: interrupted.append(signum))
     t0 = time.monotonic()
     t0_wall = time.time()
     watch = None
@@ -562,8 +586,6 @@ def _run(opts, scn, scenario_file, record, summary_path, log_dir, domain, say):
             res.killed += sup.stop(timeout=opts.stop_timeout)      # whatever is left (exceptions)
         if watch is not None:
             watch.close()
-        for s, h in old_handlers.items():
-            signal.signal(s, h)
     res.wall_s = time.monotonic() - t0
     res.exit_codes = {n: p.returncode for n, p in sup.procs.items()}
     res.cpu_s = {n: p.cpu_s for n, p in sup.procs.items()}
@@ -573,7 +595,10 @@ def _run(opts, scn, scenario_file, record, summary_path, log_dir, domain, say):
     if not stopped_cleanly(rec):
         res.bag_error = f"bag_recorder ended with {describe_exit(rec.returncode)}"
         res.failure = res.failure or res.bag_error
-    _read_back(opts, res)
+    if res.interrupted and not record.exists():
+        res.bag_error = "none recorded: the run was interrupted before bag_recorder opened the bag"
+    else:
+        _read_back(opts, res)
     _timing(res, t_sim_done, cpu_done, machine_done, cpu_hist)
     res.ok = res.failure is None
     _write_summary(res)
