@@ -70,6 +70,8 @@ bag_recorder:
   ros__parameters:
     # output: run.mcap              # required: the bag (a new rosbag2 directory)
     storage: mcap                # mcap | sqlite3
+    # topics: [...]                # default: every topic of the graph; /ssins/imu and /ssins/scenario are
+    #                              # taken (acks, checks) even when left out, just not recorded
     flush_s: 1.0                 # crash safety: the bag is flushed this often (wall s)
     ack_every: 20                # lockstep: ack every N recorded IMU messages
     final_timeout_s: 10.0        # the last ack waits this long for the stamped outputs of the last sample

@@ -252,3 +252,17 @@ def test_realtime_graph_run(ssins_graph):
     assert int(sim["lateness_samples"]) == res.n_samples                 # every sample's lateness is counted
     assert res.sim_wall_s >= 0.99 * res.n_samples / 200.0                # never ahead of the wall clock
     assert int(sim["command_latency_samples"]) > 1000                      # closed loop on the controller
+
+
+def test_a_recorder_without_the_imu_topic_still_paces_the_lockstep_graph(ssins_graph, scenario_file, tmp_path,
+                                                                         capsys):
+    """A small bag for a long run: the recorder still takes /ssins/imu (its acks follow it) and
+    /ssins/scenario (its checks, the final ack), but records only the topics asked for."""
+    topics = ["/ssins/nav/fix", "/ssins/error/position", "/diagnostics", "/ssins/run"]
+    run = ssins_graph("default", hours=0.003, params={"bag_recorder": {"topics": topics}})
+    assert set(run.counts) == set(topics) and run.counts["/ssins/nav/fix"] == run.result.n_nav
+    assert run.result.ok and run.scenario.name == "default" and len(run.errors.t) == run.result.n_nav
+    rc = cli.main(["graph", "--scenario", str(scenario_file), "--record", str(tmp_path / "x.mcap"),
+                   "--param", "bag_recorder.topics=[/ssins/nav/fix]"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "must include ['/ssins/error/position', '/diagnostics']" in err, err

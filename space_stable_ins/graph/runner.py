@@ -156,6 +156,10 @@ def _positive(name, value):
         raise GraphError(f"{name} must be > 0, got {value!r}")
 
 
+#: what the launcher reads back from the bag for the report (errors) and the verdict (drops, warnings)
+REPORT_TOPICS = (t.TOPIC_ERROR_POSITION, t.TOPIC_DIAGNOSTICS)
+
+
 def prepare(opts):
     """Validate options, load the scenario; returns (scenario, scenario file, record, summary, log_dir).
 
@@ -176,6 +180,12 @@ def prepare(opts):
     for name in ("stall_timeout", "finish_timeout", "stop_timeout", "startup_timeout", "progress_every",
                  "real_time_factor", "hours", "imu_rate", "nav_rate"):
         _positive("--" + name.replace("_", "-"), getattr(opts, name))
+    topics = (opts.node_params or {}).get(RECORDER, {}).get("topics")
+    if topics is not None:
+        missing = [x for x in REPORT_TOPICS if not isinstance(topics, list) or x not in topics]
+        if missing:
+            raise GraphError(f"--param bag_recorder.topics must include {missing}: the run's report and its "
+                             "checks are read from the bag")
     if not opts.record:
         raise GraphError("--record: the bag to write is required")
     try:
@@ -728,8 +738,8 @@ def format_report(res):
         imu = res.bag_counts.get(t.TOPIC_IMU)
         fix = res.bag_counts.get(t.TOPIC_NAV_FIX)
         lines.append(f"  bag {res.record} (closed, read back with rosbags): {sum(res.bag_counts.values())} "
-                     f"messages; /ssins/imu {imu} (n_samples {res.n_samples}), /ssins/nav/fix {fix} "
-                     f"(n_nav {res.n_nav})")
+                     f"messages; /ssins/imu {'not recorded' if imu is None else imu} (n_samples "
+                     f"{res.n_samples}), /ssins/nav/fix {'not recorded' if fix is None else fix} (n_nav {res.n_nav})")
     if res.bag_error:
         lines.append(f"  bag problem: {res.bag_error}")
     if res.plot:

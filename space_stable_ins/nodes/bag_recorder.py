@@ -39,6 +39,8 @@ DEFAULT_COMPLETE_TOPICS = [x for x in t.SAMPLE_STAMPED_TOPICS if x not in (t.TOP
 #: (the platform topics only exist with a ``platform:`` scenario: matched when the simulator has them)
 DEFAULT_WAIT_FOR = [x for x in DEFAULT_TOPICS
                     if x not in (t.TOPIC_SCENARIO, t.TOPIC_REPLAY_GYRO, t.TOPIC_RUN) + t.PLATFORM_TOPICS]
+#: taken even when not recorded: the acks follow the IMU stream, the checks and the final ack the scenario
+FLOW_TOPICS = (t.TOPIC_IMU, t.TOPIC_SCENARIO)
 #: numeric payload of the checked types: (float64 offset rule, count) after the header
 _PAYLOAD = {t.IMU: ("rest", None), t.VECTOR3_STAMPED: ("rest", None), t.NAVSATFIX: ("fix", 12)}
 
@@ -126,6 +128,9 @@ class BagRecorder(Node):
                 self._pending.append(topic)
             else:
                 self._subscribe(topic, msgtype)
+        for topic in FLOW_TOPICS:       # taken, not recorded, when left out of 'topics'
+            if topic not in self._subs:
+                self._subscribe(topic, t.TOPIC_TYPES[topic], record=False)
         if self._pending:
             self.get_logger().info(f"waiting for the type of {self._pending} in the ROS graph")
         self.roster = rt.RunRoster(self, run_id, watch=[x for x in self._subs if x in t.PUBLISHERS],
@@ -138,7 +143,7 @@ class BagRecorder(Node):
                                f"IMU messages; waiting for publishers on {self.wait_for}")
 
     # -- subscriptions -------------------------------------------------------
-    def _subscribe(self, topic, msgtype):
+    def _subscribe(self, topic, msgtype, record=True):
         from rclpy.event_handler import SubscriptionEventCallbacks
         qos = t.qos_for(topic)
         try:
@@ -146,7 +151,7 @@ class BagRecorder(Node):
         except (ImportError, AttributeError, ValueError):
             self.get_logger().error(f"{topic}: message type {msgtype} is not importable; not recorded")
             return
-        conn = self.bag.add_topic(topic, msgtype, qos)
+        conn = self.bag.add_topic(topic, msgtype, qos) if record else None
         if topic == t.TOPIC_SCENARIO:
             cb = self._scenario_cb(conn)
         elif topic in t.SAMPLE_STAMPED_TOPICS:
@@ -164,6 +169,8 @@ class BagRecorder(Node):
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=incompatible))
 
     def _write(self, conn, ns, data):
+        if conn is None:                # a flow topic taken for the acks and checks only
+            return
         try:
             self.bag.write(conn, ns, data)
         except Exception as exc:       # noqa: BLE001 - a full disk, say: stop with status 1, bag closed
