@@ -5,12 +5,15 @@ during a node's start-up (numpy, scipy, rclpy imports) ends it quietly with stat
 """
 
 import importlib
+import os
 import signal
 import sys
 
 
 def _early_stop(signum, _frame):
-    raise SystemExit(128 + signum)
+    # nothing is held yet (run_node replaces this handler before rclpy.init); an exception raised
+    # here could land in an import-lock or weakref callback, where Python prints and ignores it
+    os._exit(128 + signum)
 
 
 def _run(module):
