@@ -31,7 +31,11 @@ def build_parser():
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)      # imports every command module: Ctrl-C may come here
+    except KeyboardInterrupt:
+        print("ssins: interrupted", file=sys.stderr)
+        return 130
     from .bags.errors import BagError
     from .core.platform import PlatformError
     from .core.scenario import ScenarioError
@@ -40,6 +44,9 @@ def main(argv=None):
     except (CommandError, ScenarioError, FileNotFoundError, BagError, PlatformError) as exc:
         print(f"ssins {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:       # Ctrl-C in a long batch, study or Monte Carlo run
+        print(f"ssins {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -221,6 +221,18 @@ def test_bad_node_arguments_are_one_line_and_exit_2(tmp_path, ros_env, args, nee
     assert r.returncode == code and needle in out and "Traceback" not in out, out
 
 
+def test_ctrl_c_in_a_long_command_is_one_line_and_exit_130(tmp_path):
+    """A 168-h batch run interrupted: 'ssins run: interrupted', status 130, no traceback."""
+    p = subprocess.Popen(SSINS + ["run", str(config_path("paper_168h.yaml")), "--out", str(tmp_path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    first = p.stdout.readline()             # 'scenario paper_168h: 168 h, ...' as the batch run starts
+    p.send_signal(signal.SIGINT)
+    out = first + p.communicate(timeout=60)[0]
+    assert first.startswith("scenario paper_168h"), out
+    assert p.returncode == 130 and out.strip().endswith("ssins run: interrupted") and "Traceback" not in out, out
+
+
 @pytest.mark.parametrize("delay_s", [0.2, 0.5, 2.0])
 def test_ctrl_c_during_start_up_is_quiet(ros_env, delay_s):
     """From the first line of the package on (about 50 ms after exec; before that Python's own site
