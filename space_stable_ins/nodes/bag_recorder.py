@@ -256,7 +256,7 @@ class BagRecorder(Node):
                 from ..core import scenario as scenario_mod
                 scn = scenario_mod.loads(text)
             except Exception as exc:    # noqa: BLE001 - recorded anyway
-                self.get_logger().warning(f"{conn.topic}: scenario not understood ({exc}); the sample "
+                self.get_logger().warning(f"{t.TOPIC_SCENARIO}: scenario not understood ({exc}); the sample "
                                           "stamps are not checked against its grid")
                 return
             self.bag.set_custom_data(SCENARIO_KEY, text)
