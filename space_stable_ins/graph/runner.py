@@ -445,18 +445,22 @@ def run_graph(opts, out=None):
             raise GraphError(str(exc)) from None
         try:
             if interrupted:
-                return _interrupted_before_start(opts, scn, record, summary_path, log_dir, lease.domain,
-                                                 interrupted[0])
+                return _interrupted_before_start(scn, record, summary_path, log_dir, lease.domain, interrupted[0])
             return _run(opts, scn, scenario_file, record, summary_path, log_dir, lease.domain, say, interrupted)
         finally:
             lease.release()
 
 
-def _interrupted_before_start(opts, scn, record, summary_path, log_dir, domain, signum):
-    res = GraphResult(ok=False, failure=f"interrupted ({signal.Signals(signum).name}) before the nodes started",
-                      scenario=scn, n_samples=int(round(scn.n_nav * scn.samples_per_nav)), n_nav=scn.n_nav,
-                      domain_id=domain, record=record, summary_path=summary_path, log_dir=log_dir,
-                      interrupted=signum, bag_error="none recorded")
+def _new_result(scn, record, summary_path, log_dir, domain, **kw):
+    """A run's result before anything is known of it (``ok`` False until the run says otherwise)."""
+    return GraphResult(ok=False, failure=None, scenario=scn, n_samples=int(round(scn.n_nav * scn.samples_per_nav)),
+                       n_nav=scn.n_nav, domain_id=domain, record=record, summary_path=summary_path,
+                       log_dir=log_dir, **kw)
+
+
+def _interrupted_before_start(scn, record, summary_path, log_dir, domain, signum):
+    res = _new_result(scn, record, summary_path, log_dir, domain, interrupted=signum, bag_error="none recorded",
+                      failure=f"interrupted ({signal.Signals(signum).name}) before the nodes started")
     _write_summary(res)
     return res
 
@@ -477,14 +481,12 @@ def _stop_signals():
 
 
 def _run(opts, scn, scenario_file, record, summary_path, log_dir, domain, say, interrupted):
-    n_samples = int(round(scn.n_nav * scn.samples_per_nav))
     run_id = new_run_id(scn.raw)
-    res = GraphResult(ok=False, failure=None, scenario=scn, n_samples=n_samples, n_nav=scn.n_nav,
-                      domain_id=domain, record=record, summary_path=summary_path, log_dir=log_dir, run_id=run_id)
+    res = _new_result(scn, record, summary_path, log_dir, domain, run_id=run_id)
     replay = with_replay(opts, scn)
     producer = PLAY if opts.play else SIMULATOR
     dur_h = scn.duration / units.HOUR
-    say(f"ssins graph: scenario {scn.name!r}, {dur_h:g} h, IMU {scn.imu_rate:g} Hz ({n_samples} samples), "
+    say(f"ssins graph: scenario {scn.name!r}, {dur_h:g} h, IMU {scn.imu_rate:g} Hz ({res.n_samples} samples), "
         f"nav {scn.nav_rate:g} Hz; " + (f"playing {opts.play}" if opts.play else f"pacing {opts.pacing}")
         + f"{'; raw-data replay (bag_replay)' if replay else ''}; ROS_DOMAIN_ID={domain} (free), run {run_id}; "
         f"recording {record} ({opts.storage}); logs {log_dir}")
