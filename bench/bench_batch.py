@@ -49,7 +49,7 @@ def main():
     ap.add_argument("--hours", type=float, default=168.0)
     args = ap.parse_args()
     scn = scenario.load(config_path("full_random.yaml")).with_changes(duration_h=args.hours)
-    n = scn.n_nav * scn.samples_per_nav
+    n = scn.n_samples
     print(f"cores: {os.cpu_count()}; scenario full_random: {args.hours:g} h, IMU {scn.imu_rate:g} Hz = "
           f"{n / 1e6:.1f} M samples per channel x 6 channels, navigation {scn.nav_rate:g} Hz")
     warm = scn.with_changes(duration_h=0.2)

@@ -12,7 +12,7 @@ mechanization, error_monitor and bag_recorder as separate processes on config/de
 * what bounds it: CPU time per IMU sample of each process (utime + stime from /proc/<pid>/stat,
   first /clock to the end), the CPU utilisation of the machine during the run, and the rates
   each process alone could sustain;
-* baselines (``--baselines``): the same flow control with stand-in nodes (graph.standin, no
+* baselines (``--baselines``): the same flow control with stand-in nodes (bench/standin.py, no
   navigation maths: rclpy/DDS cost alone), and the stand-in simulator with the recorder only.
 
 Usage: python bench/bench_graph.py [--hours 0.05] [--rate 200] [--domain-id N] [--storage mcap]
@@ -31,7 +31,7 @@ from space_stable_ins.graph.runner import GraphOptions, format_report, run_graph
 from space_stable_ins.resources import config_path
 
 TARGET = 3000.0
-STANDIN = [sys.executable, "-m", "space_stable_ins.graph.standin"]
+STANDIN = [sys.executable, str(Path(__file__).with_name("standin.py"))]
 STANDIN_TOPICS = ["/ssins/imu", "/ssins/gimbal/angles", "/ssins/truth/fix", "/clock", "/ssins/gimbal/command",
                   "/ssins/nav/fix", "/ssins/error/position", "/ssins/error/analytic", "/ssins/flow/ack"]
 

@@ -26,7 +26,7 @@ def main():
     for rate in (float(r) for r in args.rates.split(",")):
         scn = base.with_changes(imu_rate_hz=rate, duration_h=args.hours)
         batch.run(scn.with_changes(duration_h=0.02))      # numba compile / cache load (>= one 60-s output)
-        n = scn.n_nav * scn.samples_per_nav
+        n = scn.n_samples
         t0 = time.perf_counter()
         res = batch.run(scn)
         wall = time.perf_counter() - t0

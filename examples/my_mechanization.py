@@ -11,8 +11,8 @@ import sys
 
 import numpy as np
 
-from space_stable_ins.nodes import runtime
-from space_stable_ins.nodes.mechanization import MechanizationNode
+from space_stable_ins.nodes.mechanization import PARAMS, MechanizationNode
+from space_stable_ins.nodes.process import run_node
 
 
 class MyMechanization(MechanizationNode):
@@ -27,7 +27,8 @@ class MyMechanization(MechanizationNode):
 def main():
     flip_x = "--flip-x" in sys.argv
     args = [a for a in sys.argv if a != "--flip-x"]
-    return runtime.run_node(lambda: MyMechanization(flip_x), args=args, name="mechanization")
+    return run_node(lambda: MyMechanization(flip_x), args=args, name="mechanization", params=PARAMS,
+                    doc=__doc__)
 
 
 if __name__ == "__main__":

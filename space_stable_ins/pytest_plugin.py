@@ -79,7 +79,8 @@ def ssins_node(ros_env, tmp_path):
     def start(command, params=None, remaps=None, params_file=None, name=None, extra_args=()):
         label = name or (command if isinstance(command, str) else os.path.basename(str(command[-1])))
         log = tmp_path / f"{label}-{len(procs)}.log"
-        proc = NodeProcess(command, node_args(params, remaps, params_file, name, extra_args), ros_env, log)
+        proc = NodeProcess.console(command, node_args(params, remaps, params_file, name, extra_args), ros_env,
+                                   log, name=label)
         procs.append(proc)
         return proc
 

@@ -33,7 +33,7 @@ def run_batch(scn, record=None, storage=None, force=False, label=None, out=_say)
     if record:
         path = check_record(record, force)
         storage = storage or ("sqlite3" if path.suffix == ".db3" else "mcap")
-    n = scn.n_nav * scn.samples_per_nav
+    n = scn.n_samples
     out(f"scenario {scn.name}: {scn.duration / units.HOUR:g} h, IMU {scn.imu_rate:g} Hz "
         f"({n / 1e6:.3g} M samples per channel), navigation {scn.nav_rate:g} Hz"
         + (f", raw-data replay {scn.replay.get('file')}" if scn.replay else ""))

@@ -58,8 +58,8 @@ def _publish_until_kill(pub, proc, spin_until, seconds):
             pub.executor.spin_once(timeout_sec=0)
             assert proc.alive(), proc.describe()
     t_kill = time.monotonic()
-    proc.proc.kill()
-    proc.proc.wait(10.0)
+    proc.popen.kill()
+    proc.popen.wait(10.0)
     return np.array(t_pub), t_kill
 
 

@@ -75,7 +75,7 @@ def test_a_stray_future_stamp_does_not_block_the_run_s_own_messages():
     """Found by bench/fuzz_nodes.py: a foreign command stamped 10,000 samples ahead was dropped as
     'not published yet' only after it had become the topic's last stamp, so every real command
     after it was 'out of order' and the lockstep graph deadlocked."""
-    from space_stable_ins.nodes.runtime import InputGuard
+    from space_stable_ins.nodes.guard import InputGuard
 
     class Logger:
         def warning(self, _msg):
@@ -96,7 +96,7 @@ def test_a_stray_future_stamp_does_not_block_the_run_s_own_messages():
 
 
 def test_malformed_messages_into_every_node_of_a_running_graph(ros_env, tmp_path):
-    from space_stable_ins.testing import fuzz_graph
+    from nodefuzz import fuzz_graph
     r = fuzz_graph(tmp_path, ros_env, n_per_topic=300, hours=0.01)
     assert r["sent_total"] == 6 * 300, r
     assert all(code == 130 for name, code in r["exit_codes"].items() if name != "sensor_simulator"), r

@@ -26,14 +26,16 @@ from space_stable_ins.core.servo import ServoController, ServoGains  # noqa: E40
 from space_stable_ins.core.simulator import NavComputerCore, SensorSimulatorCore  # noqa: E402
 from space_stable_ins.nodes import adapters as ad  # noqa: E402
 from space_stable_ins.nodes import contract as tc  # noqa: E402
-from space_stable_ins.nodes import runtime as rt  # noqa: E402
+from space_stable_ins.nodes.spinner import Spinner  # noqa: E402
+from space_stable_ins.nodes.lockstep import FlowAcker  # noqa: E402
+from space_stable_ins.nodes.params import default_scenario_file  # noqa: E402
 from space_stable_ins.nodes.mechanization import horizontal_sigma  # noqa: E402
 
 IMU_DT = 1.0 / 200.0
 
 
 def default_scenario(**changes):
-    scn = scenario.load(rt.default_scenario_file())
+    scn = scenario.load(default_scenario_file())
     return scn.with_changes(**changes) if changes else scn
 
 
@@ -102,7 +104,7 @@ def wait_ready(spin_until, spinner, col, node_name, pubs, proc, timeout=20.0):
 def test_sensor_simulator_with_fake_consumer(ros_context, ssins_node, spin_until):
     duration_h, window = 0.002, 40
     scn = default_scenario(duration_h=duration_h)
-    n = scn.n_nav * scn.samples_per_nav
+    n = scn.n_samples
     assert n == 1440
     node = rclpy.create_node("fake_consumer", context=ros_context)
     col = Collector(node)
@@ -119,7 +121,7 @@ def test_sensor_simulator_with_fake_consumer(ros_context, ssins_node, spin_until
         acker.done(msg.header.stamp)
 
     sub_imu = col.add(Imu, tc.TOPIC_IMU, callback=on_imu)
-    acker_box.append(rt.FlowAcker(node, inputs=[sub_imu], ack_every=10))
+    acker_box.append(FlowAcker(node, inputs=[sub_imu], ack_every=10))
     col.add(Vector3Stamped, tc.TOPIC_GIMBAL_ANGLES)
     col.add(NavSatFix, tc.TOPIC_TRUTH_FIX)
     col.add(Vector3Stamped, tc.TOPIC_TRUTH_VELOCITY)
@@ -127,7 +129,7 @@ def test_sensor_simulator_with_fake_consumer(ros_context, ssins_node, spin_until
     col.add(Clock, "/clock")
     col.add(String, tc.TOPIC_SCENARIO, qos=tc.LATCHED_QOS)
     col.add(DiagnosticArray, tc.TOPIC_DIAGNOSTICS)
-    spinner = rt.Spinner(node)
+    spinner = Spinner(node)
     sim = ssins_node("sensor_simulator", params={"gimbal_angles_every_samples": 1,
         "duration_h": duration_h, "consumers": ["fake_consumer"], "window_samples": window,
         "servo": "ideal", "pacing": "lockstep", "start_timeout_s": 20.0, "diagnostics_period_s": 1.0})
@@ -206,7 +208,7 @@ def test_mechanization_matches_core_and_survives_bad_input(ros_context, ssins_no
     col.add(Vector3Stamped, tc.TOPIC_NAV_ATTITUDE)
     pub_imu = node.create_publisher(Imu, tc.TOPIC_IMU, tc.DATA_QOS)
     pub_ang = node.create_publisher(Vector3Stamped, tc.TOPIC_GIMBAL_ANGLES, tc.DATA_QOS)
-    spinner = rt.Spinner(node)
+    spinner = Spinner(node)
     mech = ssins_node("mechanization", params={"duration_h": 0.01})
     wait_ready(spin_until, spinner, col, "mechanization", [pub_imu, pub_ang], mech)
 
@@ -281,7 +283,7 @@ def test_gimbal_controller_torque_equals_servo_with_params_file(ros_context, ssi
     col.add(DiagnosticArray, tc.TOPIC_DIAGNOSTICS)
     pub_imu = node.create_publisher(Imu, tc.TOPIC_IMU, tc.DATA_QOS)
     pub_ang = node.create_publisher(Vector3Stamped, tc.TOPIC_GIMBAL_ANGLES, tc.DATA_QOS)
-    spinner = rt.Spinner(node)
+    spinner = Spinner(node)
     gim = ssins_node("gimbal_controller", params_file=params)
     wait_ready(spin_until, spinner, col, "gimbal_controller", [pub_imu, pub_ang], gim)
 
@@ -327,7 +329,7 @@ def test_error_monitor_errors_and_summary(ros_context, ssins_node, spin_until, t
     col.add(DiagnosticArray, tc.TOPIC_DIAGNOSTICS)
     pub_nav = node.create_publisher(NavSatFix, tc.TOPIC_NAV_FIX, tc.DATA_QOS)
     pub_truth = node.create_publisher(NavSatFix, tc.TOPIC_TRUTH_FIX, tc.DATA_QOS)
-    spinner = rt.Spinner(node)
+    spinner = Spinner(node)
     mon = ssins_node("error_monitor", params={"duration_h": duration_h, "summary_period_s": 1.0,
                                               "summary_file": str(summary_file)})
     wait_ready(spin_until, spinner, col, "error_monitor", [pub_nav, pub_truth], mon)
@@ -398,9 +400,9 @@ def test_params_file_and_remap_on_sensor_simulator(ros_context, ssins_node, spin
     col = Collector(node)
     sub = col.add(Imu, "/other/imu")
     col.add(Imu, tc.TOPIC_IMU)
-    rt.FlowAcker(node, inputs=[sub])               # says hello, never acks a sample
+    FlowAcker(node, inputs=[sub])               # says hello, never acks a sample
     pub_ack = node.create_publisher(Header, tc.TOPIC_ACK, tc.DATA_QOS)
-    spinner = rt.Spinner(node)
+    spinner = Spinner(node)
     sim = ssins_node("sensor_simulator", params_file=params, remaps={tc.TOPIC_IMU: "/other/imu"})
     assert spin_until(spinner, lambda: len(col["/other/imu"]) >= 30, 20.0, procs=[sim]), sim.describe()
     pub_ack.publish(Header(frame_id="lazy_consumer", stamp=stamp_of(10.0)))   # bogus: ahead of the data

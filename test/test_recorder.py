@@ -250,7 +250,7 @@ def test_signal_with_messages_in_flight_loses_nothing(ros_context, ssins_node, s
     n = 3000                      # < DATA_QOS depth 5000: nothing overwritten in the queues
     for k in range(n):
         pub.publish_sample(k)
-    proc.proc.send_signal(getattr(signal, sig))
+    proc.popen.send_signal(getattr(signal, sig))
     assert proc.wait(30.0) == 128 + getattr(signal, sig), proc.describe()
     assert f"{sig}: closing the bag" in proc.log()
     msgs, custom = read_rosbags(bag)

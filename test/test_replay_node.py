@@ -33,7 +33,8 @@ from space_stable_ins.core.noise import CHUNK_S  # noqa: E402
 from space_stable_ins.core.simulator import NavComputerCore, SensorSimulatorCore  # noqa: E402
 from space_stable_ins.nodes import adapters as ad  # noqa: E402
 from space_stable_ins.nodes import contract as tc  # noqa: E402
-from space_stable_ins.nodes import runtime as rt  # noqa: E402
+from space_stable_ins.nodes.spinner import Spinner  # noqa: E402
+from space_stable_ins.nodes.params import default_scenario_file  # noqa: E402
 
 RATE = 100.0                 # Hz, raw data and IMU
 RAW_H = 0.02                 # 7200 raw samples
@@ -50,7 +51,7 @@ def raw_bag(tmp_path_factory):
 
 
 def write_scenario(path, replay_cfg):
-    raw = scenario.load(rt.default_scenario_file()).raw
+    raw = scenario.load(default_scenario_file()).raw
     raw.update(name="replay_graph", duration_h=DURATION_H, imu_rate_hz=RATE, nav_rate_hz=10.0,
                output_interval_s=0.1)
     if replay_cfg is None:
@@ -64,7 +65,7 @@ def write_scenario(path, replay_cfg):
 def test_graph_with_replay_matches_batch(raw_bag, tmp_path, ros_context, ssins_node, spin_until):
     scn_file = write_scenario(tmp_path / "scn.yaml", {"file": str(raw_bag), "level_deg_h": LEVEL})
     scn = scenario.load(scn_file)
-    n = scn.n_nav * scn.samples_per_nav
+    n = scn.n_samples
     assert n == 1800
 
     node = rclpy.create_node("replay_test", context=ros_context)
@@ -72,7 +73,7 @@ def test_graph_with_replay_matches_batch(raw_bag, tmp_path, ros_context, ssins_n
     sub_fix = node.create_subscription(NavSatFix, tc.TOPIC_NAV_FIX, fixes.append, tc.DATA_QOS)
     sub_rep = node.create_subscription(Imu, tc.TOPIC_REPLAY_GYRO, drifts.append, tc.DATA_QOS)
     node.create_subscription(DiagnosticArray, tc.TOPIC_DIAGNOSTICS, diags.append, tc.DATA_QOS)
-    spinner = rt.Spinner(node)
+    spinner = Spinner(node)
     common = {"scenario_file": str(scn_file)}
     rep = ssins_node("bag_replay", params=dict(common, window_samples=50))
     mech = ssins_node("mechanization", params=common)

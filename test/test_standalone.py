@@ -18,7 +18,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from space_stable_ins.nodes import adapters as ad
 from space_stable_ins.nodes import contract as tc
-from space_stable_ins.nodes import runtime as rt
+from space_stable_ins.nodes.spinner import Spinner
 
 
 def test_simulator_alone_publishes_at_200_hz_of_wall_time(ros_context, ssins_node, spin_until):
@@ -27,7 +27,7 @@ def test_simulator_alone_publishes_at_200_hz_of_wall_time(ros_context, ssins_nod
     got = []
     node.create_subscription(Imu, tc.TOPIC_IMU, lambda m: got.append((time.monotonic(), ad.stamp_ns(m.header.stamp))),
                              QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-    spinner = rt.Spinner(node)
+    spinner = Spinner(node)
     sim = ssins_node("sensor_simulator", params={"duration_h": 0.003})        # 10.8 s, realtime by default
     assert spin_until(spinner, lambda: len(got) >= 200, 20.0, [sim]), sim.describe()
     t0, n0 = time.monotonic(), len(got)
@@ -72,7 +72,7 @@ def test_mechanization_and_monitor_alone_fed_by_bag_play(ssins_graph, ssins_node
     fixes, errors = [], []
     subs = [node.create_subscription(NavSatFix, tc.TOPIC_NAV_FIX, fixes.append, tc.DATA_QOS),
             node.create_subscription(Vector3Stamped, tc.TOPIC_ERROR_POSITION, errors.append, tc.DATA_QOS)]
-    spinner = rt.Spinner(node)
+    spinner = Spinner(node)
     scn_file = tmp_path / "recorded.yaml"
     scn_file.write_text(yaml.safe_dump(bag.scenario.raw, sort_keys=False))
     common = {"scenario_file": str(scn_file)}

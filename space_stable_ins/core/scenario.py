@@ -71,6 +71,11 @@ class Scenario:
     def n_nav(self):
         return int(round(self.duration * self.nav_rate))
 
+    @property
+    def n_samples(self) -> int:
+        """IMU samples of the run: whole navigation steps (what the simulator publishes)."""
+        return self.n_nav * self.samples_per_nav
+
     def with_changes(self, **changes):
         """A new scenario from this one's mapping with top-level keys replaced (users' units)."""
         raw = copy.deepcopy(self.raw)

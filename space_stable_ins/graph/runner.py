@@ -29,7 +29,7 @@ from ..core import scenario as scenario_mod
 from ..core import units
 from ..nodes import contract as t
 from .domain import DomainError, lease_domain, new_run_id
-from .supervisor import NodeSpec, Supervisor, console_script, describe_exit, machine_cpu_seconds
+from .supervisor import NodeSpec, Supervisor, console_script, describe_exit, machine_cpu_seconds, node_args
 
 SIMULATOR, RECORDER, REPLAY, PLAY = t.SIMULATOR, t.RECORDER, t.REPLAY, t.PLAY
 CONSUMER_NODES = (t.CONTROLLER, t.MECHANIZATION, t.MONITOR)
@@ -133,22 +133,8 @@ class GraphResult:
         return 0 if self.ok else 1
 
 
-def ros_value(v):
-    """A --ros-args ``-p name:=value`` value (YAML)."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, (list, tuple)):
-        return json.dumps([str(x) for x in v]) if all(isinstance(x, str) for x in v) else json.dumps(list(v))
-    return json.dumps(str(v))
-
-
 def node_argv(prefix, params):
-    argv = list(prefix) + ["--ros-args"]
-    for k, v in params.items():
-        argv += ["-p", f"{k}:={ros_value(v)}"]
-    return argv
+    return list(prefix) + node_args(params)
 
 
 def _positive(name, value):
@@ -347,7 +333,8 @@ class Watch:
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import Header
 
-        from ..nodes.runtime import RunRoster, Spinner
+        from ..nodes.roster import RunRoster
+        from ..nodes.spinner import Spinner
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         self.rclpy = rclpy
         self.ctx = rclpy.Context()
@@ -386,8 +373,7 @@ class Watch:
     def spin(self, timeout):
         """Sleep, then take everything queued (one wake-up per supervision loop, not per message)."""
         time.sleep(timeout)
-        self.spinner.drain()
-        self.spinner.executor.spin_once(timeout_sec=0)      # the roster's timer
+        self.spinner.drain()                                # the messages and the roster's timer
 
     def close(self):
         try:
@@ -419,12 +405,6 @@ class _State:
         self.sup, self.sim_s, self.phase, self.run_id, self.domain = sup, 0.0, "run", run_id, domain
 
 
-def stopped_cleanly(p):
-    """Exit 0, or the status of a signal we sent it (130 / 143 / killed by it)."""
-    return p.returncode == 0 or (p.returncode is not None and p.signalled and
-                                 p.returncode in {128 + s for s in p.signalled} | {-s for s in p.signalled})
-
-
 def run_graph(opts, out=None):
     """Run the graph; returns a :class:`GraphResult` (``ok`` False with ``failure`` on any failure).
 
@@ -453,7 +433,7 @@ def run_graph(opts, out=None):
 
 def _new_result(scn, record, summary_path, log_dir, domain, **kw):
     """A run's result before anything is known of it (``ok`` False until the run says otherwise)."""
-    return GraphResult(ok=False, failure=None, scenario=scn, n_samples=int(round(scn.n_nav * scn.samples_per_nav)),
+    return GraphResult(ok=False, failure=None, scenario=scn, n_samples=scn.n_samples,
                        n_nav=scn.n_nav, domain_id=domain, record=record, summary_path=summary_path,
                        log_dir=log_dir, **kw)
 
@@ -580,7 +560,7 @@ def _run(opts, scn, scenario_file, record, summary_path, log_dir, domain, say, i
             res.run_wall_s = t_sim_done - (t_first_clock if t_first_clock is not None else t0)
         if failure:
             for p in sup.procs.values():
-                if p.returncode not in (None, 0) and not stopped_cleanly(p):
+                if p.returncode not in (None, 0) and not p.stopped_cleanly():
                     tail = sup.tail(p.name)
                     if tail:
                         say(f"  --- last lines of {p.log_path} ---\n" + "\n".join("  " + x for x in tail.splitlines()))
@@ -604,7 +584,7 @@ def _run(opts, scn, scenario_file, record, summary_path, log_dir, domain, say, i
     if res.monitor_summary is None:
         res.monitor_summary = summary_ready(summary_path, t0_wall)
     rec = sup.procs[RECORDER]
-    if not stopped_cleanly(rec):
+    if not rec.stopped_cleanly():
         res.bag_error = f"bag_recorder ended with {describe_exit(rec.returncode)}"
         res.failure = res.failure or res.bag_error
     if res.interrupted and not record.exists():

@@ -19,7 +19,12 @@ from ..bags.errors import BagError
 from ..core import scenario as scenario_mod
 from . import contract as t
 from . import flow
-from . import runtime as rt
+from .diagnostics import diagnostic_array
+from .lockstep import CreditGate
+from .params import RUN_ID, NodeParameterError, Param, check_unknown_parameters, declare, declare_all
+from .process import EXIT_OK, NodeRuntimeError, process_args, run_node
+from .roster import RunRoster
+from .spinner import Spinner
 from .adapters import index_of_ns, stamp_ns
 from .bag_recorder import message_class
 
@@ -30,54 +35,69 @@ DEFAULT_TOPICS = [t.TOPIC_SCENARIO, t.TOPIC_IMU, t.TOPIC_GIMBAL_ANGLES, t.TOPIC_
 DEFAULT_CONSUMERS = [t.MECHANIZATION, t.MONITOR, t.RECORDER]
 PACINGS = ("rate", "lockstep")
 NEVER_PLAYED = (t.TOPIC_ACK, t.TOPIC_RUN, t.TOPIC_CLOCK)
+OWN_PARAMS = (
+    Param("bag", "", "the bag to play (a rosbag2 directory, .mcap or .db3)", bool, "the bag to play is required"),
+    Param("topics", list(DEFAULT_TOPICS), "topics to play"),
+    Param("pacing", "rate", "rate: bag time x rate against wall time; lockstep: the credit window", choices=PACINGS),
+    Param("rate", 1.0, "rate pacing: bag time per wall time (0: as fast as possible)", lambda v: v >= 0,
+          "must be >= 0 (0: as fast as possible)"),
+    Param("consumers", list(DEFAULT_CONSUMERS), "lockstep: the nodes whose acks gate the samples",
+          lambda v: len(v) > 0 and len(set(v)) == len(v), "expected a non-empty list of distinct node names"),
+    Param("window_samples", 200, "lockstep: samples out before the slowest consumer's ack", lambda v: v >= 1,
+          "must be >= 1"),
+    Param("clock_period_s", 0.1, "bag seconds between /clock messages", lambda v: v > 0, "must be > 0"),
+    Param("start_timeout_s", 30.0, "wait this long for the consumers", lambda v: v > 0, "must be > 0"),
+    Param("finish_timeout_s", 60.0, "lockstep: wait this long for the last sample's acks", lambda v: v > 0,
+          "must be > 0"),
+)
+PARAMS = OWN_PARAMS + (RUN_ID,)
 
 
 class BagPlayNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
-        self.bag = rt.declare(self, "bag", "", bool, "the bag to play is required")
-        wanted = list(rt.declare(self, "topics", list(DEFAULT_TOPICS)))
-        self.pacing = rt.declare_choice(self, "pacing", "rate", PACINGS)
-        self.rate = rt.declare(self, "rate", 1.0, lambda v: v >= 0, "must be >= 0 (0: as fast as possible)")
-        self.consumers = list(rt.declare(self, "consumers", list(DEFAULT_CONSUMERS),
-                                         lambda v: len(v) > 0 and len(set(v)) == len(v),
-                                         "expected a non-empty list of distinct node names"))
-        window = rt.declare(self, "window_samples", 200, lambda v: v >= 1, "must be >= 1")
-        self.clock_period = rt.declare(self, "clock_period_s", 0.1, lambda v: v > 0, "must be > 0")
-        self.start_timeout = rt.declare(self, "start_timeout_s", 30.0, lambda v: v > 0, "must be > 0")
-        self.finish_timeout = rt.declare(self, "finish_timeout_s", 60.0, lambda v: v > 0, "must be > 0")
-        run_id = rt.declare_run_id(self)
-        rt.check_unknown_parameters(self)
+        p = declare_all(self, OWN_PARAMS)
+        self.bag = p["bag"]
+        wanted = p["topics"]
+        self.pacing = p["pacing"]
+        self.rate = p["rate"]
+        self.consumers = p["consumers"]
+        window = p["window_samples"]
+        self.clock_period = p["clock_period_s"]
+        self.start_timeout = p["start_timeout_s"]
+        self.finish_timeout = p["finish_timeout_s"]
+        run_id = declare(self, RUN_ID)
+        check_unknown_parameters(self, process_args())
         try:
             topics, _ = reader.bag_info(self.bag)
         except BagError as exc:
-            raise rt.NodeParameterError(f"parameter 'bag': {exc}") from None
+            raise NodeParameterError(f"parameter 'bag': {exc}") from None
         missing = [x for x in wanted if x not in topics]
         optional = {t.TOPIC_SCENARIO, t.TOPIC_TRUTH_VELOCITY, t.TOPIC_TRUTH_ATTITUDE}
         if [x for x in missing if x not in optional]:
-            raise rt.NodeParameterError(
+            raise NodeParameterError(
                 f"parameter 'topics': {[x for x in missing if x not in optional]} not in {self.bag}; it has: "
                 + ", ".join(f"{x} ({i.msgtype})" for x, i in sorted(topics.items())))
         self.topics = {x: topics[x].msgtype for x in wanted if x in topics and x not in NEVER_PLAYED}
         self.counts = {x: topics[x].count for x in self.topics}
         self.n_imu = self.counts.get(t.TOPIC_IMU, 0)
         if self.pacing == "lockstep" and not self.n_imu:
-            raise rt.NodeParameterError(f"pacing lockstep needs {t.TOPIC_IMU} among the played topics "
+            raise NodeParameterError(f"pacing lockstep needs {t.TOPIC_IMU} among the played topics "
                                         "(its samples are the credit window's unit)")
         self.dt, self.first_index = None, 0
         if self.pacing == "lockstep":
             try:
                 scn = scenario_mod.loads(runbag.scenario_text(self.bag))
             except (BagError, scenario_mod.ScenarioError) as exc:
-                raise rt.NodeParameterError(f"pacing lockstep needs the run's scenario in the bag: {exc}") from None
+                raise NodeParameterError(f"pacing lockstep needs the run's scenario in the bag: {exc}") from None
             self.dt = 1.0 / scn.imu_rate
         self.pubs = {}
         for topic, msgtype in self.topics.items():
             try:
                 cls = message_class(msgtype)
             except (ImportError, AttributeError, ValueError):
-                raise rt.NodeParameterError(f"{topic}: message type {msgtype} is not available in this ROS "
+                raise NodeParameterError(f"{topic}: message type {msgtype} is not available in this ROS "
                                             "install") from None
             self.pubs[topic] = self.create_publisher(cls, topic, t.qos_for(topic))
         self.pub_clock = self.create_publisher(Clock, t.TOPIC_CLOCK, t.DATA_QOS)
@@ -87,7 +107,7 @@ class BagPlayNode(Node):
                                                 self._on_ack, t.DATA_QOS)
         self._foreign = []
         watch = [x for x in self.topics if x in t.PUBLISHERS] + [t.TOPIC_ACK]
-        self.roster = rt.RunRoster(self, run_id, watch=watch, on_foreign=self._foreign.append)
+        self.roster = RunRoster(self, run_id, watch=watch, on_foreign=self._foreign.append)
         self.roster.announce()
         self.played = {x: 0 for x in self.topics}
         self.k = 0                       # IMU samples published
@@ -108,11 +128,11 @@ class BagPlayNode(Node):
     def _check(self):
         self._spin.check_stop()
         if self._foreign and self.roster.run_id:
-            raise rt.NodeRuntimeError(f"{t.FOREIGN_FAILURE}{self._foreign[0]}; stopping")
+            raise NodeRuntimeError(f"{t.FOREIGN_FAILURE}{self._foreign[0]}; stopping")
 
     def run(self):
-        self._spin = rt.Spinner(self)
-        gate = rt.CreditGate(self, self._spin, self.window, list(self.pubs.values()), self.start_timeout,
+        self._spin = Spinner(self)
+        gate = CreditGate(self, self._spin, self.window, list(self.pubs.values()), self.start_timeout,
                              self.finish_timeout, self._check)
         if self.pacing == "lockstep":
             gate.wait_for_consumers()
@@ -149,14 +169,14 @@ class BagPlayNode(Node):
                     self.pub_clock.publish(clock)
                     next_clock = t_ns + int(self.clock_period * 1e9)
         except BagError as exc:
-            raise rt.NodeRuntimeError(f"bag {self.bag}: {exc}") from None
+            raise NodeRuntimeError(f"bag {self.bag}: {exc}") from None
         if self.pacing == "lockstep":
             gate.finish(self.k - 1)
         self.publish_diagnostics()
         wall = time.monotonic() - self._wall0
         self.get_logger().info(f"finished: {sum(self.played.values())} messages ({self.k} IMU samples) in "
                                f"{wall:.2f} s wall")
-        return rt.EXIT_OK
+        return EXIT_OK
 
     def _publish(self, topic, data):
         self.pubs[topic].publish(bytes(data))
@@ -167,7 +187,7 @@ class BagPlayNode(Node):
                 "wall_time_s": time.monotonic() - self._wall0 if self._wall0 else 0.0}
         vals.update({f"played {x}": n for x, n in self.played.items()})
         vals.update(self.roster.diagnostic_values())
-        self.pub_diag.publish(rt.diagnostic_array(self, "ssins: bag play", vals, level=DiagnosticStatus.OK,
+        self.pub_diag.publish(diagnostic_array(self, "ssins: bag play", vals, level=DiagnosticStatus.OK,
                                                   message=f"played {sum(self.played.values())} messages"))
 
     def on_shutdown(self):
@@ -176,7 +196,7 @@ class BagPlayNode(Node):
 
 
 def main(args=None):
-    return rt.run_node(BagPlayNode, args=args, name=NODE_NAME)
+    return run_node(BagPlayNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
 
 
 if __name__ == "__main__":

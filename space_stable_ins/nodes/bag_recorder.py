@@ -2,16 +2,18 @@
 
 Raw (CDR) subscriptions straight into the bag; bag time = header stamp (sim time).  It records
 what the run published and only that: a message on a sample-stamped topic with NaN/inf, a stamp
-off the sample grid, a duplicate or out-of-order stamp is refused (counted by topic and reason,
-reported on ``/diagnostics``, in ``<bag>.counts.json`` and the bag's custom_data, never written);
+off the sample grid, a duplicate or out-of-order stamp is refused by the nodes' own input guard
+(counted by topic and reason, in ``<bag>.counts.json`` and the bag's custom_data, never written);
 publishers that are not the run's own are found with the ``/ssins/run`` roster and reported.
 Crash safety: the bag is flushed every ``flush_s`` (1 s) of wall time, so a SIGKILL loses at most
 the messages of the last second; ``ssins bag repair`` rebuilds the index.  In lockstep it is a
-consumer of the credit window (acks every ``ack_every`` recorded IMU messages); the ack of the
-scenario's last sample waits until every ``complete_topics`` topic is recorded up to it.
+consumer of the credit window (the nodes' acker: every ``ack_every`` recorded IMU messages, hello once
+every publisher in the graph is matched); the ack of the scenario's last sample waits until every
+``complete_topics`` topic is recorded up to it.
 """
 
 import json
+import struct
 import time
 
 import numpy as np
@@ -24,13 +26,18 @@ from ..bags.runbag import FOREIGN_KEY, REJECTED_KEY, RUN_ID_KEY, SCENARIO_KEY, c
 from ..bags.typestore import leading_stamp
 from ..bags.writer import BagWriter
 from . import contract as t
-from . import runtime as rt
-from .adapters import cdr_frame_id, cdr_stamp_ns, index_of_ns, on_grid
+from .adapters import cdr_frame_id, cdr_stamp_ns, index_of_ns
+from .guard import InputGuard
+from .lockstep import FlowAcker
+from .params import RUN_ID, NodeParameterError, Param, check_unknown_parameters, declare, declare_all, \
+    explicit_parameters
+from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node, stop_requested, stop_signal_name
+from .roster import RunRoster
+from .spinner import Spinner, steady_clock
 
 NODE_NAME = t.RECORDER
 STORAGES = ("mcap", "sqlite3")
 TICK_S = 0.05
-HELLO_S = 0.25
 DRAIN_QUIET_S = 0.3         # after a stop signal: drain until this long without a message (at most drain_s)
 DEFAULT_TOPICS = list(t.TOPIC_TYPES)
 #: topics stamped with IMU sample stamps up to the last one: recorded completely before the final ack
@@ -43,6 +50,28 @@ DEFAULT_WAIT_FOR = [x for x in DEFAULT_TOPICS
 FLOW_TOPICS = (t.TOPIC_IMU, t.TOPIC_SCENARIO)
 #: numeric payload of the checked types: (float64 offset rule, count) after the header
 _PAYLOAD = {t.IMU: ("rest", None), t.VECTOR3_STAMPED: ("rest", None), t.NAVSATFIX: ("fix", 12)}
+OWN_PARAMS = (
+    Param("output", "", "the bag to write (a rosbag2 directory)", bool, "the bag path is required"),
+    Param("storage", "mcap", "rosbag2 storage", choices=STORAGES),
+    Param("topics", DEFAULT_TOPICS, "topics to record", bool, "is empty: nothing to record"),
+    Param("ack_every", 20, "lockstep: one ack per this many recorded IMU messages", lambda v: v >= 1,
+          "must be >= 1"),
+    Param("drain_s", 1.0, "after a stop signal, take what is in flight for at most this long", lambda v: v >= 0,
+          "must be >= 0"),
+    Param("idle_ack_s", 0.05, "lockstep: ack the last recorded sample after this long without traffic",
+          lambda v: v > 0, "must be > 0"),
+    Param("complete_topics", DEFAULT_COMPLETE_TOPICS, "topics recorded up to the last sample before its ack"),
+    Param("final_timeout_s", 10.0, "wait this long for complete_topics before acking the last sample",
+          lambda v: v > 0, "must be > 0"),
+    Param("poll_s", 0.005, "sleep between two takes of the queued messages", lambda v: 0 < v <= 0.1,
+          "must be in (0, 0.1] s"),
+    Param("wait_for", DEFAULT_WAIT_FOR, "topics that need a matched publisher before the hello ack"),
+    Param("ready_timeout_s", 10.0, "say hello after this long even with unmatched publishers", lambda v: v > 0,
+          "must be > 0"),
+    Param("flush_s", 1.0, "flush the bag every this many wall seconds (crash safety)", lambda v: 0 < v <= 60,
+          "must be in (0, 60] s"),
+)
+PARAMS = OWN_PARAMS + (RUN_ID,)
 
 
 def message_class(msgtype):
@@ -77,50 +106,40 @@ def finite_payload(msgtype, data):
 class BagRecorder(Node):
     def __init__(self):
         super().__init__(NODE_NAME)
-        if "use_sim_time" not in getattr(self, "_parameter_overrides", {}):
+        if "use_sim_time" not in explicit_parameters(NODE_NAME, process_args()):
             self.set_parameters([Parameter("use_sim_time", value=True)])
-        output = rt.declare(self, "output", "")
-        storage = rt.declare_choice(self, "storage", "mcap", STORAGES)
-        topics = rt.declare(self, "topics", DEFAULT_TOPICS, bool, "is empty: nothing to record")
-        self.ack_every = rt.declare(self, "ack_every", 20, lambda v: v >= 1, "must be >= 1")
-        self.drain_s = rt.declare(self, "drain_s", 1.0, lambda v: v >= 0, "must be >= 0")
-        self.idle_ack_s = rt.declare(self, "idle_ack_s", 0.05, lambda v: v > 0, "must be > 0")
-        complete = rt.declare(self, "complete_topics", DEFAULT_COMPLETE_TOPICS)
-        self.final_timeout = rt.declare(self, "final_timeout_s", 10.0, lambda v: v > 0, "must be > 0")
-        self.poll_s = rt.declare(self, "poll_s", 0.005, lambda v: 0 < v <= 0.1, "must be in (0, 0.1] s")
-        self.wait_for = [x for x in rt.declare(self, "wait_for", DEFAULT_WAIT_FOR) if x]
-        self.ready_timeout = rt.declare(self, "ready_timeout_s", 10.0, lambda v: v > 0, "must be > 0")
-        self.flush_s = rt.declare(self, "flush_s", 1.0, lambda v: 0 < v <= 60, "must be in (0, 60] s")
-        run_id = rt.declare_run_id(self)
-        rt.check_unknown_parameters(self)
-        if not output:
-            raise rt.NodeParameterError("parameter 'output' (the bag path) is required")
+        p = declare_all(self, OWN_PARAMS)
+        self.ack_every = p["ack_every"]
+        self.drain_s = p["drain_s"]
+        self.final_timeout = p["final_timeout_s"]
+        self.poll_s = p["poll_s"]
+        self.wait_for = [x for x in p["wait_for"] if x]
+        self.ready_timeout = p["ready_timeout_s"]
+        self.flush_s = p["flush_s"]
+        self.idle_ack_s = p["idle_ack_s"]
+        run_id = declare(self, RUN_ID)
+        check_unknown_parameters(self, process_args())
         try:
-            self.bag = BagWriter(output, storage).open()
+            self.bag = BagWriter(p["output"], p["storage"]).open()
         except BagError as exc:
-            raise rt.NodeParameterError(f"parameter 'output': {exc}") from None
-        self.rejected = {}               # topic -> {reason: count}
-        self._frames = {x: f.encode() for x, f in t.TOPIC_FRAMES.items()}
-        self._last_ns = {}               # topic -> last recorded stamp (sample-stamped topics)
+            raise NodeParameterError(f"parameter 'output': {exc}") from None
+        topics, complete, storage = p["topics"], p["complete_topics"], p["storage"]
+        # the run's own messages only: the sample grid and the end are set from /ssins/scenario
+        self.guard = InputGuard(self, verb="refused a message (not the run's own, not recorded)")
+        for topic, frame in t.TOPIC_FRAMES.items():
+            self.guard.expect_frame(topic, frame)
         self._tracked = {x: 0 for x in complete if x}
         self._subs = {}
         self._pending = []
-        self._ack_pub = None
-        self._ack_msg = message_class("std_msgs/msg/Header")()
-        self._ack_msg.frame_id = self.get_name()
+        self.acker = None                # the lockstep acker, once every publisher in the graph is matched
         self._stopping = False
-        self._imu_since_ack = 0
-        self._imu_since_tick = 0
-        self._quiet_ticks = 0
-        self._last_imu = None            # (sec, nanosec) of the last IMU message recorded
+        self._last_imu = None            # stamp (ns) of the last IMU message recorded
         self._last_index = None          # scenario's last sample index, once /ssins/scenario is in
         self._dt = None
         self._last_rx = time.monotonic()
         self._final = None
         self._final_since = None
         self._t_start = self._last_flush = time.monotonic()
-        self._ready = False
-        self._last_hello = -1e9
         self.write_error = None
         for topic in dict.fromkeys(topics):
             msgtype = t.TOPIC_TYPES.get(topic)
@@ -133,11 +152,11 @@ class BagRecorder(Node):
                 self._subscribe(topic, t.TOPIC_TYPES[topic], record=False)
         if self._pending:
             self.get_logger().info(f"waiting for the type of {self._pending} in the ROS graph")
-        self.roster = rt.RunRoster(self, run_id, watch=[x for x in self._subs if x in t.PUBLISHERS],
-                                   on_foreign=self._on_foreign)
+        self.roster = RunRoster(self, run_id, watch=[x for x in self._subs if x in t.PUBLISHERS],
+                                on_foreign=self._on_foreign)
         self.roster.announce()
         self.bag.set_custom_data(RUN_ID_KEY, run_id)
-        self.create_timer(TICK_S, self._on_tick, clock=rt._steady_clock())
+        self.create_timer(TICK_S, self._on_tick, clock=steady_clock())
         self.get_logger().info(f"recording {len(self.bag.connections)} topics to {self.bag.path} "
                                f"({storage}), flushed every {self.flush_s:g} s, ack every {self.ack_every} "
                                f"IMU messages; waiting for publishers on {self.wait_for}")
@@ -175,49 +194,39 @@ class BagRecorder(Node):
             self.bag.write(conn, ns, data)
         except Exception as exc:       # noqa: BLE001 - a full disk, say: stop with status 1, bag closed
             self.write_error = f"writing {conn.topic} failed: {type(exc).__name__}: {exc}"
-            raise rt.Stopped() from None
+            raise Stopped() from None
         self._last_rx = time.monotonic()
 
-    def refuse(self, topic, reason):
-        per = self.rejected.setdefault(topic, {})
-        per[reason] = per.get(reason, 0) + 1
-        if per[reason] == 1:
-            self.get_logger().warning(f"{topic}: refused a message ({reason}): not the run's own, not recorded")
+    @property
+    def rejected(self):
+        """{topic: {reason: count}} of the refused messages."""
+        out = {}
+        for (topic, reason), n in sorted(self.guard.counts.items()):
+            out.setdefault(topic, {})[reason] = n
+        return out
 
-    def _check_sample(self, topic, msgtype, data):
-        """The reason a message on a sample-stamped topic is not the run's own, or None."""
+    def _accept_sample(self, topic, msgtype, data):
+        """The stamp (ns) of a message on a sample-stamped topic if it is the run's own, else None (refused)."""
         try:
             ns = cdr_stamp_ns(data)
-        except Exception:       # noqa: BLE001 - struct.error, IndexError: a runt message
-            return None, "unreadable message"
-        frame = self._frames.get(topic)
-        if frame is not None and cdr_frame_id(data) != frame:
-            return ns, "wrong frame_id"
+            frame = cdr_frame_id(data).decode("utf-8", "replace")
+        except (ValueError, IndexError, struct.error):       # a runt message
+            self.guard.drop(topic, "unreadable message")
+            return None
         if not finite_payload(msgtype, data):
-            return ns, "non-finite value (NaN/inf)"
-        if self._dt is not None:
-            if not on_grid(ns, self._dt):
-                return ns, "stamp not on the sample grid"
-            if self._last_index is not None and index_of_ns(ns, self._dt) > self._last_index:
-                return ns, "stamp after the scenario's last sample"
-        elif ns <= 0:
-            return ns, "stamp not after t = 0"
-        last = self._last_ns.get(topic)
-        if last is not None and ns <= last:
-            return ns, "duplicate stamp" if ns == last else "out-of-order stamp"
-        return ns, None
+            self.guard.drop(topic, "non-finite value (NaN/inf)")
+            return None
+        return ns if self.guard.check_parts(topic, ns, frame) else None
 
     def _sample_cb(self, conn, topic, msgtype):
         is_imu = topic == t.TOPIC_IMU
         tracked = self._tracked if topic in self._tracked else None
 
         def cb(data):
-            ns, problem = self._check_sample(topic, msgtype, data)
-            if problem:
-                self.refuse(topic, problem)
+            ns = self._accept_sample(topic, msgtype, data)
+            if ns is None:
                 return
             self._write(conn, ns, data)
-            self._last_ns[topic] = ns
             if is_imu:
                 self._on_imu(ns)
             elif tracked is not None:
@@ -231,8 +240,8 @@ class BagRecorder(Node):
         def cb(data):
             try:
                 ns = cdr_stamp_ns(data)
-            except Exception:       # noqa: BLE001
-                self.refuse(conn.topic, "unreadable message")
+            except (ValueError, IndexError, struct.error):
+                self.guard.drop(conn.topic, "unreadable message")
                 return
             self._write(conn, ns, data)
         return cb
@@ -261,18 +270,17 @@ class BagRecorder(Node):
                 return
             self.bag.set_custom_data(SCENARIO_KEY, text)
             self._dt = 1.0 / scn.imu_rate
-            self._last_index = scn.n_nav * scn.samples_per_nav - 1
+            self._last_index = scn.n_samples - 1
+            self.guard.set_grid(self._dt, scn.n_samples)
         return cb
 
     def _on_imu(self, ns):
-        self._last_imu = divmod(ns, 1_000_000_000)
-        self._imu_since_tick += 1
-        self._imu_since_ack += 1
+        self._last_imu = ns
         if self._last_index is not None and self._dt and index_of_ns(ns, self._dt) >= self._last_index:
-            self._final, self._final_since = self._last_imu, time.monotonic()
+            self._final, self._final_since = ns, time.monotonic()
             self._try_final()
-        elif self._imu_since_ack >= self.ack_every:
-            self._ack()
+        elif self.acker is not None and not self._stopping:
+            self.acker.done(ns)
 
     def _on_foreign(self, description):
         self.bag.set_custom_data(FOREIGN_KEY, yaml.safe_dump(list(self.roster.foreign)))
@@ -287,41 +295,27 @@ class BagRecorder(Node):
                 out.append(topic)
         return out + [x for x in self.wait_for if x not in self._subs]
 
-    def _check_ready(self, force=False):
-        """Say hello (an ack with stamp 0) once every publisher in the graph is matched, so that no
-        message is published before the recorder can take it; after ``ready_timeout_s`` anyway."""
-        from std_msgs.msg import Header
-        if not self._ready:
-            missing = self._unmatched()
-            late = time.monotonic() - self._t_start > self.ready_timeout
-            if missing and not late and not force:
-                return
-            if missing and late:
-                self.get_logger().warning(f"ready after {self.ready_timeout:g} s without a matched publisher "
-                                          f"on {missing}; messages published on them before matching are lost")
-            self._ready = True
-            self._ack_pub = self.create_publisher(Header, t.TOPIC_ACK, t.DATA_QOS)
-            self.roster.announce()                   # now with the ack publisher
-            self.get_logger().info(f"ready after {time.monotonic() - self._t_start:.2f} s")
-        if self._last_imu is None and time.monotonic() - self._last_hello >= HELLO_S:
-            self._last_hello = time.monotonic()
-            self._ack_msg.stamp.sec = self._ack_msg.stamp.nanosec = 0
-            self._ack_pub.publish(self._ack_msg)
-
-    def _ack(self):
-        self._imu_since_ack = 0
-        if self._stopping or self._last_imu is None:
+    def _check_ready(self):
+        """The acker (its hello: an ack with stamp 0) once every publisher in the graph is matched, so that
+        no message is published before the recorder can take it; after ``ready_timeout_s`` anyway.  Its ack
+        publisher appears only then: a consumer the simulator discovers but never hears from would be
+        taken as ready after a few seconds."""
+        missing = self._unmatched()
+        late = time.monotonic() - self._t_start > self.ready_timeout
+        if missing and not late and self._last_imu is None:
             return
-        if self._ack_pub is None:        # data before our hello (we are not in 'consumers'?)
-            self._check_ready(force=True)
-        st = self._ack_msg.stamp
-        st.sec, st.nanosec = self._last_imu
-        self._ack_pub.publish(self._ack_msg)
+        if missing:
+            self.get_logger().warning(f"ready after {time.monotonic() - self._t_start:.1f} s without a matched "
+                                      f"publisher on {missing}; messages published on them before matching "
+                                      "are lost")
+        self.acker = FlowAcker(self, ack_every=self.ack_every, flush_s=self.idle_ack_s, ready=lambda: True)
+        self.roster.announce()                   # now with the ack publisher
+        self.get_logger().info(f"ready after {time.monotonic() - self._t_start:.2f} s")
 
     def _try_final(self):
         """Ack the last sample once every ``complete_topics`` topic with a publisher is recorded up to it
         (the simulator exits on this ack); gives up after ``final_timeout_s``."""
-        final_ns = self._final[0] * 1_000_000_000 + self._final[1]
+        final_ns = self._final
         lagging = [x for x, ns in self._tracked.items() if ns < final_ns and x in self._subs
                    and (self.bag.counts.get(x) or self._subs[x].get_publisher_count())]
         if lagging:
@@ -330,19 +324,18 @@ class BagRecorder(Node):
             self.get_logger().warning(f"last sample: {lagging} not recorded up to t = {final_ns * 1e-9:.6f} s "
                                       f"after {self.final_timeout:g} s; acknowledging anyway")
         self._final_since = None
-        self._ack()
         self._final = None
+        if self.acker is None:          # data before our hello (we are not in 'consumers'?)
+            self._check_ready()
+        if not self._stopping:
+            self.acker.done(final_ns, force=True)
 
     def _on_tick(self):
-        self._quiet_ticks = self._quiet_ticks + 1 if self._imu_since_tick == 0 else 0
         if self._final is not None:
             self._try_final()
-        elif self._quiet_ticks * TICK_S >= self.idle_ack_s and self._imu_since_ack > 0:
-            self._ack()            # traffic stopped with samples unacknowledged
-        self._imu_since_tick = 0
         if self._pending:
             self._resolve_pending()
-        if not self._ready or self._last_imu is None:
+        if self.acker is None:
             self._check_ready()
 
     def _flush_if_due(self):
@@ -366,22 +359,22 @@ class BagRecorder(Node):
 
     # -- run and shutdown ------------------------------------------------------
     def run(self):
-        self._spin = rt.Spinner(self, poll_s=self.poll_s, tick_s=TICK_S)
+        self._spin = Spinner(self, poll_s=self.poll_s)
         try:
-            while not rt.stop_requested():
+            while not stop_requested():
                 self._spin.wait(0.1)
                 self._flush_if_due()
-        except rt.Stopped:
+        except Stopped:
             if self.write_error:
-                raise rt.NodeRuntimeError(self.write_error) from None
+                raise NodeRuntimeError(self.write_error) from None
             raise
-        return rt.EXIT_OK
+        return EXIT_OK
 
     def on_shutdown(self):
         """After a stop signal: take what is still in flight until DRAIN_QUIET_S of quiet (at most drain_s), close."""
         self._stopping = True
-        if rt.stop_requested():
-            self.get_logger().info(f"{rt.stop_signal_name()}: closing the bag")
+        if stop_requested():
+            self.get_logger().info(f"{stop_signal_name()}: closing the bag")
         spin = getattr(self, "_spin", None)
         if spin is not None and self.write_error is None:
             t_end = time.monotonic() + self.drain_s
@@ -390,7 +383,7 @@ class BagRecorder(Node):
                 while time.monotonic() < t_end:
                     if spin.wait(0.02) == 0 and time.monotonic() - self._last_rx >= DRAIN_QUIET_S:
                         break
-            except rt.Stopped:
+            except Stopped:
                 pass
         self.close()
 
@@ -411,7 +404,7 @@ class BagRecorder(Node):
 
 
 def main(args=None):
-    return rt.run_node(BagRecorder, args=args, name=NODE_NAME)
+    return run_node(BagRecorder, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,11 @@ from ..core import scenario as scenario_mod
 from ..core import units
 from . import adapters as ad
 from . import contract as t
-from . import runtime as rt
+from .diagnostics import diagnostic_array
+from .params import RUN_ID, SCENARIO_PARAMS, NodeParameterError, Param, declare, declare_all, load_scenario
+from .process import EXIT_OK, NodeRuntimeError, run_node
+from .roster import RunRoster
+from .spinner import Spinner
 
 NODE_NAME = "bag_replay"
 BLOCK = 1024                # drift samples computed at once
@@ -32,29 +36,41 @@ START_SETTLE_S = 0.25       # matched for this long before the first sample
 BLOCKED_WARN_S = 5.0        # wall seconds without progress before a (throttled) warning
 SIMULATOR_LOST_S = 10.0     # the simulator absent from the graph this long: give up
 IDLE_S = 0.005              # sleep while more than half the window is ahead of the simulator
+OWN_PARAMS = (
+    Param("bag", "", "raw-data bag (empty: the scenario's replay: file)"),
+    Param("topic", "", "raw-data topic (empty: the scenario's)"),
+    Param("level_deg_h", 0.0, "scale the replayed drift to this RMS, deg/h (0: the scenario's)"),
+    Param("window_samples", 400, "samples published ahead of the simulator", lambda v: v >= 1, "must be >= 1"),
+    Param("simulator_node", "sensor_simulator", "the node that takes the replay", bool, "must not be empty"),
+    Param("wait_for_subscribers", [""], "other nodes whose subscription must be matched before the first sample"),
+    Param("start_timeout_s", 60.0, "wait this long for the simulator", lambda v: v > 0, "must be > 0"),
+    Param("finish_timeout_s", 60.0, "wait this long for the simulator's last sample", lambda v: v > 0,
+          "must be > 0"),
+    Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
+)
+PARAMS = SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
 
 
 class BagReplayNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
-        self.scn = scn = rt.load_scenario(self)
+        self.scn = scn = load_scenario(self)
         self.dt = 1.0 / scn.imu_rate
-        self.n = scn.n_nav * scn.samples_per_nav         # as the sensor simulator
-        bag = rt.declare(self, "bag", "")
-        topic = rt.declare(self, "topic", "")
-        level = rt.declare(self, "level_deg_h", 0.0)
-        self.window = rt.declare(self, "window_samples", 400, lambda v: v >= 1, "must be >= 1")
-        self.sim_name = rt.declare(self, "simulator_node", "sensor_simulator", bool, "must not be empty")
-        self.also_wait_for = list(rt.declare(self, "wait_for_subscribers", [""]))
-        self.start_timeout = rt.declare(self, "start_timeout_s", 60.0, lambda v: v > 0, "must be > 0")
-        self.finish_timeout = rt.declare(self, "finish_timeout_s", 60.0, lambda v: v > 0, "must be > 0")
-        self.diag_period = rt.declare(self, "diagnostics_period_s", 60.0, lambda v: v > 0, "must be > 0")
+        self.n = scn.n_samples                          # as the sensor simulator
+        p = declare_all(self, OWN_PARAMS)
+        bag, topic, level = p["bag"], p["topic"], p["level_deg_h"]
+        self.window = p["window_samples"]
+        self.sim_name = p["simulator_node"]
+        self.also_wait_for = p["wait_for_subscribers"]
+        self.start_timeout = p["start_timeout_s"]
+        self.finish_timeout = p["finish_timeout_s"]
+        self.diag_period = p["diagnostics_period_s"]
         self.cfg = self._replay_config(bag, topic, level)
         try:
             self.noise = replay_bag.make_extra_gyro_noise(self.cfg, scn.imu_rate, scn.duration)
         except (BagError, ReplayError) as exc:
-            raise rt.NodeParameterError(f"raw-data replay ({self._source}): {exc}") from None
+            raise NodeParameterError(f"raw-data replay ({self._source}): {exc}") from None
         self.report = self.noise.report
 
         q = t.DATA_QOS
@@ -63,7 +79,7 @@ class BagReplayNode(Node):
         # only the stamp of /ssins/imu is needed: take it raw (no deserialisation, ~0.1 us instead of 20 us)
         self.sub_imu = self.create_subscription(Imu, t.TOPIC_IMU, self._on_imu_raw, q, raw=True)
         self.sub_scn = self.create_subscription(String, t.TOPIC_SCENARIO, self._on_scenario, t.LATCHED_QOS)
-        self.roster = rt.RunRoster(self, rt.declare_run_id(self), watch=[t.TOPIC_REPLAY_GYRO])
+        self.roster = RunRoster(self, declare(self, RUN_ID), watch=[t.TOPIC_REPLAY_GYRO])
         self.roster.announce()
         self._msg = Imu()
         self._msg.header.frame_id = t.FRAME_STABLE_ELEMENT
@@ -100,7 +116,7 @@ class BagReplayNode(Node):
         path = self.get_parameter("scenario_file").value
         self._source = f"scenario {path} replay:" + (f", {', '.join(over)}" if over else "")
         if not cfg.get("file"):
-            raise rt.NodeParameterError(
+            raise NodeParameterError(
                 f"nothing to replay: the scenario {path} has no replay: mapping with a 'file' and "
                 "parameter 'bag' is empty")
         return cfg
@@ -123,9 +139,9 @@ class BagReplayNode(Node):
         except scenario_mod.ScenarioError as exc:
             self.get_logger().warning(f"{self.sub_scn.topic_name}: cannot check the simulator's scenario: {exc}")
             return
-        n_other = other.n_nav * other.samples_per_nav
+        n_other = other.n_samples
         if other.imu_rate != self.scn.imu_rate or n_other != self.n:
-            self._fatal = rt.NodeParameterError(
+            self._fatal = NodeParameterError(
                 f"the simulator's scenario ({self.sub_scn.topic_name}) has {n_other} samples at "
                 f"{other.imu_rate:g} Hz, this node's {self.n} at {self.scn.imu_rate:g} Hz: give both "
                 "the same scenario_file, duration_h, imu_rate_hz and nav_rate_hz")
@@ -157,7 +173,7 @@ class BagReplayNode(Node):
 
     # ------------------------------------------------------------------ main loop
     def run(self):
-        self._spin = rt.Spinner(self)
+        self._spin = Spinner(self)
         self._wait_for_simulator()
         self._wall0 = time.monotonic()
         self.publish_diagnostics()
@@ -186,7 +202,7 @@ class BagReplayNode(Node):
                     f"{self.progress} on {self.sub_imu.topic_name}, replay samples up to {self.k - 1} are out")
             lost_since = self._check_lost(lost_since, now) if now - stalled_since > 1.0 else None
         self._finish()
-        return rt.EXIT_OK
+        return EXIT_OK
 
     def _idle(self):
         """Wait for the simulator's progress.
@@ -215,7 +231,7 @@ class BagReplayNode(Node):
             return None
         lost_since = lost_since or now
         if now - lost_since > SIMULATOR_LOST_S:
-            raise rt.NodeRuntimeError(
+            raise NodeRuntimeError(
                 f"{self.sim_name} left the graph (no subscription of {self.pub.topic_name}, no publisher of "
                 f"{self.sub_imu.topic_name} for {SIMULATOR_LOST_S:.0f} s) at replay sample {self.k}/{self.n}; "
                 "giving up")
@@ -240,7 +256,7 @@ class BagReplayNode(Node):
             else:
                 settled_at = None
             if now - t0 > self.start_timeout:
-                raise rt.NodeRuntimeError(
+                raise NodeRuntimeError(
                     f"{self.sim_name} (and {self.also_wait_for}) did not subscribe to {self.pub.topic_name} "
                     "within start_timeout_s = "
                     f"{self.start_timeout:g} s (is it running with use_replay:=true? parameter "
@@ -255,7 +271,7 @@ class BagReplayNode(Node):
         while self.progress < self.n - 1:
             now = time.monotonic()
             if now - t0 > self.finish_timeout:
-                raise rt.NodeRuntimeError(
+                raise NodeRuntimeError(
                     f"{self.sim_name} did not publish the last sample {self.n - 1} within finish_timeout_s = "
                     f"{self.finish_timeout:g} s after the last replay sample (it is at {self.progress})")
             self._idle()
@@ -296,7 +312,7 @@ class BagReplayNode(Node):
         return vals
 
     def publish_diagnostics(self):
-        self.pub_diag.publish(rt.diagnostic_array(
+        self.pub_diag.publish(diagnostic_array(
             self, "ssins: bag replay", self.diagnostic_values(), level=DiagnosticStatus.OK,
             message=f"replaying {self.report.topic} of {self.report.file}"))
 
@@ -306,7 +322,7 @@ class BagReplayNode(Node):
 
 
 def main(args=None):
-    return rt.run_node(BagReplayNode, args=args, name=NODE_NAME)
+    return run_node(BagReplayNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
 
 
 if __name__ == "__main__":

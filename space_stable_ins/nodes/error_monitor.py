@@ -18,32 +18,42 @@ from sensor_msgs.msg import NavSatFix
 from ..core import batch, units
 from . import adapters as ad
 from . import contract as t
-from . import runtime as rt
+from .consumer import consumer_io
+from .diagnostics import diagnostic_array
+from .params import RUN_ID, SCENARIO_PARAMS, NodeParameterError, Param, declare_all, load_scenario
+from .process import run_node
 
 NODE_NAME = "error_monitor"
 MAX_BUFFER = 100000         # fixes buffered per side while the partner is missing
+OWN_PARAMS = (
+    Param("summary_period_s", 60.0, "sim seconds between summaries (/diagnostics, summary_file)",
+          lambda v: v > 0, "must be > 0"),
+    Param("summary_file", "", "JSON file the running summary is written to (empty: none)"),
+)
+PARAMS = SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
 
 
 class ErrorMonitorNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
-        self.scn = scn = rt.load_scenario(self)
+        self.scn = scn = load_scenario(self)
         self.dt = 1.0 / scn.imu_rate
         self.t_end = scn.n_nav / scn.nav_rate
-        self.period = rt.declare(self, "summary_period_s", 60.0, lambda v: v > 0, "must be > 0")
-        self.summary_file = rt.declare(self, "summary_file", "")
+        p = declare_all(self, OWN_PARAMS)
+        self.period = p["summary_period_s"]
+        self.summary_file = p["summary_file"]
         if self.summary_file:
             folder = os.path.dirname(os.path.abspath(self.summary_file))
             if not os.path.isdir(folder):
-                raise rt.NodeParameterError(f"parameter 'summary_file': directory {folder} does not exist")
+                raise NodeParameterError(f"parameter 'summary_file': directory {folder} does not exist")
         q = t.DATA_QOS
         self.pub_err = self.create_publisher(Vector3Stamped, t.TOPIC_ERROR_POSITION, q)
         self.pub_ana = self.create_publisher(Vector3Stamped, t.TOPIC_ERROR_ANALYTIC, q)
         self.pub_diag = self.create_publisher(DiagnosticArray, t.TOPIC_DIAGNOSTICS, q)
         self.sub_nav = self.create_subscription(NavSatFix, t.TOPIC_NAV_FIX, self._on_nav, q)
         self.sub_truth = self.create_subscription(NavSatFix, t.TOPIC_TRUTH_FIX, self._on_truth, q)
-        self.guard, self.acker, self.roster, self.waiting = rt.consumer_io(
+        self.guard, self.acker, self.roster, self.waiting = consumer_io(
             self, scn, {self.sub_nav: t.TOPIC_NAV_FIX, self.sub_truth: t.TOPIC_TRUTH_FIX},
             [self.sub_nav, self.sub_truth], waits_for=f"{self.sub_nav.topic_name} (from mechanization) and "
             f"{self.sub_truth.topic_name} (from sensor_simulator or bag play)")
@@ -167,7 +177,7 @@ class ErrorMonitorNode(Node):
         vals = dict(s)
         vals.update(self.guard.diagnostic_values())
         vals.update(self.roster.diagnostic_values())
-        self.pub_diag.publish(rt.diagnostic_array(self, "ssins: navigation error", vals, level=level,
+        self.pub_diag.publish(diagnostic_array(self, "ssins: navigation error", vals, level=level,
                                                  message=text))
         self.write_summary(s)
 
@@ -196,7 +206,7 @@ class ErrorMonitorNode(Node):
 
 
 def main(args=None):
-    return rt.run_node(ErrorMonitorNode, args=args, name=NODE_NAME)
+    return run_node(ErrorMonitorNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
 
 
 if __name__ == "__main__":

@@ -20,33 +20,44 @@ from ..core.servo import PlatformController, ServoController, ServoGains
 from . import adapters as ad
 from . import contract as t
 from . import flow
-from . import runtime as rt
+from .consumer import consumer_io
+from .diagnostics import diagnostic_array
+from .params import RUN_ID, SCENARIO_PARAMS, NodeParameterError, Param, declare_all, load_scenario
+from .process import NodeRuntimeError, run_node
 
 NODE_NAME = "gimbal_controller"
+_G = ServoGains()
+OWN_PARAMS = (
+    Param("servo_inertia", _G.inertia, "single-inertia servo: stable-element inertia, kg m^2 (without platform:)"),
+    Param("servo_bandwidth_hz", _G.bandwidth_hz, "single-inertia servo: loop bandwidth, Hz"),
+    Param("servo_zeta", _G.zeta, "single-inertia servo: damping ratio"),
+    Param("servo_integral_ratio", _G.integral_ratio, "single-inertia servo: integral corner / bandwidth"),
+    Param("ack_every", 20, "lockstep: one ack per this many samples", lambda v: v >= 1, "must be >= 1"),
+    Param("gimbal_lock_warn_deg", 80.0, "warn when the watched gimbal angle exceeds this, deg",
+          lambda v: 0 < v < 90, "must be in (0, 90) deg"),
+    Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
+)
+PARAMS = SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
 
 
 class GimbalControllerNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
-        scn = rt.load_scenario(self)
+        scn = load_scenario(self)
         self.dt = 1.0 / scn.imu_rate
-        d = ServoGains()
-        gains = ServoGains(
-            inertia=rt.declare(self, "servo_inertia", d.inertia),
-            bandwidth_hz=rt.declare(self, "servo_bandwidth_hz", d.bandwidth_hz),
-            zeta=rt.declare(self, "servo_zeta", d.zeta),
-            integral_ratio=rt.declare(self, "servo_integral_ratio", d.integral_ratio))
+        p = declare_all(self, OWN_PARAMS)
+        gains = ServoGains(inertia=p["servo_inertia"], bandwidth_hz=p["servo_bandwidth_hz"], zeta=p["servo_zeta"],
+                           integral_ratio=p["servo_integral_ratio"])
         self.platform = scn.platform
         try:
             self.servo = ServoController(gains) if self.platform is None else PlatformController(self.platform)
         except ValueError as exc:
-            raise rt.NodeParameterError(f"parameters 'servo_*': {exc}") from None
+            raise NodeParameterError(f"parameters 'servo_*': {exc}") from None
         self.monitor = pf.ControllerMonitor(self.platform) if self.platform is not None else None
-        ack_every = rt.declare(self, "ack_every", 20, lambda v: v >= 1, "must be >= 1")
-        self.lock_deg = rt.declare(self, "gimbal_lock_warn_deg", 80.0, lambda v: 0 < v < 90,
-                                  "must be in (0, 90) deg")
-        self.diag_period = rt.declare(self, "diagnostics_period_s", 60.0, lambda v: v > 0, "must be > 0")
+        ack_every = p["ack_every"]
+        self.lock_deg = p["gimbal_lock_warn_deg"]
+        self.diag_period = p["diagnostics_period_s"]
         q = t.DATA_QOS
         self.pub_cmd = self.create_publisher(Vector3Stamped, t.TOPIC_GIMBAL_COMMAND, q)
         self.pub_diag = self.create_publisher(DiagnosticArray, t.TOPIC_DIAGNOSTICS, q)
@@ -59,7 +70,7 @@ class GimbalControllerNode(Node):
                 "geometry_msgs/Vector3Stamped", t.TOPIC_GIMBAL_PICKOFFS, "inner"
             self.sub_in = self.create_subscription(Vector3Stamped, topic_in, self._on_signal, q, raw=True)
         self.sub_angles = self.create_subscription(Vector3Stamped, topic_lock, self._on_angles, q)
-        self.guard, self.acker, self.roster, self.waiting = rt.consumer_io(
+        self.guard, self.acker, self.roster, self.waiting = consumer_io(
             self, scn, {self.sub_in: topic_in, self.sub_angles: topic_lock}, [self.sub_in],
             ack_every=ack_every, waits_for=f"{self.sub_in.topic_name} ({what} from sensor_simulator "
             "or bag play)")
@@ -96,7 +107,7 @@ class GimbalControllerNode(Node):
         try:
             self.monitor.check(y, self.servo.theta_hat, ns * 1e-9)
         except pf.PlatformDivergence as exc:
-            raise rt.NodeRuntimeError(str(exc)) from None
+            raise NodeRuntimeError(str(exc)) from None
         self._command(ns, tau)
 
     def _checked(self, data, decode):
@@ -161,7 +172,7 @@ class GimbalControllerNode(Node):
             level, text = DiagnosticStatus.WARN, f"{self.guard.total} input messages dropped"
         else:
             level, text = DiagnosticStatus.OK, "OK"
-        self.pub_diag.publish(rt.diagnostic_array(self, "ssins: gimbal controller",
+        self.pub_diag.publish(diagnostic_array(self, "ssins: gimbal controller",
                                                  self.diagnostic_values(), level=level, message=text))
 
     def on_shutdown(self):
@@ -170,7 +181,7 @@ class GimbalControllerNode(Node):
 
 
 def main(args=None):
-    return rt.run_node(GimbalControllerNode, args=args, name=NODE_NAME)
+    return run_node(GimbalControllerNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu, NavSatFix
@@ -24,11 +23,21 @@ from ..core.analytic import fix_sigma_h
 from ..core.simulator import C_bp_from_angles, NavComputerCore
 from . import adapters as ad
 from . import contract as t
-from . import runtime as rt
+from .consumer import consumer_io
+from .diagnostics import diagnostic_array
+from .params import RUN_ID, SCENARIO_PARAMS, Param, declare_all, load_scenario
+from .process import run_node
+from .spinner import steady_clock
 
 NODE_NAME = "mechanization"
 SIGMA_UP = 1.0              # m, depth-aided vertical channel
 ATTITUDE_WAIT_S = 5.0       # wall seconds a step waits for its gimbal angles before giving up
+OWN_PARAMS = (
+    Param("max_gap_samples", 200, "largest gap in the sample stamps filled by holding the last sample",
+          lambda v: v >= 1, "must be >= 1"),
+    Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
+)
+PARAMS = SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
 
 
 def horizontal_sigma(t, drift_norm, arw_norm):
@@ -47,12 +56,13 @@ class MechanizationNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
-        scn = rt.load_scenario(self)
+        scn = load_scenario(self)
         self.scn = scn
         self.dt = 1.0 / scn.imu_rate
         self.spn = scn.samples_per_nav
-        self.max_gap = rt.declare(self, "max_gap_samples", 200, lambda v: v >= 1, "must be >= 1")
-        self.diag_period = rt.declare(self, "diagnostics_period_s", 60.0, lambda v: v > 0, "must be > 0")
+        p = declare_all(self, OWN_PARAMS)
+        self.max_gap = p["max_gap_samples"]
+        self.diag_period = p["diagnostics_period_s"]
         self.nav = NavComputerCore(scn)
         self.drift_norm = float(np.linalg.norm(sensors.drift_rate(scn.errors)))
         self.arw_norm = float(np.linalg.norm(scn.errors.gyro.white))
@@ -64,7 +74,7 @@ class MechanizationNode(Node):
         self.sub_imu = self.create_subscription(Imu, t.TOPIC_IMU, self._on_imu, q, raw=True)
         self.sub_angles = self.create_subscription(Vector3Stamped, t.TOPIC_GIMBAL_ANGLES,
                                                    self._on_angles, q)
-        self.guard, self.acker, self.roster, self.waiting = rt.consumer_io(
+        self.guard, self.acker, self.roster, self.waiting = consumer_io(
             self, scn, {self.sub_imu: t.TOPIC_IMU, self.sub_angles: t.TOPIC_GIMBAL_ANGLES}, [self.sub_imu],
             max_ahead=self.max_gap, waits_for=f"{self.sub_imu.topic_name} (sensor_msgs/Imu from sensor_simulator "
             f"or bag play) and {self.sub_angles.topic_name}")
@@ -81,7 +91,7 @@ class MechanizationNode(Node):
         self._steps = {}                    # step-end index -> [stamp, t, state, done] not acked yet
         self._no_angles = 0
         self._pending_since = None
-        self.create_timer(0.5, self._check_pending, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(0.5, self._check_pending, clock=steady_clock())
         self.steps = 0
         self.samples_filled = 0
         self.attitude_missing = 0
@@ -224,7 +234,7 @@ class MechanizationNode(Node):
 
     def publish_diagnostics(self):
         bad = self.guard.total + self.samples_filled + self.attitude_missing
-        self.pub_diag.publish(rt.diagnostic_array(
+        self.pub_diag.publish(diagnostic_array(
             self, "ssins: mechanization", self.diagnostic_values(),
             level=DiagnosticStatus.WARN if bad else DiagnosticStatus.OK,
             message=(f"{self.guard.total} dropped, {self.samples_filled} filled, "
@@ -236,7 +246,7 @@ class MechanizationNode(Node):
 
 
 def main(args=None):
-    return rt.run_node(MechanizationNode, args=args, name=NODE_NAME)
+    return run_node(MechanizationNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
 
 
 if __name__ == "__main__":

@@ -31,7 +31,13 @@ from ..core import units
 from ..core.simulator import ServoPlant, make_sensor_simulator
 from . import contract as t
 from . import flow
-from . import runtime as rt
+from .diagnostics import diagnostic_array
+from .guard import InputGuard
+from .lockstep import CreditGate
+from .params import RUN_ID, SCENARIO_PARAMS, NodeParameterError, Param, declare, declare_all, load_scenario
+from .process import EXIT_OK, NodeRuntimeError, run_node
+from .roster import RunRoster
+from .spinner import Spinner
 from .adapters import CdrWriter, fill_fix, index_of_ns, ns_to_stamp, sample_index, set_vec, vector3_from_cdr
 
 NODE_NAME = t.SIMULATOR
@@ -39,54 +45,79 @@ DEFAULT_CONSUMERS = [t.CONTROLLER, t.MECHANIZATION, t.MONITOR, t.RECORDER]
 SERVO_MODES = ("auto", "closed_loop", "ideal", "open_loop")
 LEGACY_COMMAND_DELAY = 10   # samples: command_delay_samples 0 without platform: (50 ms at 200 Hz)
 BURST = 64                  # lockstep: samples published between two drains of the callbacks
+OWN_PARAMS = (
+    Param("pacing", "realtime", "realtime: sample k at wall time k dt / real_time_factor; lockstep: the credit "
+          "window (deterministic, nothing dropped)", choices=flow.PACINGS),
+    Param("real_time_factor", 1.0, "realtime: sim seconds per wall second", lambda v: 0 < v < 1e6,
+          "must be in (0, 1e6)"),
+    Param("start_handshake", False, "realtime: wait for the consumers' hello before the first sample"),
+    Param("realtime_priority", 10, "realtime: SCHED_FIFO priority (0: leave the scheduling alone)",
+          lambda v: 0 <= v <= 99, "must be in 0..99 (0: leave the scheduling alone)"),
+    Param("consumers", list(DEFAULT_CONSUMERS), "lockstep: the nodes whose acks gate the samples",
+          lambda v: len(v) > 0 and all(v) and len(set(v)) == len(v),
+          "expected a non-empty list of distinct node names"),
+    Param("window_samples", 200, "lockstep: samples out before the slowest consumer's ack (>= samples per "
+          "navigation step)"),
+    Param("command_delay_samples", 0, "gimbal command delay, samples (0: the scenario's, 10 without platform:)",
+          lambda v: v >= 0, "must be >= 0 (0: the scenario's, or 10 without platform:)"),
+    Param("servo", "auto", "auto: closed loop while a gimbal_controller publishes, else ideal", choices=SERVO_MODES),
+    Param("use_replay", False, "add the raw-data drift from bag_replay (/ssins/replay/gyro)"),
+    Param("start_timeout_s", 30.0, "lockstep: wait this long for the consumers", lambda v: v > 0, "must be > 0"),
+    Param("finish_timeout_s", 60.0, "wait this long for the last sample's acks", lambda v: v > 0, "must be > 0"),
+    Param("clock_every_samples", 0, "/clock every this many samples (0: every navigation step)",
+          lambda v: v >= 0, "must be >= 0"),
+    Param("gimbal_angles_every_samples", 0, "gimbal angles every this many samples (0: every navigation step)",
+          lambda v: v >= 0, "must be >= 0"),
+    Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
+    Param("plant_inertia", ServoPlant.inertia, "single-inertia plant: stable-element inertia, kg m^2",
+          lambda v: v > 0, "must be > 0"),
+    Param("plant_friction", ServoPlant.friction, "single-inertia plant: viscous friction, N m s/rad",
+          lambda v: v >= 0, "must be >= 0"),
+)
+PARAMS = SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
 
 
 class SensorSimulatorNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
-        self.scn = scn = rt.load_scenario(self)
+        self.scn = scn = load_scenario(self)
         spn = scn.samples_per_nav
         self.dt = 1.0 / scn.imu_rate
         self.spn = spn
-        self.n = scn.n_nav * spn
-        self.pacing = rt.declare_choice(self, "pacing", "realtime", flow.PACINGS)
-        self.rtf = rt.declare(self, "real_time_factor", 1.0, lambda v: 0 < v < 1e6, "must be > 0")
-        self.start_handshake = rt.declare(self, "start_handshake", False)
-        self.rt_priority = rt.declare(self, "realtime_priority", 10, lambda v: 0 <= v <= 99,
-                                      "must be in 0..99 (0: leave the scheduling alone)")
-        self.consumers = list(rt.declare(self, "consumers", list(DEFAULT_CONSUMERS),
-                                         lambda v: len(v) > 0 and all(v) and len(set(v)) == len(v),
-                                         "expected a non-empty list of distinct node names"))
-        window = rt.declare(self, "window_samples", 200, lambda v: v >= spn,
-                            f"must be >= the IMU samples per navigation step ({spn}): "
-                            "the navigation-rate consumers ack once per step")
+        self.n = scn.n_samples
+        p = declare_all(self, OWN_PARAMS)
+        self.pacing = p["pacing"]
+        self.rtf = p["real_time_factor"]
+        self.start_handshake = p["start_handshake"]
+        self.rt_priority = p["realtime_priority"]
+        self.consumers = p["consumers"]
+        window = p["window_samples"]
+        if window < spn:
+            raise NodeParameterError(f"parameter 'window_samples': must be >= the IMU samples per navigation step "
+                                     f"({spn}): the navigation-rate consumers ack once per step, got {window}")
         self.platform = scn.platform
-        self.delay = command_delay(scn, rt.declare(self, "command_delay_samples", 0, lambda v: v >= 0,
-                                                   "must be >= 0 (0: the scenario's, or 10 without platform:)"))
-        self.servo_mode = rt.declare_choice(self, "servo", "auto", SERVO_MODES)
+        self.delay = command_delay(scn, p["command_delay_samples"])
+        self.servo_mode = p["servo"]
         self.margins = None
         if self.platform is not None:
             if self.servo_mode == "ideal":
-                raise rt.NodeParameterError("parameter 'servo': ideal: the platform: scenario's plant has no "
-                                            "ideal servo (a scenario without platform: has)")
+                raise NodeParameterError("parameter 'servo': ideal: the platform: scenario's plant has no "
+                                         "ideal servo (a scenario without platform: has)")
             try:
                 self.margins = pf.check_loop(self.platform, self.delay * self.dt)
             except pf.PlatformError as exc:
-                raise rt.NodeParameterError(f"parameter 'command_delay_samples' ({self.delay}): {exc}") from None
-        self.use_replay = rt.declare(self, "use_replay", False)
-        self.start_timeout = rt.declare(self, "start_timeout_s", 30.0, lambda v: v > 0, "must be > 0")
-        self.finish_timeout = rt.declare(self, "finish_timeout_s", 60.0, lambda v: v > 0, "must be > 0")
-        self.clock_every = rt.declare(self, "clock_every_samples", 0, lambda v: v >= 0, "must be >= 0") or spn
-        self.angles_every = rt.declare(self, "gimbal_angles_every_samples", 0, lambda v: v >= 0,
-                                       "must be >= 0") or spn
-        self.diag_period = rt.declare(self, "diagnostics_period_s", 60.0, lambda v: v > 0, "must be > 0")
-        plant = ServoPlant(
-            inertia=rt.declare(self, "plant_inertia", ServoPlant.inertia, lambda v: v > 0, "must be > 0"),
-            friction=rt.declare(self, "plant_friction", ServoPlant.friction, lambda v: v >= 0, "must be >= 0"))
-        run_id = rt.declare_run_id(self)
+                raise NodeParameterError(f"parameter 'command_delay_samples' ({self.delay}): {exc}") from None
+        self.use_replay = p["use_replay"]
+        self.start_timeout = p["start_timeout_s"]
+        self.finish_timeout = p["finish_timeout_s"]
+        self.clock_every = p["clock_every_samples"] or spn
+        self.angles_every = p["gimbal_angles_every_samples"] or spn
+        self.diag_period = p["diagnostics_period_s"]
+        plant = ServoPlant(inertia=p["plant_inertia"], friction=p["plant_friction"])
+        run_id = declare(self, RUN_ID)
         self.core = make_sensor_simulator(scn, plant=plant)
-        self.guard = rt.InputGuard(self, dt=self.dt, n_samples=self.n)
+        self.guard = InputGuard(self, dt=self.dt, n_samples=self.n)
         self.window = flow.CreditWindow(self.consumers, window)
         self.commands = flow.SampleQueue(lag=self.delay, keep=self.pacing == "lockstep")
         self.replay = flow.SampleQueue(lag=0)
@@ -119,7 +150,7 @@ class SensorSimulatorNode(Node):
         watch = [t.TOPIC_IMU, t.TOPIC_ACK, t.TOPIC_GIMBAL_COMMAND] + ([t.TOPIC_REPLAY_GYRO] if self.use_replay
                                                                       else [])
         watch += list(t.PLATFORM_TOPICS) if self.platform is not None else []
-        self.roster = rt.RunRoster(self, run_id, watch=watch, on_foreign=self._foreign.append)
+        self.roster = RunRoster(self, run_id, watch=watch, on_foreign=self._foreign.append)
 
         gyro_var, accel_var = scn.errors.sample_variances(self.dt)
         self._imu = Imu()
@@ -188,8 +219,8 @@ class SensorSimulatorNode(Node):
 
     # ------------------------------------------------------------------ main loop
     def run(self):
-        self._spin = rt.Spinner(self)
-        self.gate = rt.CreditGate(self, self._spin, self.window, self._data_pubs, self.start_timeout,
+        self._spin = Spinner(self)
+        self.gate = CreditGate(self, self._spin, self.window, self._data_pubs, self.start_timeout,
                                   self.finish_timeout, self._check)
         self.pub_scn.publish(String(data=yaml.safe_dump(self.scn.raw, sort_keys=False)))
         if self.pacer is None or self.start_handshake:        # ssins graph: nobody misses the start
@@ -203,12 +234,12 @@ class SensorSimulatorNode(Node):
         else:
             self._run_realtime()
         self._finish()
-        return rt.EXIT_OK
+        return EXIT_OK
 
     def _check(self):
         self._spin.check_stop()
         if self._foreign and self.roster.run_id:
-            raise rt.NodeRuntimeError(f"{t.FOREIGN_FAILURE}{self._foreign[0]}; stopping "
+            raise NodeRuntimeError(f"{t.FOREIGN_FAILURE}{self._foreign[0]}; stopping "
                                       f"at sample {self.k}/{self.n}")
 
     def _run_lockstep(self):
@@ -314,7 +345,7 @@ class SensorSimulatorNode(Node):
         try:
             return self.core.step(torque_cmd=torque, extra_drift=drift, angles=(k + 1) % self.angles_every == 0)
         except pf.PlatformDivergence as exc:        # the run fails here, before the mechanization sees it
-            raise rt.NodeRuntimeError(f"{exc} (sample {k}/{self.n})") from None
+            raise NodeRuntimeError(f"{exc} (sample {k}/{self.n})") from None
 
     def _step_and_publish(self):
         self._publish(self._step())
@@ -420,7 +451,7 @@ class SensorSimulatorNode(Node):
 
     def _publish_diagnostics(self):
         bad = self.guard.total + len(self.roster.foreign)
-        self.pub_diag.publish(rt.diagnostic_array(
+        self.pub_diag.publish(diagnostic_array(
             self, "ssins: sensor simulator", self.diagnostic_values(),
             level=DiagnosticStatus.WARN if bad else DiagnosticStatus.OK,
             message=(f"{self.guard.total} input messages dropped, {len(self.roster.foreign)} foreign sources"
@@ -440,7 +471,7 @@ def command_delay(scn, value):
 
 
 def main(args=None):
-    return rt.run_node(SensorSimulatorNode, args=args, name=NODE_NAME)
+    return run_node(SensorSimulatorNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
 For testing the supervisor and the recorder without the real nodes, and for
 measuring the transport alone (no navigation maths)::
 
-    python -m space_stable_ins.graph.standin <role> --ros-args -p scenario_file:=... [-p die_at:=K]
+    python bench/standin.py <role> --ros-args -p scenario_file:=... [-p die_at:=K]
 
 Roles: ``sensor_simulator`` (Imu + gimbal angles per sample, truth fix and
 /clock per nav step, latched scenario; at most ``window_samples`` unacked
@@ -25,9 +25,9 @@ import rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from ..nodes import adapters as ad
-from ..nodes import contract as t
-from ..nodes import runtime as rt
+from space_stable_ins.nodes import adapters as ad
+from space_stable_ins.nodes import contract as t
+from space_stable_ins.nodes.params import load_scenario
 
 CONSUMERS = ["gimbal_controller", "mechanization", "error_monitor", "bag_recorder"]
 
@@ -40,7 +40,7 @@ class StandIn(Node):
         from std_msgs.msg import Header, String
         from rosgraph_msgs.msg import Clock
         self.role = role
-        self.scn = rt.load_scenario(self)
+        self.scn = load_scenario(self)
         self.declare_parameter("die_at", -1)
         self.declare_parameter("summary_file", "")
         self.declare_parameter("window_samples", 200)
