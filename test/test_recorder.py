@@ -301,7 +301,7 @@ def test_bad_output_and_parameters_exit_2_with_a_clear_message(ssins_node, tmp_p
               "storage": {"output": str(tmp_path / "b"), "storage": "parquet"},
               "dotdot": {"output": str(tmp_path / "b" / "..")},
               "ack_every": {"output": str(tmp_path / "b"), "ack_every": 0}}[case]
-    expected = {"missing": "parameter 'output' (the bag path) is required", "exists": "exists already",
+    expected = {"missing": "parameter 'output': the bag path is required", "exists": "exists already",
                 "under_a_file": "is a file, not a directory", "storage": "parameter 'storage': must be one of",
                 "dotdot": "names no bag", "ack_every": "parameter 'ack_every': must be >= 1"}[case]
     proc = ssins_node("bag_recorder", params=params)

@@ -19,12 +19,14 @@ class FlowAcker:
     ``done(stamp)`` records that the IMU sample ending at ``stamp`` (or the
     output derived from it) is completely processed; an ack (std_msgs/Header,
     frame_id = node name, stamp = that stamp) is published every ``ack_every``
-    calls, and a steady-clock timer flushes the latest one after
-    ``flush_s`` (so the last sample of a run is always acked).  Before the
+    calls, and a steady-clock timer (every ``TICK_S``) flushes the latest one
+    ``flush_s`` after the last ``done`` (so the last sample of a run is always acked).  Before the
     first ``done`` the timer publishes a *hello* ack (stamp 0, sample index -1)
     every ``hello_s`` once every subscription in ``inputs`` has a matched
     publisher (or ``ready()`` is true): the simulator starts only when every consumer said hello.
     """
+
+    TICK_S = 0.05
 
     def __init__(self, node: Any, inputs: Iterable[Any] = (), ack_every: int = 1, flush_s: float = 0.1,
                  hello_s: float = 0.25, ready: Callable[[], bool] | None = None) -> None:
@@ -40,14 +42,16 @@ class FlowAcker:
         self._acked = None
         self._pending = 0
         self._hello_s = hello_s
-        self._since_hello = 1e9
+        self._last_hello = -1e9
         self._flush_s = flush_s
-        self._timer = node.create_timer(flush_s, self._tick, clock=steady_clock())
+        self._done_at = 0.0
+        self._timer = node.create_timer(self.TICK_S, self._tick, clock=steady_clock())
         self.acks_sent = 0
 
-    def done(self, stamp, force=False):
+    def done(self, stamp: Any, force: bool = False) -> None:
         """``stamp``: a builtin_interfaces/Time or nanoseconds."""
         self._done = divmod(stamp, 1_000_000_000) if isinstance(stamp, int) else (stamp.sec, stamp.nanosec)
+        self._done_at = time.monotonic()
         self._pending += 1
         if force or self._pending >= self._every:
             self._publish(self._done)
@@ -60,14 +64,13 @@ class FlowAcker:
         self.acks_sent += 1
 
     def _tick(self):
+        now = time.monotonic()
         if self._done is None:
-            self._since_hello += self._flush_s
-            if self._since_hello >= self._hello_s and self._ready():
-                self._since_hello = 0.0
+            if now - self._last_hello >= self._hello_s and self._ready():
+                self._last_hello = now
                 self._publish((0, 0))
-        elif self._done != self._acked:
+        elif self._done != self._acked and now - self._done_at >= self._flush_s:
             self._publish(self._done)
-
 
 
 class CreditGate:
