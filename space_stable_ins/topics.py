@@ -22,6 +22,9 @@ TOPIC_ERROR_POSITION = "/ssins/error/position"
 TOPIC_ERROR_ANALYTIC = "/ssins/error/analytic"
 TOPIC_REPLAY_GYRO = "/ssins/replay/gyro"
 TOPIC_ACK = "/ssins/flow/ack"
+#: end of stream: the producer (sensor_simulator, bag play) says its last sample is out (std_msgs/Header:
+#: stamp = that sample's stamp, frame_id = the producer's node name; latched); consumers finish and exit
+TOPIC_END = "/ssins/flow/end"
 TOPIC_SCENARIO = "/ssins/scenario"
 TOPIC_RUN = "/ssins/run"
 TOPIC_DIAGNOSTICS = "/diagnostics"
@@ -56,6 +59,7 @@ TOPIC_TYPES = {
     TOPIC_ERROR_ANALYTIC: VECTOR3_STAMPED,
     TOPIC_REPLAY_GYRO: IMU,
     TOPIC_ACK: "std_msgs/msg/Header",
+    TOPIC_END: "std_msgs/msg/Header",
     TOPIC_SCENARIO: "std_msgs/msg/String",
     TOPIC_RUN: "std_msgs/msg/String",
     TOPIC_DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
@@ -97,4 +101,7 @@ PUBLISHERS = {
     TOPIC_ERROR_POSITION: {MONITOR, PLAY},
     TOPIC_ERROR_ANALYTIC: {MONITOR, PLAY},
     TOPIC_REPLAY_GYRO: {REPLAY, PLAY},
+    TOPIC_END: {SIMULATOR, PLAY},
 }
+#: the graph's internal flow control: not recorded unless asked for, never played
+FLOW_TOPICS = (TOPIC_ACK, TOPIC_END)

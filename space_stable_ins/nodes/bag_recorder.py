@@ -39,7 +39,8 @@ NODE_NAME = t.RECORDER
 STORAGES = ("mcap", "sqlite3")
 TICK_S = 0.05
 DRAIN_QUIET_S = 0.3         # after a stop signal: drain until this long without a message (at most drain_s)
-DEFAULT_TOPICS = list(t.TOPIC_TYPES)
+#: every graph topic but the internal flow control (acks, end of stream): recorded when asked for
+DEFAULT_TOPICS = [x for x in t.TOPIC_TYPES if x not in t.FLOW_TOPICS]
 #: topics stamped with IMU sample stamps up to the last one: recorded completely before the final ack
 DEFAULT_COMPLETE_TOPICS = [x for x in t.SAMPLE_STAMPED_TOPICS if x not in (t.TOPIC_IMU, t.TOPIC_REPLAY_GYRO)]
 #: topics the standard graph publishes from the start: wait for a matched publisher before hello
@@ -47,7 +48,7 @@ DEFAULT_COMPLETE_TOPICS = [x for x in t.SAMPLE_STAMPED_TOPICS if x not in (t.TOP
 DEFAULT_WAIT_FOR = [x for x in DEFAULT_TOPICS
                     if x not in (t.TOPIC_SCENARIO, t.TOPIC_REPLAY_GYRO, t.TOPIC_RUN) + t.PLATFORM_TOPICS]
 #: taken even when not recorded: the acks follow the IMU stream, the checks and the final ack the scenario
-FLOW_TOPICS = (t.TOPIC_IMU, t.TOPIC_SCENARIO)
+TAKEN_TOPICS = (t.TOPIC_IMU, t.TOPIC_SCENARIO)
 #: numeric payload of the checked types: (float64 offset rule, count) after the header
 _PAYLOAD = {t.IMU: ("rest", None), t.VECTOR3_STAMPED: ("rest", None), t.NAVSATFIX: ("fix", 12)}
 OWN_PARAMS = (
@@ -147,7 +148,7 @@ class BagRecorder(Node):
                 self._pending.append(topic)
             else:
                 self._subscribe(topic, msgtype)
-        for topic in FLOW_TOPICS:       # taken, not recorded, when left out of 'topics'
+        for topic in TAKEN_TOPICS:      # taken, not recorded, when left out of 'topics'
             if topic not in self._subs:
                 self._subscribe(topic, t.TOPIC_TYPES[topic], record=False)
         if self._pending:

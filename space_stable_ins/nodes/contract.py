@@ -7,7 +7,7 @@ One place for what the nodes, the recorder, bag play and the launcher must agree
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..topics import *  # noqa: F403  (this module is the topics plus their QoS)
-from ..topics import TOPIC_RUN, TOPIC_SCENARIO
+from ..topics import TOPIC_END, TOPIC_RUN, TOPIC_SCENARIO
 
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -22,7 +22,7 @@ ROSTER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
 
 def qos_for(topic):
     """The QoS a node uses for ``topic``."""
-    if topic == TOPIC_SCENARIO:
+    if topic in (TOPIC_SCENARIO, TOPIC_END):
         return LATCHED_QOS
     if topic == TOPIC_RUN:
         return ROSTER_QOS

@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import functools
 import inspect
+import io
 import os
+import sys
 import time
 from typing import Any
 
@@ -21,6 +23,21 @@ from .process import NodeParameterError, NodeRuntimeError, Stopped, stop_request
 
 SLICE_S = 0.1               # longest single wait in the executor (the stop-signal latency)
 _PROPAGATE = (Stopped, NodeRuntimeError, NodeParameterError)
+
+
+def events_executor(context: Any) -> Any:
+    """rclpy's EventsExecutor on ``context``.  It enables faulthandler on ``sys.stderr``, which has no file
+    descriptor where stderr is captured (pytest, the launcher in a test): then on the process's own."""
+    from rclpy.experimental import EventsExecutor
+    try:
+        sys.stderr.fileno()
+    except (AttributeError, OSError, io.UnsupportedOperation):
+        saved, sys.stderr = sys.stderr, sys.__stderr__
+        try:
+            return EventsExecutor(context=context)
+        finally:
+            sys.stderr = saved
+    return EventsExecutor(context=context)
 
 
 def steady_clock() -> Any:
@@ -38,11 +55,10 @@ class Spinner:
     """
 
     def __init__(self, node: Any, poll_s: float | None = None) -> None:
-        from rclpy.experimental import EventsExecutor
         from rclpy.task import Future
         self.node = node
         self.poll_s = poll_s
-        self.executor = EventsExecutor(context=node.context)
+        self.executor = events_executor(node.context)
         self.executor.add_node(node)
         self._never = Future()
         self.callbacks = 0              # subscription callbacks run
