@@ -40,7 +40,7 @@ sensor_simulator:
     use_replay: false            # wait for the additive gyro drift of sample k on /ssins/replay/gyro
     start_timeout_s: 30.0        # consumers must say hello within this (else exit status 1)
     finish_timeout_s: 60.0       # ... and ack the last sample within this after it
-    clock_every_samples: 0       # /clock period in samples; 0 = once per navigation step
+    clock_rate_hz: 0.0           # /clock per sim second; 0 = the navigation rate
     gimbal_angles_every_samples: 0   # /ssins/gimbal/angles period in samples; 0 = once per navigation step
     diagnostics_period_s: 60.0   # /diagnostics period, sim seconds (and at the end)
     plant_inertia: 0.05          # kg m^2, stable-element inertia per axis (= servo_inertia)

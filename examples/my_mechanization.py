@@ -20,8 +20,8 @@ class MyMechanization(MechanizationNode):
         super().__init__()
         self.sign = np.array([-1.0 if flip_x else 1.0, 1.0, 1.0])
 
-    def _process(self, f, w, stamp):
-        super()._process(self.sign * f, w, stamp)
+    def process_sample(self, f_p, omega, ns):        # the node's public input hook
+        super().process_sample(self.sign * f_p, omega, ns)
 
 
 def main():

@@ -136,7 +136,7 @@ def _merge(base, over):
 
 
 def run_graph(directory, scenario="default", hours=None, pacing="lockstep", replace=None, extra_nodes=None,
-              params=None, storage="mcap", quiet=True, **options):
+              params=None, storage="mcap", quiet=True, allow_incomplete=False, **options):
     """Run the graph for a test; raises :class:`GraphTestError` (one line naming the node, then its log
     tail) when it fails.  ``replace``: {node: argv of the user's command}; ``extra_nodes``:
     {name: argv}, started and stopped with the consumers; ``params``: {node: {parameter: value}}."""
@@ -155,6 +155,8 @@ def run_graph(directory, scenario="default", hours=None, pacing="lockstep", repl
     logs = {p.name: p for p in sorted((directory / "logs").glob("*.log"))}
     if not res.ok:
         raise GraphTestError(_failure_line(res, replace or {}, extra_nodes or {}, logs))
+    if res.incomplete and not allow_incomplete:
+        raise GraphTestError(f"graph run incomplete: {'; '.join(res.incomplete)} (allow_incomplete=True to take it)")
     run = GraphRun(result=res, bag=res.record, counts=res.bag_counts or {},
                    summary=dict(res.monitor_summary or {}), scenario=res.scenario, logs=logs)
     bag = BagData(res.record)

@@ -18,10 +18,10 @@ from sensor_msgs.msg import NavSatFix
 from ..core import batch, units
 from . import adapters as ad
 from . import contract as t
-from .consumer import consumer_io
+from .consumer import CONSUMER_SCENARIO_PARAMS, StreamEnd, consumer_io, stream_scenario
 from .diagnostics import diagnostic_array
-from .params import RUN_ID, SCENARIO_PARAMS, NodeParameterError, Param, declare_all, load_scenario
-from .process import run_node
+from .params import RUN_ID, NodeParameterError, Param, declare_all
+from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, run_node
 
 NODE_NAME = "error_monitor"
 MAX_BUFFER = 100000         # fixes buffered per side while the partner is missing
@@ -30,14 +30,14 @@ OWN_PARAMS = (
           lambda v: v > 0, "must be > 0"),
     Param("summary_file", "", "JSON file the running summary is written to (empty: none)"),
 )
-PARAMS = SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
+PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
 
 
 class ErrorMonitorNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
-        self.scn = scn = load_scenario(self)
+        self.scn = scn = stream_scenario(self)
         self.dt = 1.0 / scn.imu_rate
         self.t_end = scn.n_nav / scn.nav_rate
         p = declare_all(self, OWN_PARAMS)
@@ -53,10 +53,12 @@ class ErrorMonitorNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, t.TOPIC_DIAGNOSTICS, q)
         self.sub_nav = self.create_subscription(NavSatFix, t.TOPIC_NAV_FIX, self._on_nav, q)
         self.sub_truth = self.create_subscription(NavSatFix, t.TOPIC_TRUTH_FIX, self._on_truth, q)
-        self.guard, self.acker, self.roster, self.waiting = consumer_io(
+        io = consumer_io(
             self, scn, {self.sub_nav: t.TOPIC_NAV_FIX, self.sub_truth: t.TOPIC_TRUTH_FIX},
             [self.sub_nav, self.sub_truth], waits_for=f"{self.sub_nav.topic_name} (from mechanization) and "
             f"{self.sub_truth.topic_name} (from sensor_simulator or bag play)")
+        self.guard, self.acker, self.roster, self.waiting = io.guard, io.acker, io.roster, io.waiting
+        self.end = StreamEnd(self, self._on_end)
         self._err = Vector3Stamped()
         self._err.header.frame_id = t.FRAME_ERROR
         self._ana = Vector3Stamped()
@@ -133,6 +135,7 @@ class ErrorMonitorNode(Node):
         self.max_alt = max(self.max_alt, abs(up))
         self.final = (north, east, up)
         self.acker.done(stamp)
+        self.end.progress(ad.stamp_ns(stamp))
         end = t >= self.t_end - 0.5 * self.dt
         if end:
             self.finished = True
@@ -178,7 +181,7 @@ class ErrorMonitorNode(Node):
         vals.update(self.guard.diagnostic_values())
         vals.update(self.roster.diagnostic_values())
         self.pub_diag.publish(diagnostic_array(self, "ssins: navigation error", vals, level=level,
-                                                 message=text))
+                                               message=text, stamp_ns=int(round(self.t * 1e9))))
         self.write_summary(s)
 
     def write_summary(self, s=None):
@@ -197,6 +200,15 @@ class ErrorMonitorNode(Node):
             except OSError:
                 pass
             raise
+
+    def _on_end(self, end_ns):
+        """The producer's stream ended: every navigation step up to it should have been matched."""
+        expected = (ad.index_of_ns(end_ns, self.dt) + 1) // self.scn.samples_per_nav
+        missing = max(0, expected - self.n_fixes)
+        self.get_logger().info(f"end of stream: {self.n_fixes} of {expected} navigation steps compared"
+                               + (f"; INCOMPLETE: {missing} never matched, exit status {EXIT_INCOMPLETE}"
+                                  if missing else "; complete"))
+        raise Finished(EXIT_INCOMPLETE if missing else EXIT_OK)
 
     def on_shutdown(self):
         if self.context.ok():

@@ -20,10 +20,10 @@ from ..core.servo import PlatformController, ServoController, ServoGains
 from . import adapters as ad
 from . import contract as t
 from . import flow
-from .consumer import consumer_io
+from .consumer import CONSUMER_SCENARIO_PARAMS, StreamEnd, consumer_io, stream_scenario
 from .diagnostics import diagnostic_array
-from .params import RUN_ID, SCENARIO_PARAMS, NodeParameterError, Param, declare_all, load_scenario
-from .process import NodeRuntimeError, run_node
+from .params import RUN_ID, NodeParameterError, Param, declare_all
+from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, NodeRuntimeError, run_node
 
 NODE_NAME = "gimbal_controller"
 _G = ServoGains()
@@ -37,14 +37,14 @@ OWN_PARAMS = (
           lambda v: 0 < v < 90, "must be in (0, 90) deg"),
     Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
 )
-PARAMS = SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
+PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
 
 
 class GimbalControllerNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
-        scn = load_scenario(self)
+        scn = stream_scenario(self)
         self.dt = 1.0 / scn.imu_rate
         p = declare_all(self, OWN_PARAMS)
         gains = ServoGains(inertia=p["servo_inertia"], bandwidth_hz=p["servo_bandwidth_hz"], zeta=p["servo_zeta"],
@@ -70,10 +70,12 @@ class GimbalControllerNode(Node):
                 "geometry_msgs/Vector3Stamped", t.TOPIC_GIMBAL_PICKOFFS, "inner"
             self.sub_in = self.create_subscription(Vector3Stamped, topic_in, self._on_signal, q, raw=True)
         self.sub_angles = self.create_subscription(Vector3Stamped, topic_lock, self._on_angles, q)
-        self.guard, self.acker, self.roster, self.waiting = consumer_io(
+        io = consumer_io(
             self, scn, {self.sub_in: topic_in, self.sub_angles: topic_lock}, [self.sub_in],
             ack_every=ack_every, waits_for=f"{self.sub_in.topic_name} ({what} from sensor_simulator "
             "or bag play)")
+        self.guard, self.acker, self.roster, self.waiting = io.guard, io.acker, io.roster, io.waiting
+        self.end = StreamEnd(self, self._on_end)
         self._cmd = Vector3Stamped()
         self._cmd.header.frame_id = t.FRAME_STABLE_ELEMENT
         self._cmd_writer = ad.CdrWriter(self._cmd, ["vector"])
@@ -131,6 +133,7 @@ class GimbalControllerNode(Node):
         self.pub_cmd.publish(self._cmd_writer.encode(ns, tau))
         self.commands += 1
         self.acker.done(ns)
+        self.end.progress(ns)
         self._t = ns * 1e-9
         if self._t >= self._next_diag - 1e-9:
             self._next_diag = (math.floor(self._t / self.diag_period + 1e-9) + 1) * self.diag_period
@@ -172,8 +175,17 @@ class GimbalControllerNode(Node):
             level, text = DiagnosticStatus.WARN, f"{self.guard.total} input messages dropped"
         else:
             level, text = DiagnosticStatus.OK, "OK"
-        self.pub_diag.publish(diagnostic_array(self, "ssins: gimbal controller",
-                                                 self.diagnostic_values(), level=level, message=text))
+        self.pub_diag.publish(diagnostic_array(self, "ssins: gimbal controller", self.diagnostic_values(),
+                                               level=level, message=text, stamp_ns=int(round(self._t * 1e9))))
+
+    def _on_end(self, end_ns):
+        """The producer's stream ended: a command for every sample up to it, else exit status 3."""
+        missing = self.gaps.missed + max(0, ad.index_of_ns(end_ns, self.dt) - self.gaps.last
+                                          if self.gaps.last is not None else ad.index_of_ns(end_ns, self.dt) + 1)
+        self.get_logger().info(f"end of stream: {self.commands} commands"
+                               + (f"; INCOMPLETE: {missing} samples missed, exit status {EXIT_INCOMPLETE}"
+                                  if missing else "; complete"))
+        raise Finished(EXIT_INCOMPLETE if missing else EXIT_OK)
 
     def on_shutdown(self):
         if self.context.ok():

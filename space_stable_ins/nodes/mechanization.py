@@ -1,8 +1,15 @@
 """``mechanization`` node: the navigation computer of Eq. 5-8 (core/simulator.py NavComputerCore) on the
 IMU stream; per navigation step a fix, velocity and (with the gimbal angles of that stamp) attitude.
 
-A gap of up to ``max_gap_samples`` in the sample stamps is filled by holding the last sample, so
-the navigation steps stay aligned with the truth (counted: the samples missed in realtime pacing).
+A gap in the sample stamps is filled by holding the last sample, so the navigation steps stay
+aligned with the truth; every filled sample is counted, and a run with filled samples ends with
+exit status 3, never plain OK.  A jump of more than ``max_gap_samples`` is taken only when the next
+sample continues from it (a consumer resumed after a pause re-synchronises; a stray future stamp
+is dropped).  It finishes at the producer's end of stream (``/ssins/flow/end``).
+
+Hooks for a user's subclass (docs/nodes.md): :meth:`MechanizationNode.process_sample` (input: each
+IMU sample before the navigation computer) and :meth:`MechanizationNode.publish_step` (output: each
+navigation step's fix and velocity).
 """
 
 import math
@@ -23,10 +30,10 @@ from ..core.analytic import fix_sigma_h
 from ..core.simulator import C_bp_from_angles, NavComputerCore
 from . import adapters as ad
 from . import contract as t
-from .consumer import consumer_io
+from .consumer import CONSUMER_SCENARIO_PARAMS, StreamEnd, consumer_io, stream_scenario
 from .diagnostics import diagnostic_array
-from .params import RUN_ID, SCENARIO_PARAMS, Param, declare_all, load_scenario
-from .process import run_node
+from .params import RUN_ID, Param, declare_all
+from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, run_node
 from .spinner import steady_clock
 
 NODE_NAME = "mechanization"
@@ -37,7 +44,7 @@ OWN_PARAMS = (
           lambda v: v >= 1, "must be >= 1"),
     Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
 )
-PARAMS = SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
+PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
 
 
 def horizontal_sigma(t, drift_norm, arw_norm):
@@ -56,7 +63,7 @@ class MechanizationNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
-        scn = load_scenario(self)
+        scn = stream_scenario(self)
         self.scn = scn
         self.dt = 1.0 / scn.imu_rate
         self.spn = scn.samples_per_nav
@@ -74,10 +81,12 @@ class MechanizationNode(Node):
         self.sub_imu = self.create_subscription(Imu, t.TOPIC_IMU, self._on_imu, q, raw=True)
         self.sub_angles = self.create_subscription(Vector3Stamped, t.TOPIC_GIMBAL_ANGLES,
                                                    self._on_angles, q)
-        self.guard, self.acker, self.roster, self.waiting = consumer_io(
+        io = consumer_io(
             self, scn, {self.sub_imu: t.TOPIC_IMU, self.sub_angles: t.TOPIC_GIMBAL_ANGLES}, [self.sub_imu],
             max_ahead=self.max_gap, waits_for=f"{self.sub_imu.topic_name} (sensor_msgs/Imu from sensor_simulator "
             f"or bag play) and {self.sub_angles.topic_name}")
+        self.guard, self.acker, self.roster, self.waiting = io.guard, io.acker, io.roster, io.waiting
+        self.end = StreamEnd(self, self._on_end)
         self._fix = NavSatFix()
         self._fix.header.frame_id = t.FRAME_STABLE_ELEMENT
         self._vel = Vector3Stamped()
@@ -94,7 +103,9 @@ class MechanizationNode(Node):
         self.create_timer(0.5, self._check_pending, clock=steady_clock())
         self.steps = 0
         self.samples_filled = 0
+        self.largest_gap = 0
         self.attitude_missing = 0
+        self._jump = None                   # (index, f, w, ns) of a jump past max_gap, taken if the next follows
         self._t = 0.0
         self._next_diag = self.diag_period
         self.get_logger().info(
@@ -118,39 +129,61 @@ class MechanizationNode(Node):
         if k < self._next:
             return self.guard.drop(topic, "duplicate stamp" if k == self._next - 1 else "out-of-order stamp",
                                    f" (sample {k}, expected {self._next})")
-        if k - self._next > self.max_gap:
-            if self._next == 0:
-                self.guard.warn(topic, "the stream started without this node",
-                                f": first sample {k}, but the navigation starts at sample 0 (start this node "
-                                "before the simulator or bag play; lockstep pacing waits for it)")
+        if k - self._next > self.max_gap and self._next == 0:
+            self.guard.warn(topic, "the stream started without this node",
+                            f": first sample {k}, but the navigation starts at sample 0 (start this node "
+                            "before the simulator or bag play; lockstep pacing waits for it)")
             return self.guard.drop(topic, "stamp jump larger than max_gap_samples",
                                    f" (sample {k}, expected {self._next})")
-        if k > self._next:
-            n_gap = k - self._next
-            self.samples_filled += n_gap
-            self.guard.warn(topic, "gap in the sample stamps, filled by holding the last sample",
-                            f" ({n_gap} missing before sample {k}; {self.samples_filled} filled so far)")
-            while self._next < k:
-                self._process(self._last_f, self._last_w, int(round((self._next + 1) * self.dt * 1e9)))
-        self._last_f, self._last_w = f, w
-        self._process(f, w, ns)
+        if k - self._next > self.max_gap:
+            jump, self._jump = self._jump, (k, f, w, ns)
+            if jump is None or k != jump[0] + 1:         # wait for the next sample to tell a resync from a stray
+                if jump is not None:
+                    self.guard.drop(topic, "stamp jump larger than max_gap_samples, not followed",
+                                    f" (sample {jump[0]}, expected {self._next})")
+                return None
+            self._jump = None
+            self.guard.warn(topic, "stream resumed after a pause: re-synchronised",
+                            f" (samples {self._next}..{jump[0] - 1} missing)")
+            self._fill_to(jump[0], topic)
+            self._take(*jump[1:])
+        elif self._jump is not None:
+            self.guard.drop(topic, "stamp jump larger than max_gap_samples, not followed",
+                            f" (sample {self._jump[0]}, expected {self._next})")
+            self._jump = None
+        self._fill_to(k, topic)
+        self._take(f, w, ns)
+        return None
 
-    def _process(self, f, w, ns):
+    def _fill_to(self, k, topic):
+        """Samples _next..k-1 never came: hold the last sample over them (counted)."""
+        if k <= self._next:
+            return
+        n_gap = k - self._next
+        self.samples_filled += n_gap
+        self.largest_gap = max(self.largest_gap, n_gap)
+        self.guard.warn(topic, "gap in the sample stamps, filled by holding the last sample",
+                        f" ({n_gap} missing before sample {k}; {self.samples_filled} filled so far)")
+        while self._next < k:
+            self.process_sample(self._last_f, self._last_w, int(round((self._next + 1) * self.dt * 1e9)))
+
+    def _take(self, f, w, ns):
+        self._last_f, self._last_w = f, w
+        self.process_sample(f, w, ns)
+        self.end.progress(ns)
+
+    def process_sample(self, f_p, omega, ns):
+        """Input hook: IMU sample ``_next`` (specific force f_p, m/s^2, and indicated rate, rad/s, in the
+        stable-element frame; its stamp in ns) into the navigation computer (Eq. 5)."""
         k = self._next
         self._next += 1
-        out = self.nav.add_sample(f, w, self.dt)
+        out = self.nav.add_sample(f_p, omega, self.dt)
         if out is None:
             return
         stamp = ad.ns_to_stamp(ns, Time())
         self.steps += 1
         self._t = out.t
-        for m in (self._fix, self._vel):
-            m.header.stamp = stamp
-        sig = horizontal_sigma(out.t, self.drift_norm, self.arw_norm)
-        ad.fill_fix(self._fix, out.llh, (sig * sig, sig * sig, SIGMA_UP ** 2))
-        ad.set_vec(self._vel.vector, out.v_n)
-        self.pub_fix.publish(self._fix)
-        self.pub_vel.publish(self._vel)
+        self.publish_step(stamp, out, horizontal_sigma(out.t, self.drift_norm, self.arw_norm))
         # the attitude needs the gimbal angles of the same stamp (another topic: they may come later)
         if self.sub_angles.get_publisher_count() == 0 and k not in self._angles:
             self._no_angles += 1
@@ -165,6 +198,16 @@ class MechanizationNode(Node):
         if out.t >= self._next_diag - 1e-9:
             self._next_diag = (math.floor(out.t / self.diag_period + 1e-9) + 1) * self.diag_period
             self.publish_diagnostics()
+
+    def publish_step(self, stamp, out, sigma_h):
+        """Output hook: one navigation step (``out``: core.simulator NavOutput, llh in rad/m, v_n in m/s NED)
+        as a NavSatFix with its covariance (sigma_h m east and north, SIGMA_UP up) and a velocity."""
+        for m in (self._fix, self._vel):
+            m.header.stamp = stamp
+        ad.fill_fix(self._fix, out.llh, (sigma_h * sigma_h, sigma_h * sigma_h, SIGMA_UP ** 2))
+        ad.set_vec(self._vel.vector, out.v_n)
+        self.pub_fix.publish(self._fix)
+        self.pub_vel.publish(self._vel)
 
     def _on_angles(self, msg):
         a = msg.vector
@@ -226,7 +269,8 @@ class MechanizationNode(Node):
     # ------------------------------------------------------------------ diagnostics
     def diagnostic_values(self):
         vals = {"nav_steps": self.steps, "sim_time_s": self._t, "samples_processed": self._next,
-                "samples_filled": self.samples_filled, "attitude_missing": self.attitude_missing,
+                "samples_filled": self.samples_filled, "largest_gap_samples": self.largest_gap,
+                "attitude_missing": self.attitude_missing,
                 "sigma_h_m": horizontal_sigma(self._t, self.drift_norm, self.arw_norm)}
         vals.update(self.guard.diagnostic_values())
         vals.update(self.roster.diagnostic_values())
@@ -238,7 +282,23 @@ class MechanizationNode(Node):
             self, "ssins: mechanization", self.diagnostic_values(),
             level=DiagnosticStatus.WARN if bad else DiagnosticStatus.OK,
             message=(f"{self.guard.total} dropped, {self.samples_filled} filled, "
-                     f"{self.attitude_missing} attitudes missing") if bad else "OK"))
+                     f"{self.attitude_missing} attitudes missing") if bad else "OK",
+            stamp_ns=int(round(self._next * self.dt * 1e9))))
+
+    def _on_end(self, end_ns):
+        """The producer's stream ended: what never came up to it is missing, then finish."""
+        k_end = ad.index_of_ns(end_ns, self.dt)
+        missing = max(0, k_end + 1 - self._next)
+        if missing:
+            self.samples_filled += missing
+            self.largest_gap = max(self.largest_gap, missing)
+            self.get_logger().warning(f"end of stream at sample {k_end}: samples {self._next}..{k_end} never came")
+        incomplete = self.samples_filled > 0
+        self.get_logger().info(
+            f"end of stream: {self._next} samples processed, {self.steps} navigation steps"
+            + (f"; INCOMPLETE: {self.samples_filled} samples filled or missing (largest gap {self.largest_gap}), "
+               f"exit status {EXIT_INCOMPLETE}" if incomplete else "; complete"))
+        raise Finished(EXIT_INCOMPLETE if incomplete else EXIT_OK)
 
     def on_shutdown(self):
         if self.context.ok():

@@ -89,33 +89,49 @@ def default_scenario_file() -> str:
     return str(config_path("default.yaml"))
 
 
-#: the parameters every node that runs on a scenario declares (launcher: the run's common ones)
-SCENARIO_PARAMS = (
-    Param("scenario_file", default_scenario_file(), "scenario YAML file (or a shipped scenario's name)"),
-    Param("duration_h", 0.0, "run length, h (0: the scenario's)", lambda v: v >= 0,
-          "must be > 0 (or 0: the scenario's value)"),
-    Param("imu_rate_hz", 0.0, "IMU sample rate, Hz (0: the scenario's)", lambda v: v >= 0,
-          "must be > 0 (or 0: the scenario's value)"),
-    Param("nav_rate_hz", 0.0, "navigation rate, Hz (0: the scenario's)", lambda v: v >= 0,
-          "must be > 0 (or 0: the scenario's value)"),
-)
+def scenario_params(default_file: str) -> tuple[Param, ...]:
+    """The parameters a node that runs on a scenario declares: its file and the overrides."""
+    what = "scenario YAML file or a shipped scenario's name" + (
+        "" if default_file else " (empty: the scenario of the stream it joins, the latched /ssins/scenario)")
+    return (
+        Param("scenario_file", default_file, what),
+        Param("duration_h", 0.0, "run length, h (0: the scenario's)", lambda v: v >= 0,
+              "must be > 0 (or 0: the scenario's value)"),
+        Param("imu_rate_hz", 0.0, "IMU sample rate, Hz (0: the scenario's)", lambda v: v >= 0,
+              "must be > 0 (or 0: the scenario's value)"),
+        Param("nav_rate_hz", 0.0, "navigation rate, Hz (0: the scenario's)", lambda v: v >= 0,
+              "must be > 0 (or 0: the scenario's value)"),
+    )
+
+
+#: a producer's scenario parameters (the simulator: the installed default scenario)
+SCENARIO_PARAMS = scenario_params(default_scenario_file())
 RUN_ID = Param("run_id", "", "the run's identity (the launcher sets it; empty: started alone)",
                lambda v: "\n" not in v, "must be one line")
 
 
-def load_scenario(node: Any) -> scenario_mod.Scenario:
-    """Declare :data:`SCENARIO_PARAMS` and load the scenario they name (overrides > 0 applied).
+def scenario_changes(p: dict[str, Any]) -> dict[str, float]:
+    """The overrides > 0 among declared scenario parameters ``p``."""
+    return {k: float(p[k]) for k in ("duration_h", "imu_rate_hz", "nav_rate_hz") if p[k] > 0}
 
-    Raises ScenarioError / NodeParameterError naming the problem.
-    """
-    p = declare_all(node, SCENARIO_PARAMS)
-    changes = {k: float(p[k]) for k in ("duration_h", "imu_rate_hz", "nav_rate_hz") if p[k] > 0}
+
+def scenario_from(p: dict[str, Any]) -> scenario_mod.Scenario:
+    """The scenario that declared scenario parameters ``p`` name (overrides applied)."""
+    changes = scenario_changes(p)
     path = p["scenario_file"]
     try:
         scn = scenario_mod.load(path)
         return scn.with_changes(**changes) if changes else scn
     except scenario_mod.ScenarioError as exc:
         raise scenario_mod.ScenarioError(f"parameter 'scenario_file' ({path}): {exc}") from None
+
+
+def load_scenario(node: Any) -> scenario_mod.Scenario:
+    """Declare :data:`SCENARIO_PARAMS` and load the scenario they name.
+
+    Raises ScenarioError / NodeParameterError naming the problem.
+    """
+    return scenario_from(declare_all(node, SCENARIO_PARAMS))
 
 
 def explicit_parameters(node_name: str, args: Sequence[str]) -> dict[str, str]:

@@ -30,6 +30,14 @@ class Stopped(Exception):
     """SIGINT/SIGTERM arrived; raised by ``Spinner.check_stop`` in a node's own loop."""
 
 
+class Finished(Exception):
+    """The node is done (its input stream ended): :func:`run_node` exits with ``status``."""
+
+    def __init__(self, status: int = 0) -> None:
+        super().__init__(status)
+        self.status = status
+
+
 class _Stop:
     """The signal that asked this process to stop (our handlers; rclpy's are not installed)."""
 
@@ -110,6 +118,8 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, name
     except NodeRuntimeError as exc:
         _logger(node, name).error(str(exc))
         status = EXIT_RUNTIME_ERROR
+    except Finished as exc:
+        status = exc.status
     except (Stopped, KeyboardInterrupt):
         pass
     except Exception as exc:        # noqa: BLE001 - one line for the user; SSINS_DEBUG=1 shows the traceback

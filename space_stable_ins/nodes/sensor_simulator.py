@@ -64,8 +64,9 @@ OWN_PARAMS = (
     Param("use_replay", False, "add the raw-data drift from bag_replay (/ssins/replay/gyro)"),
     Param("start_timeout_s", 30.0, "lockstep: wait this long for the consumers", lambda v: v > 0, "must be > 0"),
     Param("finish_timeout_s", 60.0, "wait this long for the last sample's acks", lambda v: v > 0, "must be > 0"),
-    Param("clock_every_samples", 0, "/clock every this many samples (0: every navigation step)",
-          lambda v: v >= 0, "must be >= 0"),
+    Param("clock_rate_hz", 0.0, "/clock messages per sim second (0: the navigation rate, 10 Hz by default: "
+          "fine enough for a consumer's timers at the navigation rate; at most the IMU rate)",
+          lambda v: v >= 0, "must be >= 0 (0: the navigation rate)"),
     Param("gimbal_angles_every_samples", 0, "gimbal angles every this many samples (0: every navigation step)",
           lambda v: v >= 0, "must be >= 0"),
     Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
@@ -111,7 +112,7 @@ class SensorSimulatorNode(Node):
         self.use_replay = p["use_replay"]
         self.start_timeout = p["start_timeout_s"]
         self.finish_timeout = p["finish_timeout_s"]
-        self.clock_every = p["clock_every_samples"] or spn
+        self.clock_every = max(1, int(round(scn.imu_rate / p["clock_rate_hz"]))) if p["clock_rate_hz"] else spn
         self.angles_every = p["gimbal_angles_every_samples"] or spn
         self.diag_period = p["diagnostics_period_s"]
         plant = ServoPlant(inertia=p["plant_inertia"], friction=p["plant_friction"])
@@ -131,6 +132,7 @@ class SensorSimulatorNode(Node):
         self.pub_att = self.create_publisher(Vector3Stamped, t.TOPIC_TRUTH_ATTITUDE, q)
         self.pub_clock = self.create_publisher(Clock, t.TOPIC_CLOCK, q)
         self.pub_scn = self.create_publisher(String, t.TOPIC_SCENARIO, t.LATCHED_QOS)
+        self.pub_end = self.create_publisher(Header, t.TOPIC_END, t.LATCHED_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, t.TOPIC_DIAGNOSTICS, q)
         self._data_pubs = [self.pub_imu, self.pub_angles, self.pub_fix, self.pub_vel, self.pub_att,
                            self.pub_clock]
@@ -419,6 +421,14 @@ class SensorSimulatorNode(Node):
                      f"worst lateness {1e3 * st.worst_s:.2f} ms, {st.misses} deadline misses")
         self.get_logger().info(f"finished: {self.n} samples ({self.n * self.dt:g} s sim) in {wall:.2f} s "
                                f"wall, {self.n / max(wall, 1e-9):.0f} samples/s{extra}")
+        self._publish_end()
+
+    def _publish_end(self):
+        """End of stream (latched): the consumers finish once they have every sample up to it."""
+        end = Header(frame_id=self.get_name())
+        ns_to_stamp(int(round(self.n * self.dt * 1e9)), end.stamp)
+        self.pub_end.publish(end)
+        self.pub_end.wait_for_all_acked(Duration(seconds=1.0))
 
     # ------------------------------------------------------------------ diagnostics
     def diagnostic_values(self):
@@ -455,7 +465,7 @@ class SensorSimulatorNode(Node):
             self, "ssins: sensor simulator", self.diagnostic_values(),
             level=DiagnosticStatus.WARN if bad else DiagnosticStatus.OK,
             message=(f"{self.guard.total} input messages dropped, {len(self.roster.foreign)} foreign sources"
-                     if bad else "OK")))
+                     if bad else "OK"), stamp_ns=int(round(self.k * self.dt * 1e9))))
 
     def on_shutdown(self):
         if self.context.ok():

@@ -4,9 +4,11 @@ rclpy's ``SingleThreadedExecutor`` rebuilds its wait set for every callback (som
 message); the events executor takes each ready message in C++ and calls the Python callback
 directly, at the cost of a raw take (bench/bench_graph.py, docs/benchmarks.md).  A callback that
 raises drops its message with a throttled error line (one bad message never kills a node);
-:class:`Stopped` and the node errors raised in a callback end the node once the executor has
-returned.  The events executor has no guard conditions, so a stop signal is seen at the end of
-the current wait, at most :data:`SLICE_S` later.
+:class:`Stopped`, :class:`Finished` and the node errors raised in a callback or a timer end the
+node once the executor has returned (never an exception through rclpy's C++ executor).  The
+events executor has no guard conditions, so a stop signal is seen at the end of the current wait,
+at most :data:`SLICE_S` later.  rclpy 7.1's events executor passes a callback that takes the
+message info one (message, info) tuple: the guard unpacks it.
 """
 
 from __future__ import annotations
@@ -19,10 +21,10 @@ import sys
 import time
 from typing import Any
 
-from .process import NodeParameterError, NodeRuntimeError, Stopped, stop_requested
+from .process import Finished, NodeParameterError, NodeRuntimeError, Stopped, stop_requested
 
 SLICE_S = 0.1               # longest single wait in the executor (the stop-signal latency)
-_PROPAGATE = (Stopped, NodeRuntimeError, NodeParameterError)
+_PROPAGATE = (Stopped, Finished, NodeRuntimeError, NodeParameterError)
 
 
 def events_executor(context: Any) -> Any:
@@ -73,6 +75,23 @@ class Spinner:
             if id(sub) not in self._guarded:
                 self._guarded.add(id(sub))
                 sub.callback = self._guard(sub.callback, sub.topic_name)
+        for timer in self.node.timers:
+            if id(timer) not in self._guarded:
+                self._guarded.add(id(timer))
+                timer.callback = self._guard_timer(timer.callback)
+
+    def _entities(self) -> int:
+        return len(list(self.node.subscriptions)) + len(list(self.node.timers))
+
+    def _guard_timer(self, callback: Any) -> Any:
+        @functools.wraps(callback)
+        def guarded() -> None:
+            try:
+                callback()
+            except _PROPAGATE as exc:
+                self._raised = self._raised or exc
+        guarded.__signature__ = inspect.Signature()     # rclpy's events executor passes no TimerInfo then
+        return guarded
 
     def _guard(self, callback: Any, topic: str) -> Any:
         with_info = len(inspect.signature(callback).parameters) == 2
@@ -108,7 +127,7 @@ class Spinner:
     def drain(self) -> int:
         """Run the callbacks of what is ready now (messages, due timers); returns the messages taken."""
         n0 = self.callbacks
-        if len(self._guarded) != len(list(self.node.subscriptions)):
+        if len(self._guarded) != self._entities():
             self._guard_new()
         self.executor.spin_until_future_complete(self._never, timeout_sec=0)
         self._reraise()
@@ -130,7 +149,7 @@ class Spinner:
     def spin_for(self, seconds: float) -> int:
         """Run callbacks for ``seconds`` of wall time (at most SLICE_S); returns the messages taken."""
         n0 = self.callbacks
-        if len(self._guarded) != len(list(self.node.subscriptions)):
+        if len(self._guarded) != self._entities():
             self._guard_new()
         self.executor.spin_until_future_complete(self._never, timeout_sec=min(seconds, SLICE_S))
         self._reraise()

@@ -1,0 +1,164 @@
+"""``ssins graph`` options: :class:`GraphOptions`, their check and the scenario they name (:func:`prepare`,
+before anything is started or written)."""
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..bags import runbag
+from ..bags.errors import BagError
+from ..bags.writer import check_new_bag_path, is_bag_dir
+from ..core import platform
+from ..core import scenario as scenario_mod
+from ..nodes import contract as t
+
+SIMULATOR, RECORDER, REPLAY, PLAY = t.SIMULATOR, t.RECORDER, t.REPLAY, t.PLAY
+CONSUMER_NODES = (t.CONTROLLER, t.MECHANIZATION, t.MONITOR)
+NODES = (SIMULATOR,) + CONSUMER_NODES + (RECORDER,)
+START_ORDER = (RECORDER, t.MONITOR, t.MECHANIZATION, t.CONTROLLER, REPLAY, PLAY, SIMULATOR)
+PACINGS = ("lockstep", "realtime")
+
+
+class GraphError(Exception):
+    """Bad options (before anything was started)."""
+
+
+@dataclass
+class GraphOptions:
+    scenario_file: str = None          # default: the played bag's scenario (play), else required
+    record: str = None
+    hours: float = None
+    storage: str = "mcap"
+    domain_id: int = None              # default: an exported ROS_DOMAIN_ID, else a free domain
+    imu_rate: float = None
+    nav_rate: float = None
+    pacing: str = "lockstep"
+    real_time_factor: float = 1.0
+    play: str = None                   # a recorded run's bag: bag_play replaces the simulator
+    play_topics: list = None           # default: nodes.bag_play.DEFAULT_TOPICS
+    plot: str = None
+    summary: str = None
+    log_dir: str = None
+    force: bool = False
+    executables: dict = None           # node name -> argv prefix (stand-ins, users' nodes); default: console scripts
+    extra_nodes: dict = None           # more nodes to supervise: name -> argv (get the run's common parameters)
+    node_params: dict = None           # node name -> {parameter: value}, added to the defaults
+    progress_every: float = 3.0
+    finish_timeout: float = 60.0
+    stop_timeout: float = 10.0
+    stall_timeout: float = 60.0
+    startup_timeout: float = 120.0
+    dds_profile: str = "auto"          # "auto" (the environment's FASTRTPS_DEFAULT_PROFILES_FILE if set, else
+                                       # "tuned"), "tuned" (FAST_DDS_PROFILE, written to the log dir), "none",
+                                       # or the path of a Fast DDS XML file
+    replay: str = "auto"               # bag_replay: "auto" (when the scenario has a replay: mapping), "on", "off"
+    nodes: tuple = None                # the nodes to start (default: all); pass the producer's 'consumers' to match
+    read_counts: bool = False          # count the bag by reading every message (slow for long runs)
+    probe_s: float = 1.5               # how long a domain is probed for other nodes
+    hook: object = None                # hook(runner_state) once per supervision loop (tests)
+    quiet: bool = False
+
+
+
+def _positive(name, value):
+    if value is not None and not (isinstance(value, (int, float)) and value > 0):
+        raise GraphError(f"{name} must be > 0, got {value!r}")
+
+
+#: what the launcher reads back from the bag for the report (errors) and the verdict (drops, warnings)
+REPORT_TOPICS = (t.TOPIC_ERROR_POSITION, t.TOPIC_DIAGNOSTICS)
+
+
+def prepare(opts):
+    """Validate options, load the scenario; returns (scenario, scenario file, record, summary, log_dir).
+
+    Nothing is started or written before this returns (but the old bag with ``force``).
+    """
+    if opts.pacing not in PACINGS:
+        raise GraphError(f"--pacing must be one of {list(PACINGS)}, got {opts.pacing!r}")
+    allowed = set(NODES + (REPLAY, PLAY))
+    producer = PLAY if opts.play else SIMULATOR
+    if opts.nodes is not None and not ({producer, RECORDER} <= set(opts.nodes) <= allowed):
+        raise GraphError(f"nodes must include {producer} and {RECORDER} and be among {sorted(allowed)}")
+    if opts.replay not in ("auto", "on", "off"):
+        raise GraphError(f"replay must be auto, on or off, got {opts.replay!r}")
+    if opts.dds_profile not in (None, "auto", "tuned", "none") and not Path(opts.dds_profile).is_file():
+        raise GraphError(f"--dds-profile {opts.dds_profile!r}: not auto, tuned, none or an existing file")
+    if opts.storage not in ("mcap", "sqlite3"):
+        raise GraphError(f"--storage must be mcap or sqlite3, got {opts.storage!r}")
+    for name in ("stall_timeout", "finish_timeout", "stop_timeout", "startup_timeout", "progress_every",
+                 "real_time_factor", "hours", "imu_rate", "nav_rate"):
+        _positive("--" + name.replace("_", "-"), getattr(opts, name))
+    topics = (opts.node_params or {}).get(RECORDER, {}).get("topics")
+    if topics is not None:
+        missing = [x for x in REPORT_TOPICS if not isinstance(topics, list) or x not in topics]
+        if missing:
+            raise GraphError(f"--param bag_recorder.topics must include {missing}: the run's report and its "
+                             "checks are read from the bag")
+    if not opts.record:
+        raise GraphError("--record: the bag to write is required")
+    try:
+        record = check_new_bag_path(opts.record)
+    except BagError as exc:
+        raise GraphError(f"--record: {exc}") from None
+    text = None
+    if opts.play:
+        if opts.pacing == "realtime":
+            raise GraphError("--play runs bag_play in lockstep; pace a played bag with `ssins bag play --rate`")
+        try:
+            text = runbag.scenario_text(opts.play)
+        except BagError as exc:
+            raise GraphError(f"--play: {exc}") from None
+    if opts.scenario_file is None and text is None:
+        raise GraphError("--scenario is required (or --play BAG, whose scenario is used)")
+    scn = scenario_mod.load(opts.scenario_file) if opts.scenario_file else scenario_mod.loads(text)
+    changes = {k: float(v) for k, v in (("duration_h", opts.hours), ("imu_rate_hz", opts.imu_rate),
+                                         ("nav_rate_hz", opts.nav_rate)) if v is not None}
+    if changes:
+        scn = scn.with_changes(**changes)
+    check_platform_loop(opts, scn)
+    if opts.replay == "on" and not scn.replay:
+        raise GraphError(f"--replay on: scenario {opts.scenario_file} has no replay: mapping")
+    if with_replay(opts, scn):
+        from ..bags import replay as replay_bag
+        try:
+            replay_bag.check(scn.replay)
+        except (BagError, scenario_mod.ScenarioError) as exc:
+            raise GraphError(f"the scenario's raw-data replay: {exc}") from None
+    if record.exists():
+        if not opts.force:
+            raise GraphError(f"--record {str(record)!r} exists already (use --force to replace it)")
+        if not is_bag_dir(record):
+            raise GraphError(f"--record {str(record)!r} exists and is not a bag; not removing it")
+        shutil.rmtree(record)
+    record.parent.mkdir(parents=True, exist_ok=True)
+    runbag.counts_path(record).unlink(missing_ok=True)
+    summary = Path(opts.summary) if opts.summary else record.with_name(record.name + ".summary.json")
+    summary.parent.mkdir(parents=True, exist_ok=True)
+    summary.unlink(missing_ok=True)
+    log_dir = Path(opts.log_dir) if opts.log_dir else record.with_name(record.name + ".logs")
+    log_dir.mkdir(parents=True, exist_ok=True)
+    scenario_file = opts.scenario_file
+    if scenario_file is None:                    # the played bag's scenario, for the nodes
+        scenario_file = log_dir / "scenario.yaml"
+        scenario_file.write_text(text)
+    return scn, str(Path(scenario_file).resolve()), record, summary, log_dir
+
+
+def check_platform_loop(opts, scn):
+    """A ``platform:`` scenario with ``--param sensor_simulator.command_delay_samples=N``: the loop with that
+    command delay must have its margins (platform.check_loop), as the simulator checks at its start."""
+    delay = (opts.node_params or {}).get(SIMULATOR, {}).get("command_delay_samples")
+    if scn.platform is None or not delay:
+        return
+    try:
+        platform.check_loop(scn.platform, int(delay) / scn.imu_rate)
+    except (platform.PlatformError, TypeError, ValueError) as exc:
+        raise GraphError(f"--param {SIMULATOR}.command_delay_samples={delay}: {exc}") from None
+
+
+def with_replay(opts, scn):
+    """Whether the graph runs bag_replay (the raw-data replay of Sect. 5.2) for scenario ``scn``."""
+    return not opts.play and (opts.replay == "on" or (opts.replay == "auto" and bool(scn.replay)))
+
+

@@ -1,0 +1,246 @@
+"""A graph run's result (:class:`GraphResult`): its verdict, the figures read back from its bag, the
+summary JSON and the text report of ``ssins graph``."""
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..bags import runbag
+from ..bags.errors import BagError
+from ..core import units
+from ..graph.supervisor import describe_exit
+from ..nodes import contract as t
+
+
+@dataclass
+class GraphResult:
+    ok: bool
+    failure: str
+    scenario: object
+    n_samples: int
+    n_nav: int
+    domain_id: int
+    record: Path
+    summary_path: Path
+    log_dir: Path
+    run_id: str = ""
+    warnings: list = field(default_factory=list)     # dropped / refused messages, by node, topic and reason
+    incomplete: list = field(default_factory=list)   # samples a node filled or missed: the result is not whole
+    others: list = field(default_factory=list)       # other nodes on the domain (users' own: welcome)
+    foreign: list = field(default_factory=list)      # foreign nodes / publishers seen
+    interrupted: int = None                          # the signal that stopped the launcher
+    wall_s: float = 0.0
+    run_wall_s: float = 0.0            # the producer's own wall time (its final diagnostics), else
+                                       # first /clock seen by the launcher to the producer's exit
+    sim_s: float = 0.0
+    exit_codes: dict = field(default_factory=dict)
+    cpu_s: dict = field(default_factory=dict)         # whole life of each process
+    cpu_run_s: dict = field(default_factory=dict)     # first /clock to producer exit (no start-up)
+    killed: list = field(default_factory=list)
+    sim_wall_s: float = None
+    machine_busy: float = None         # busy fraction of all CPUs of the machine during the run (/proc/stat)
+    max_stall_s: float = 0.0           # longest wall time without /clock progress during the run
+    stalls: list = field(default_factory=list)    # (sim s, wall s, consumers with the oldest ack) > 1 s
+    recorder_counts: dict = None       # <bag>.counts.json: messages per topic
+    recorder_report: dict = None       # <bag>.counts.json whole: counts, refused messages, foreign sources
+    bag_counts: dict = None            # bag metadata (or read, with read_counts)
+    errors: dict = None                # from the bag: error_summary
+    monitor_summary: dict = None       # error monitor's summary JSON
+    diagnostics: dict = None           # last /diagnostics of each node (from the bag)
+    plot: Path = None
+    bag_error: str = None
+
+    @classmethod
+    def new(cls, scn, record, summary_path, log_dir, domain, **kw):
+        """A run's result before anything is known of it (``ok`` False until the run says otherwise)."""
+        return cls(ok=False, failure=None, scenario=scn, n_samples=scn.n_samples, n_nav=scn.n_nav, domain_id=domain,
+                   record=record, summary_path=summary_path, log_dir=log_dir, **kw)
+
+    @property
+    def imu_rate_msgs(self):
+        return self.n_samples / self.run_wall_s if self.run_wall_s > 0 else 0.0
+
+    @property
+    def status(self):
+        """The verdict line: FAILED, INCOMPLETE (samples filled or missing: never OK), OK with warnings, OK."""
+        if not self.ok:
+            return f"FAILED: {self.failure}"
+        if self.incomplete:
+            return "INCOMPLETE: " + "; ".join(self.incomplete + self.warnings)
+        if self.warnings:
+            return "OK with warnings: " + "; ".join(self.warnings)
+        return "OK"
+
+    @property
+    def exit_status(self):
+        """0 OK, 1 failed, 3 incomplete, 128 + the signal that interrupted it."""
+        if self.interrupted:
+            return 128 + self.interrupted
+        if not self.ok:
+            return 1
+        return 3 if self.incomplete else 0
+
+
+def summary_ready(path, since):
+    """The error monitor's summary file, once written (after ``since``) and final; else None."""
+    try:
+        if path.stat().st_mtime < since:
+            return None
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(data, dict) or not data.get("finished", True):
+        return None
+    return data
+
+
+
+def timing(res, t_sim_done, cpu_done, machine_done, cpu_hist):
+    """CPU per node over the producer's own timing window (consumers ready -> last ack)."""
+    if not (t_sim_done is not None and cpu_hist and cpu_done):
+        return
+    wall = res.sim_wall_s or res.run_wall_s
+    t_start = t_sim_done - wall
+    before = [h for h in cpu_hist if h[0] <= t_start]
+    _t, first, machine_first = before[-1] if before else cpu_hist[0]
+    res.run_wall_s = wall
+    res.cpu_run_s = {n: cpu_done[n] - first.get(n, 0.0) for n in cpu_done}
+    if machine_first and machine_done and machine_done[1] > machine_first[1]:
+        res.machine_busy = (machine_done[0] - machine_first[0]) / (machine_done[1] - machine_first[1])
+
+
+#: counters in the nodes' final diagnostics that mean the result lacks samples (the run is INCOMPLETE)
+_INCOMPLETE_COUNTERS = {"samples_filled": "samples filled (gap in the stamps)", "attitude_missing": "attitudes missing",
+                        "samples_missing": "samples missed", "commands_missing": "gimbal commands missing",
+                        "replay_missing": "replay samples missing", "unmatched_nav_fixes": "unmatched fixes"}
+#: counters that mean a message was not used as published, the result being whole
+_WARN_COUNTERS = {"acks_refused": "acks refused", "acks_from_unknown_nodes": "acks from unknown nodes",
+                  "deadline_misses": "realtime deadline misses", **_INCOMPLETE_COUNTERS}
+
+
+def run_incomplete(diagnostics):
+    """The samples each node filled or missed (one string each; empty: the result is whole)."""
+    return [w for w in run_warnings(diagnostics, None) if any(w.endswith(v) for v in _INCOMPLETE_COUNTERS.values())]
+
+
+def run_warnings(diagnostics, refused):
+    """Every dropped, refused or missing message of a run, by node, topic and reason (one string each)."""
+    out = []
+    for name, values in sorted((diagnostics or {}).items()):
+        node = name.replace("ssins: ", "")
+        for key, value in values.items():
+            if not (key.startswith("dropped ") or key in _WARN_COUNTERS):
+                continue
+            try:
+                n = int(float(value))
+            except (ValueError, OverflowError):
+                continue
+            if n <= 0:
+                continue
+            if key.startswith("dropped "):
+                out.append(f"{node}: {n} dropped on {key[len('dropped '):]}")
+            elif key in _WARN_COUNTERS:
+                out.append(f"{node}: {n} {_WARN_COUNTERS[key]}")
+    for topic, reasons in sorted((refused or {}).items()):
+        for reason, n in sorted(reasons.items()):
+            out.append(f"bag_recorder: {n} refused on {topic}: {reason} (not recorded)")
+    return out
+
+
+def read_back(opts, res):
+    """Counts, errors and the nodes' final diagnostics from the bag (the proof that it is readable)."""
+    try:
+        res.recorder_report = json.loads(runbag.counts_path(res.record).read_text())
+        res.recorder_counts = res.recorder_report["counts"]
+    except (OSError, ValueError, KeyError, TypeError):
+        res.recorder_report = res.recorder_counts = None
+    try:
+        res.bag_counts = (runbag.topic_counts if opts.read_counts else runbag.metadata_counts)(res.record)
+        res.diagnostics = runbag.last_diagnostics(res.record)
+        producer = res.diagnostics.get("ssins: sensor simulator") or res.diagnostics.get("ssins: bag play") or {}
+        try:
+            if int(producer.get("samples_published", producer.get("imu_samples_played", -1))) == res.n_samples:
+                res.sim_wall_s = float(producer["wall_time_s"])
+        except (KeyError, ValueError):
+            pass
+        series = runbag.error_series(res.record)
+        res.errors = runbag.error_summary(series)
+        if opts.plot:
+            from ..plots import plot_error_series
+            res.plot = Path(plot_error_series(opts.plot, series, title=f"{res.scenario.name}: node graph, "
+                                              f"{res.scenario.duration / units.HOUR:g} h"))
+    except BagError as exc:
+        res.bag_error = str(exc)
+        res.failure = res.failure or f"bag not readable: {exc}"
+    report = res.recorder_report or {}
+    res.incomplete = run_incomplete(res.diagnostics)
+    res.warnings = [w for w in run_warnings(res.diagnostics, report.get("rejected")) if w not in res.incomplete]
+    foreign = list(report.get("foreign") or [])
+    if foreign:
+        res.foreign = res.foreign or foreign
+        res.failure = res.failure or f"the recorder saw a foreign data source: {foreign[0]}"
+
+
+def write_summary(res):
+    """The error monitor's summary JSON plus a ``graph`` section (run figures, counts, bag errors)."""
+    data = dict(res.monitor_summary or {})
+    data["graph"] = graph_section(res)
+    tmp = res.summary_path.with_name(res.summary_path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1, sort_keys=True, default=str) + "\n")
+    tmp.replace(res.summary_path)
+
+
+def graph_section(res):
+    return {"ok": res.ok, "status": res.status, "exit_status": res.exit_status, "failure": res.failure,
+            "warnings": res.warnings, "incomplete": res.incomplete, "foreign": res.foreign,
+            "other_nodes": res.others, "run_id": res.run_id, "scenario": res.scenario.name,
+            "duration_h": res.scenario.duration / units.HOUR, "imu_rate_hz": res.scenario.imu_rate,
+            "nav_rate_hz": res.scenario.nav_rate, "n_samples": res.n_samples, "n_nav": res.n_nav,
+            "wall_s": res.wall_s, "run_wall_s": res.run_wall_s, "imu_msgs_per_s": res.imu_rate_msgs,
+            "real_time_factor": res.scenario.duration / res.run_wall_s if res.run_wall_s > 0 else None,
+            "max_stall_s": res.max_stall_s, "stalls": res.stalls, "machine_busy": res.machine_busy,
+            "exit_codes": res.exit_codes, "cpu_s": res.cpu_s, "cpu_run_s": res.cpu_run_s, "bag": str(res.record),
+            "bag_counts": res.bag_counts, "recorder": res.recorder_report,
+            "errors_from_bag": res.errors, "plot": str(res.plot) if res.plot else None,
+            "bag_error": res.bag_error, "domain_id": res.domain_id}
+
+
+def format_report(res):
+    """The final report: status line first, then error figures, counts, throughput."""
+    lines = [f"ssins graph: {res.status}"]
+    if res.run_wall_s > 0:
+        lines.append(f"  {res.n_samples} IMU samples in {res.run_wall_s:.1f} s "
+                     f"({res.imu_rate_msgs / 1000:.2f}k IMU msg/s, real-time factor "
+                     f"{res.scenario.duration / res.run_wall_s:.1f}x); total wall {res.wall_s:.1f} s")
+    e = res.errors or {}
+    if e:
+        lines.append(f"  navigation errors over {e['duration_h']:.4g} h (from the bag, /ssins/error/position):")
+        lines.append(f"    max latitude error    {e['max_lat_nmi']:.6g} nmile")
+        lines.append(f"    max longitude error   {e['max_lon_nmi']:.6g} nmile (east distance)")
+        lines.append(f"    max radial error      {e['max_radial_nmi']:.6g} nmile")
+        lines.append(f"    accuracy              1 nmile per {e['hours_per_nmile']:.4g} hours")
+        if "max_graph_minus_analytic_lat_nmi" in e:
+            lines.append(f"    graph vs analytic     max |d lat| {e['max_graph_minus_analytic_lat_nmi']:.3g}, "
+                         f"max |d lon| {e['max_graph_minus_analytic_lon_nmi']:.3g} nmile (Eq. 12)")
+    if res.bag_counts:
+        imu = res.bag_counts.get(t.TOPIC_IMU)
+        fix = res.bag_counts.get(t.TOPIC_NAV_FIX)
+        lines.append(f"  bag {res.record} (closed, read back with rosbags): {sum(res.bag_counts.values())} "
+                     f"messages; /ssins/imu {'not recorded' if imu is None else imu} (n_samples "
+                     f"{res.n_samples}), /ssins/nav/fix {'not recorded' if fix is None else fix} (n_nav {res.n_nav})")
+    if res.bag_error:
+        lines.append(f"  bag problem: {res.bag_error}")
+    if res.plot:
+        lines.append(f"  plot {res.plot}")
+    lines.append(f"  summary {res.summary_path}")
+    if res.cpu_run_s and res.n_samples:
+        per = ", ".join(f"{n} {1e6 * s / res.n_samples:.0f}" for n, s in res.cpu_run_s.items())
+        lines.append(f"  CPU us per IMU sample during the run: {per} "
+                     f"(total {1e6 * sum(res.cpu_run_s.values()) / res.n_samples:.0f}, {os.cpu_count()} CPUs"
+                     + (f", machine busy {100 * res.machine_busy:.0f} %" if res.machine_busy is not None else "")
+                     + ")")
+    bad = {n: c for n, c in res.exit_codes.items() if c not in (0, None) and c not in (130, 143)}
+    if bad:
+        lines.append("  exit codes: " + ", ".join(f"{n} {describe_exit(c)}" for n, c in bad.items()))
+    return "\n".join(lines)
