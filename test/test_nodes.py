@@ -209,7 +209,7 @@ def test_mechanization_matches_core_and_survives_bad_input(ros_context, ssins_no
     pub_imu = node.create_publisher(Imu, tc.TOPIC_IMU, tc.DATA_QOS)
     pub_ang = node.create_publisher(Vector3Stamped, tc.TOPIC_GIMBAL_ANGLES, tc.DATA_QOS)
     spinner = Spinner(node)
-    mech = ssins_node("mechanization", params={"duration_h": 0.01})
+    mech = ssins_node("mechanization", params={"duration_h": 0.01, "scenario_file": default_scenario_file()})
     wait_ready(spin_until, spinner, col, "mechanization", [pub_imu, pub_ang], mech)
 
     def send(s, f_p=None):
@@ -275,7 +275,8 @@ def test_gimbal_controller_torque_equals_servo_with_params_file(ros_context, ssi
     params = tmp_path / "gimbal.yaml"
     params.write_text(yaml.safe_dump({"gimbal_controller": {"ros__parameters": {
         "servo_inertia": gains.inertia, "servo_bandwidth_hz": gains.bandwidth_hz,
-        "servo_zeta": gains.zeta, "servo_integral_ratio": gains.integral_ratio, "ack_every": 7}}}))
+        "servo_zeta": gains.zeta, "servo_integral_ratio": gains.integral_ratio, "ack_every": 7,
+        "scenario_file": default_scenario_file()}}}))
     node = rclpy.create_node("servo_test", context=ros_context)
     col = Collector(node)
     col.add(Header, tc.TOPIC_ACK)
@@ -331,7 +332,8 @@ def test_error_monitor_errors_and_summary(ros_context, ssins_node, spin_until, t
     pub_truth = node.create_publisher(NavSatFix, tc.TOPIC_TRUTH_FIX, tc.DATA_QOS)
     spinner = Spinner(node)
     mon = ssins_node("error_monitor", params={"duration_h": duration_h, "summary_period_s": 1.0,
-                                              "summary_file": str(summary_file)})
+                                              "summary_file": str(summary_file),
+                                              "scenario_file": default_scenario_file()})
     wait_ready(spin_until, spinner, col, "error_monitor", [pub_nav, pub_truth], mon)
 
     n = scn.n_nav

@@ -248,7 +248,7 @@ def test_ctrl_c_during_start_up_is_quiet(ros_env, delay_s):
 def test_domain_probe_sees_a_node_and_the_environment_is_honoured(ros_context, ros_domain, tmp_path):
     from space_stable_ins.graph import domain
     node = rclpy.create_node("occupant", context=ros_context)
-    assert "/occupant" in domain.probe(ros_domain, 2.0)
+    assert "/occupant" in domain.probe(ros_domain, 2.0).nodes
     assert domain.explicit_domain(None, {"ROS_DOMAIN_ID": "42"}) == 42
     assert domain.explicit_domain(7, {"ROS_DOMAIN_ID": "42"}) == 7
     with pytest.raises(domain.DomainError, match="not a number"):

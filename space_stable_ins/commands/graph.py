@@ -12,9 +12,10 @@ def add_parser(subparsers):
                     "bag_recorder as separate processes (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), "
                     "supervise them, print the error summary and plot the errors read back from the bag.")
     p.add_argument("--scenario", default=None,
-                   help="scenario YAML (e.g. config/default.yaml); with --play: default the bag's scenario")
+                   help="scenario YAML or a shipped scenario's name (default: 'default'; with --play: the bag's)")
     p.add_argument("--hours", type=float, default=None, help="duration override (h)")
-    p.add_argument("--record", required=True, help="bag to write (a rosbag2 directory; must not exist)")
+    p.add_argument("--record", default=None,
+                   help="bag to write (a rosbag2 directory; must not exist; default out/<scenario>-<time>)")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     p.add_argument("--domain-id", type=int, default=None,
                    help="ROS_DOMAIN_ID for the graph (default: an exported ROS_DOMAIN_ID, else a free domain); "
@@ -41,6 +42,9 @@ def add_parser(subparsers):
     p.add_argument("--replay", choices=("auto", "on", "off"), default="auto",
                    help="raw-data replay (Sect. 5.2): start bag_replay and run the simulator with use_replay "
                         "(auto: when the scenario has a replay: mapping)")
+    p.add_argument("--extra-node", action="append", default=[], metavar="NAME=COMMAND",
+                   help="a user's node to run under the same supervision and logs (e.g. "
+                        "'myfilter=python3 my_filter.py'; repeatable); its topics are recorded")
     p.add_argument("--stall-timeout", type=float, default=60.0,
                    help="give up when sim time does not advance for this long (s)")
     p.set_defaults(func=run)
@@ -63,6 +67,21 @@ def node_params(items):
     return out
 
 
+def extra_nodes(items):
+    """``["name=command args", ...]`` -> {name: argv}."""
+    import shlex
+    out = {}
+    for item in items:
+        name, sep, command = item.partition("=")
+        if not (sep and name.strip() and command.strip()):
+            raise CommandError(f"--extra-node {item!r}: expected NAME=COMMAND")
+        try:
+            out[name.strip()] = shlex.split(command)
+        except ValueError as exc:
+            raise CommandError(f"--extra-node {item!r}: {exc}") from None
+    return out
+
+
 def options_from_args(args, **extra):
     from ..graph.runner import GraphOptions
     return GraphOptions(scenario_file=args.scenario, record=args.record, hours=args.hours,
@@ -71,7 +90,7 @@ def options_from_args(args, **extra):
                         log_dir=args.log_dir, force=args.force, stall_timeout=args.stall_timeout,
                         dds_profile=args.dds_profile, replay=args.replay, pacing=args.pacing,
                         real_time_factor=args.real_time_factor, play=args.play, play_topics=args.play_topics,
-                        node_params=node_params(args.param), **extra)
+                        node_params=node_params(args.param), extra_nodes=extra_nodes(args.extra_node), **extra)
 
 
 def execute(opts, out=None):

@@ -1,9 +1,13 @@
 """Run identity and the choice of a free ROS domain, so that concurrent runs never see each other.
 
-A domain is taken only when (a) no other process on this machine holds its lock file and
-(b) a probe participant on it finds no ROS node within ``probe_s``.  An explicit domain (option
-or exported ``ROS_DOMAIN_ID``) is checked the same way and refused, naming what occupies it; a
-domain this process holds already (a test fixture's, then the launcher's) is shared, not probed.
+A domain is chosen only when (a) no other process on this machine holds its lock file and (b) a
+probe participant on it finds no ROS node.  An explicit domain (option or exported
+``ROS_DOMAIN_ID``) is the user's: their own plain nodes are welcome there (listed, not refused);
+it is refused only when another ssins run is on it (an announcement on ``/ssins/run``, or a
+publisher on one of the graph's own topics), naming it.  The probe waits for discovery to settle:
+at least ``probe_s``, then until nothing new was discovered for SETTLE_S, at most
+``probe_s`` + MAX_EXTRA_S.  A domain this process holds already (a test fixture's, then the
+launcher's) is shared, not probed.
 The launcher, the test fixtures and the pytest plugin all use :func:`lease_domain`.
 """
 
@@ -14,6 +18,7 @@ import random
 import secrets
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
@@ -38,38 +43,86 @@ def new_run_id(raw):
     return f"{secrets.token_hex(4)}-{scenario_hash(raw)}"
 
 
+SETTLE_S = 0.6             # the probe ends when discovery found nothing new for this long ...
+MAX_EXTRA_S = 3.5          # ... at most this long after probe_s (Fast DDS re-announces every 3 s)
+
+
+@dataclass
+class ProbeResult:
+    """What a probe found on a domain: every node, and what of it belongs to another ssins run."""
+    nodes: list = field(default_factory=list)        # '/ns/name' (or '(unnamed node)')
+    runs: dict = field(default_factory=dict)         # run id -> node names announced on /ssins/run
+    graph_publishers: list = field(default_factory=list)    # 'node on topic' for the graph's own topics
+
+    @property
+    def ssins(self):
+        """The other ssins runs' nodes seen (empty: only users' own nodes, or nothing)."""
+        return sorted({n for names in self.runs.values() for n in names} |
+                      {p.split(" on ")[0] for p in self.graph_publishers})
+
+    def __bool__(self):
+        return bool(self.nodes)
+
+
 def probe(domain, probe_s=1.0):
-    """Names of the ROS nodes seen on ``domain`` within ``probe_s`` (localhost discovery).
+    """What is on ``domain`` (localhost discovery): :class:`ProbeResult`, after discovery settled.
 
     Endpoint discovery (every rclpy node publishes /parameter_events) is faster than the node names
     (they come with rmw's ros_discovery_info), so either counts: a node whose name is not known yet
-    is reported as '(unnamed node)'.
+    is reported as '(unnamed node)'.  The latched ``/ssins/run`` announcements name another run.
     """
+    import json
+
     import rclpy
     from rclpy.signals import SignalHandlerOptions
+    from std_msgs.msg import String
+
+    from ..nodes import contract as t
+    from ..nodes.spinner import Spinner
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(domain), signal_handler_options=SignalHandlerOptions.NO)
+    found = ProbeResult()
     try:
         node = rclpy.create_node(f"{PROBE_NODE}_{os.getpid()}", context=ctx, enable_rosout=False,
                                  start_parameter_services=False)
+
+        def announced(msg):
+            try:
+                a = json.loads(msg.data)
+                found.runs.setdefault(str(a.get("run_id") or "(no run id)"), set()).add(f"/{a['node']}")
+            except (ValueError, KeyError, TypeError, AttributeError):
+                found.runs.setdefault("(unreadable announcement)", set()).add("?")
+        node.create_subscription(String, t.TOPIC_RUN, announced, t.ROSTER_QOS)
+        spinner = Spinner(node)
         try:
-            deadline = time.monotonic() + probe_s
-            seen = set()
-            while time.monotonic() < deadline:
-                time.sleep(0.05)
-                seen |= {f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()
-                         if not n.startswith(PROBE_NODE)}
+            t0 = time.monotonic()
+            last, changed = None, t0
+            while True:
+                spinner.spin_for(0.05)
+                now = time.monotonic()
+                seen = {f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()
+                        if not n.startswith(PROBE_NODE)}
                 others = [i for i in node.get_publishers_info_by_topic("/parameter_events")
                           if not i.node_name.startswith(PROBE_NODE)]
-                topics = [t for t, _ in node.get_topic_names_and_types() if t != "/parameter_events"]
+                topics = {tp for tp, _ in node.get_topic_names_and_types()} - {"/parameter_events", t.TOPIC_RUN}
                 if (others or topics) and not seen:
                     seen.add("(unnamed node)")
-                if seen:            # occupied: a little longer, to name what is there
-                    deadline = min(deadline, time.monotonic() + 0.5)
+                state = (frozenset(seen), frozenset(topics), len(others),
+                         frozenset((k, frozenset(v)) for k, v in found.runs.items()))
+                if state != last:
+                    last, changed = state, now
+                if now - t0 >= probe_s and (now - changed >= SETTLE_S or now - t0 >= probe_s + MAX_EXTRA_S):
+                    break
+            found.graph_publishers = sorted(
+                f"/{i.node_name} on {tp}" for tp in set(t.PUBLISHERS) & topics
+                for i in node.get_publishers_info_by_topic(tp) if not i.node_name.startswith(PROBE_NODE))
             named = {n for n in seen if n != "(unnamed node)"}
-            return sorted(named or seen)
+            found.nodes = sorted(named or seen)
+            found.runs = {k: sorted(v) for k, v in found.runs.items()}
+            return found
         finally:
+            spinner.shutdown()
             node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
@@ -86,6 +139,7 @@ class DomainLease:
 
     def __init__(self, domain):
         self.domain = domain
+        self.others = []            # nodes already on an explicit domain (users' own)
         self._released = False
 
     def release(self):
@@ -159,12 +213,16 @@ def lease_domain(option=None, environ=None, probe_s=1.0, candidates=DOMAIN_RANGE
         if fh is None:
             raise DomainError(f"ROS_DOMAIN_ID {domain} is in use by another ssins process on this machine "
                               f"({holder or 'lock held'}); choose another or leave it out to get a free one")
-        nodes = probe(domain, probe_s)
-        if nodes:
+        found = probe(domain, probe_s)
+        if found.ssins:
             fh.close()
-            raise DomainError(f"ROS_DOMAIN_ID {domain} is in use: nodes {', '.join(nodes)} are on it (another "
-                              "run?); choose another domain or leave it out to get a free one")
-        return _hold(domain, fh)
+            runs = ", ".join(sorted(found.runs)) or "publishing on the graph's topics: " + \
+                ", ".join(found.graph_publishers)
+            raise DomainError(f"ROS_DOMAIN_ID {domain} is in use: nodes {', '.join(found.ssins)} of another ssins "
+                              f"run ({runs}) are on it; choose another domain or leave it out to get a free one")
+        lease = _hold(domain, fh)
+        lease.others = found.nodes           # the user's own nodes: welcome
+        return lease
     order = list(candidates)
     random.SystemRandom().shuffle(order)
     recent = {d for d, t in _RELEASED.items() if time.monotonic() - t < COOLDOWN_S}

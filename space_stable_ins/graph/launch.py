@@ -50,11 +50,24 @@ def node_specs(opts, scenario_file, record, summary, run_id, replay=False):
     for name, argv in list(exes.items()) + list((opts.extra_nodes or {}).items()):
         if not argv or shutil.which(str(argv[0])) is None:
             raise GraphError(f"node '{name}': command {' '.join(map(str, argv or ['(empty)']))!r} not found")
-    specs = [NodeSpec(name, node_argv(exes.get(name) or console_script(name), params[name]))
+    # users' nodes (replacements, extra nodes) need no protocol of ours: named as the launcher names them, they
+    # are members of the run for every roster (not foreign), whether or not they announce themselves
+    users = run_members(opts)
+    for name in params:
+        params[name]["run_members"] = users or [""]
+    if opts.extra_nodes:
+        params[RECORDER].setdefault("record_nodes", list(opts.extra_nodes))
+    specs = [NodeSpec(name, node_argv(exes.get(name) or console_script(name), params[name])
+                      + (["-r", f"__node:={name}"] if name in exes else []))
              for name in START_ORDER if name in wanted]
-    extra = [NodeSpec(name, node_argv(argv, dict(common, use_sim_time=True)))
+    extra = [NodeSpec(name, node_argv(argv, dict(common, use_sim_time=True)) + ["-r", f"__node:={name}"])
              for name, argv in (opts.extra_nodes or {}).items()]
     return extra + specs
+
+
+def run_members(opts):
+    """The users' nodes of a run (replacements and extra nodes), by the node name the launcher gives them."""
+    return [*(opts.executables or {}), *(opts.extra_nodes or {})]
 
 
 #: Fast DDS XML: reliable writers heartbeat every 20 ms and answer NACKs at once (Fast DDS

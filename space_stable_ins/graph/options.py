@@ -2,6 +2,7 @@
 before anything is started or written)."""
 
 import shutil
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -11,6 +12,7 @@ from ..bags.writer import check_new_bag_path, is_bag_dir
 from ..core import platform
 from ..core import scenario as scenario_mod
 from ..nodes import contract as t
+from ..resources import config_path
 
 SIMULATOR, RECORDER, REPLAY, PLAY = t.SIMULATOR, t.RECORDER, t.REPLAY, t.PLAY
 CONSUMER_NODES = (t.CONTROLLER, t.MECHANIZATION, t.MONITOR)
@@ -25,8 +27,8 @@ class GraphError(Exception):
 
 @dataclass
 class GraphOptions:
-    scenario_file: str = None          # default: the played bag's scenario (play), else required
-    record: str = None
+    scenario_file: str = None          # default: the played bag's scenario (play), else config/default.yaml
+    record: str = None                 # default: out/<scenario>-<time>
     hours: float = None
     storage: str = "mcap"
     domain_id: int = None              # default: an exported ROS_DOMAIN_ID, else a free domain
@@ -95,12 +97,6 @@ def prepare(opts):
         if missing:
             raise GraphError(f"--param bag_recorder.topics must include {missing}: the run's report and its "
                              "checks are read from the bag")
-    if not opts.record:
-        raise GraphError("--record: the bag to write is required")
-    try:
-        record = check_new_bag_path(opts.record)
-    except BagError as exc:
-        raise GraphError(f"--record: {exc}") from None
     text = None
     if opts.play:
         if opts.pacing == "realtime":
@@ -110,8 +106,12 @@ def prepare(opts):
         except BagError as exc:
             raise GraphError(f"--play: {exc}") from None
     if opts.scenario_file is None and text is None:
-        raise GraphError("--scenario is required (or --play BAG, whose scenario is used)")
+        opts.scenario_file = str(config_path("default.yaml"))      # the installed default scenario
     scn = scenario_mod.load(opts.scenario_file) if opts.scenario_file else scenario_mod.loads(text)
+    try:
+        record = check_new_bag_path(opts.record or default_record(scn.name))
+    except BagError as exc:
+        raise GraphError(f"--record: {exc}") from None
     changes = {k: float(v) for k, v in (("duration_h", opts.hours), ("imu_rate_hz", opts.imu_rate),
                                          ("nav_rate_hz", opts.nav_rate)) if v is not None}
     if changes:
@@ -143,6 +143,11 @@ def prepare(opts):
         scenario_file = log_dir / "scenario.yaml"
         scenario_file.write_text(text)
     return scn, str(Path(scenario_file).resolve()), record, summary, log_dir
+
+
+def default_record(scenario_name):
+    """Where a run is recorded when no --record is given: ``out/<scenario>-<local time>``."""
+    return str(Path("out") / f"{scenario_name}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
 def check_platform_loop(opts, scn):

@@ -9,7 +9,7 @@ from ..core import units
 from ..nodes import contract as t
 from ..nodes.process import EXIT_INCOMPLETE
 from ..report.graph_run import GraphResult, read_back, summary_ready, timing, write_summary
-from .launch import graph_env, node_specs
+from .launch import graph_env, node_specs, run_members
 from .options import PLAY, RECORDER, REPLAY, SIMULATOR, with_replay
 from .supervisor import Supervisor, describe_exit, machine_cpu_seconds
 from .watch import Watch
@@ -56,7 +56,7 @@ class RunSupervision:
                  f"(free), run {res.run_id}; recording {res.record} ({opts.storage}); logs {res.log_dir}")
         try:
             self.sup.start()
-            self.watch = Watch(res.domain_id, res.run_id)
+            self.watch = Watch(res.domain_id, res.run_id, members=run_members(opts))
             while not self._step():
                 pass
             self._end_nodes()

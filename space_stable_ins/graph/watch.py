@@ -10,7 +10,7 @@ class Watch:
     """The launcher's own node (own rclpy context): /clock progress, the acks (who holds a stall), the
     producer's end of stream, and the run's roster (foreign nodes and publishers on the run's topics)."""
 
-    def __init__(self, domain, run_id):
+    def __init__(self, domain, run_id, members=()):
         import rclpy
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
@@ -35,7 +35,8 @@ class Watch:
         self.node.create_subscription(Header, t.TOPIC_END, self._end, t.LATCHED_QOS)
         self.foreign = []
         watch = sorted(t.PUBLISHERS) + [t.TOPIC_ACK]
-        self.roster = RunRoster(self.node, run_id, watch=watch, on_foreign=self.foreign.append, period_s=0.5)
+        self.roster = RunRoster(self.node, run_id, watch=watch, on_foreign=self.foreign.append, period_s=0.5,
+                                members=members)
         self.roster.announce()
         self.spinner = Spinner(self.node)
 
@@ -61,7 +62,7 @@ class Watch:
 
     def other_nodes(self):
         """The nodes on the domain that are not this run's (users' own nodes: welcome, listed in the summary)."""
-        own = {a["node"] for a in self.roster.own()} | {self.node.get_name()}
+        own = {a["node"] for a in self.roster.own()} | {self.node.get_name()} | self.roster.members
         return sorted(f"{ns.rstrip('/')}/{n}" for n, ns in self.node.get_node_names_and_namespaces()
                       if n not in own and not n.startswith("_"))
 

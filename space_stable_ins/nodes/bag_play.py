@@ -21,7 +21,7 @@ from . import contract as t
 from . import flow
 from .diagnostics import diagnostic_array
 from .lockstep import CreditGate
-from .params import RUN_ID, NodeParameterError, Param, check_unknown_parameters, declare, declare_all
+from .params import RUN_ID, RUN_PARAMS, NodeParameterError, Param, check_unknown_parameters, declare, declare_all
 from .process import EXIT_OK, NodeRuntimeError, process_args, run_node
 from .roster import RunRoster
 from .spinner import Spinner
@@ -50,7 +50,7 @@ OWN_PARAMS = (
     Param("finish_timeout_s", 60.0, "lockstep: wait this long for the last sample's acks", lambda v: v > 0,
           "must be > 0"),
 )
-PARAMS = OWN_PARAMS + (RUN_ID,)
+PARAMS = OWN_PARAMS + RUN_PARAMS
 
 
 class BagPlayNode(Node):

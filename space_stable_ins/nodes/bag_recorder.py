@@ -29,7 +29,7 @@ from . import contract as t
 from .adapters import cdr_frame_id, cdr_stamp_ns, index_of_ns
 from .guard import InputGuard
 from .lockstep import FlowAcker
-from .params import RUN_ID, NodeParameterError, Param, check_unknown_parameters, declare, declare_all, \
+from .params import RUN_ID, RUN_PARAMS, NodeParameterError, Param, check_unknown_parameters, declare, declare_all, \
     explicit_parameters
 from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node, stop_requested, stop_signal_name
 from .roster import RunRoster
@@ -71,8 +71,10 @@ OWN_PARAMS = (
           "must be > 0"),
     Param("flush_s", 1.0, "flush the bag every this many wall seconds (crash safety)", lambda v: 0 < v <= 60,
           "must be in (0, 60] s"),
+    Param("record_nodes", [""], "nodes (e.g. a user's, beside the graph) whose published topics are recorded too, "
+          "as they appear"),
 )
-PARAMS = OWN_PARAMS + (RUN_ID,)
+PARAMS = OWN_PARAMS + RUN_PARAMS
 
 
 def message_class(msgtype):
@@ -125,6 +127,8 @@ class BagRecorder(Node):
         except BagError as exc:
             raise NodeParameterError(f"parameter 'output': {exc}") from None
         topics, complete, storage = p["topics"], p["complete_topics"], p["storage"]
+        self.record_nodes = [x.lstrip("/") for x in p["record_nodes"] if x]
+        self._next_discovery = 0.0
         # the run's own messages only: the sample grid and the end are set from /ssins/scenario
         self.guard = InputGuard(self, verb="refused a message (not the run's own, not recorded)")
         for topic, frame in t.TOPIC_FRAMES.items():
@@ -336,8 +340,26 @@ class BagRecorder(Node):
             self._try_final()
         if self._pending:
             self._resolve_pending()
+        if self.record_nodes and time.monotonic() >= self._next_discovery:
+            self._next_discovery = time.monotonic() + 0.5
+            self._discover_node_topics()
         if self.acker is None:
             self._check_ready()
+
+    def _discover_node_topics(self):
+        """The topics the ``record_nodes`` publish, recorded from when they appear (their types from the graph)."""
+        for name in self.record_nodes:
+            ns, _, base = name.rpartition("/")
+            try:
+                published = self.get_publisher_names_and_types_by_node(base, "/" + ns)
+            except Exception:       # noqa: BLE001 - NodeNameNonExistentError: not (yet) in the graph
+                continue
+            for topic, types in published:
+                if topic in self._subs or topic in self._pending or topic in ("/rosout", "/parameter_events") \
+                        or not types:
+                    continue
+                self.get_logger().info(f"{topic} ({types[0]}, from {name}): recorded from now on")
+                self._subscribe(topic, types[0])
 
     def _flush_if_due(self):
         """Crash safety: flush once ``flush_s`` (less one poll) has passed, checked after every poll, so

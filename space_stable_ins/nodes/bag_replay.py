@@ -24,7 +24,7 @@ from ..core import units
 from . import adapters as ad
 from . import contract as t
 from .diagnostics import diagnostic_array
-from .params import RUN_ID, SCENARIO_PARAMS, NodeParameterError, Param, declare, declare_all, load_scenario
+from .params import RUN_ID, RUN_PARAMS, SCENARIO_PARAMS, NodeParameterError, Param, declare, declare_all, load_scenario
 from .process import EXIT_OK, NodeRuntimeError, run_node
 from .roster import RunRoster
 from .spinner import Spinner
@@ -48,7 +48,7 @@ OWN_PARAMS = (
           "must be > 0"),
     Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
 )
-PARAMS = SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
+PARAMS = SCENARIO_PARAMS + OWN_PARAMS + RUN_PARAMS
 
 
 class BagReplayNode(Node):

@@ -20,7 +20,7 @@ from . import adapters as ad
 from . import contract as t
 from .consumer import CONSUMER_SCENARIO_PARAMS, StreamEnd, consumer_io, stream_scenario
 from .diagnostics import diagnostic_array
-from .params import RUN_ID, NodeParameterError, Param, declare_all
+from .params import RUN_PARAMS, NodeParameterError, Param, declare_all
 from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, run_node
 
 NODE_NAME = "error_monitor"
@@ -30,23 +30,23 @@ OWN_PARAMS = (
           lambda v: v > 0, "must be > 0"),
     Param("summary_file", "", "JSON file the running summary is written to (empty: none)"),
 )
-PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
+PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + RUN_PARAMS
 
 
 class ErrorMonitorNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
-        self.scn = scn = stream_scenario(self)
-        self.dt = 1.0 / scn.imu_rate
-        self.t_end = scn.n_nav / scn.nav_rate
-        p = declare_all(self, OWN_PARAMS)
+        p = declare_all(self, OWN_PARAMS)           # checked before waiting for a stream's scenario
         self.period = p["summary_period_s"]
         self.summary_file = p["summary_file"]
         if self.summary_file:
             folder = os.path.dirname(os.path.abspath(self.summary_file))
             if not os.path.isdir(folder):
                 raise NodeParameterError(f"parameter 'summary_file': directory {folder} does not exist")
+        self.scn = scn = stream_scenario(self)
+        self.dt = 1.0 / scn.imu_rate
+        self.t_end = scn.n_nav / scn.nav_rate
         q = t.DATA_QOS
         self.pub_err = self.create_publisher(Vector3Stamped, t.TOPIC_ERROR_POSITION, q)
         self.pub_ana = self.create_publisher(Vector3Stamped, t.TOPIC_ERROR_ANALYTIC, q)

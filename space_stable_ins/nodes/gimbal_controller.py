@@ -22,7 +22,7 @@ from . import contract as t
 from . import flow
 from .consumer import CONSUMER_SCENARIO_PARAMS, StreamEnd, consumer_io, stream_scenario
 from .diagnostics import diagnostic_array
-from .params import RUN_ID, NodeParameterError, Param, declare_all
+from .params import RUN_PARAMS, NodeParameterError, Param, declare_all
 from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, NodeRuntimeError, run_node
 
 NODE_NAME = "gimbal_controller"
@@ -37,23 +37,24 @@ OWN_PARAMS = (
           lambda v: 0 < v < 90, "must be in (0, 90) deg"),
     Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
 )
-PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
+PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + RUN_PARAMS
 
 
 class GimbalControllerNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
-        scn = stream_scenario(self)
-        self.dt = 1.0 / scn.imu_rate
-        p = declare_all(self, OWN_PARAMS)
+        p = declare_all(self, OWN_PARAMS)           # checked before waiting for a stream's scenario
         gains = ServoGains(inertia=p["servo_inertia"], bandwidth_hz=p["servo_bandwidth_hz"], zeta=p["servo_zeta"],
                            integral_ratio=p["servo_integral_ratio"])
-        self.platform = scn.platform
         try:
-            self.servo = ServoController(gains) if self.platform is None else PlatformController(self.platform)
+            servo = ServoController(gains)
         except ValueError as exc:
             raise NodeParameterError(f"parameters 'servo_*': {exc}") from None
+        scn = stream_scenario(self)
+        self.dt = 1.0 / scn.imu_rate
+        self.platform = scn.platform
+        self.servo = servo if self.platform is None else PlatformController(self.platform)
         self.monitor = pf.ControllerMonitor(self.platform) if self.platform is not None else None
         ack_every = p["ack_every"]
         self.lock_deg = p["gimbal_lock_warn_deg"]

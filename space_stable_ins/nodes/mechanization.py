@@ -32,7 +32,7 @@ from . import adapters as ad
 from . import contract as t
 from .consumer import CONSUMER_SCENARIO_PARAMS, StreamEnd, consumer_io, stream_scenario
 from .diagnostics import diagnostic_array
-from .params import RUN_ID, Param, declare_all
+from .params import RUN_PARAMS, Param, declare_all
 from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, run_node
 from .spinner import steady_clock
 
@@ -44,7 +44,7 @@ OWN_PARAMS = (
           lambda v: v >= 1, "must be >= 1"),
     Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
 )
-PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
+PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + RUN_PARAMS
 
 
 def horizontal_sigma(t, drift_norm, arw_norm):
@@ -63,11 +63,11 @@ class MechanizationNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
+        p = declare_all(self, OWN_PARAMS)           # checked before waiting for a stream's scenario
         scn = stream_scenario(self)
         self.scn = scn
         self.dt = 1.0 / scn.imu_rate
         self.spn = scn.samples_per_nav
-        p = declare_all(self, OWN_PARAMS)
         self.max_gap = p["max_gap_samples"]
         self.diag_period = p["diagnostics_period_s"]
         self.nav = NavComputerCore(scn)

@@ -108,6 +108,9 @@ def scenario_params(default_file: str) -> tuple[Param, ...]:
 SCENARIO_PARAMS = scenario_params(default_scenario_file())
 RUN_ID = Param("run_id", "", "the run's identity (the launcher sets it; empty: started alone)",
                lambda v: "\n" not in v, "must be one line")
+RUN_MEMBERS = Param("run_members", [""], "nodes of this run that do not announce themselves on /ssins/run (users' "
+                    "plain nodes the launcher started; the launcher sets it)")
+RUN_PARAMS = (RUN_ID, RUN_MEMBERS)
 
 
 def scenario_changes(p: dict[str, Any]) -> dict[str, float]:

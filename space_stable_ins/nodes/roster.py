@@ -31,10 +31,15 @@ class RunRoster:
 
     def __init__(self, node: Any, run_id: str, watch: Iterable[str] = (),
                  on_foreign: Callable[[str], None] | None = None, period_s: float = 1.0,
-                 persist_s: float = 2.0) -> None:
+                 persist_s: float = 2.0, members: Iterable[str] | None = None) -> None:
         from std_msgs.msg import String
         self.node = node
         self.run_id = run_id
+        if members is None:             # the launcher's list (parameter run_members), else none
+            from .params import RUN_MEMBERS, declare
+            members = declare(node, RUN_MEMBERS) if not node.has_parameter(RUN_MEMBERS.name) else \
+                node.get_parameter(RUN_MEMBERS.name).value
+        self.members = {m.lstrip("/") for m in members if m}
         self.watch = list(watch)
         self.on_foreign = on_foreign
         self.peers = {}              # (node, pid) -> announcement
@@ -78,12 +83,16 @@ class RunRoster:
         own = self.own()
         own_names = {a["node"] for a in own}
         for topic in self.watch:
+            if topic == contract.TOPIC_ACK and not self.run_id:
+                continue        # started by hand: every consumer acks, and nothing says who belongs
             infos = [i for i in self.node.get_publishers_info_by_topic(topic)
                      if i.node_name != "_NODE_NAME_UNKNOWN_"]
-            expected = sum(a["publishes"].count(topic) for a in own) if self.run_id else 1
+            # members the launcher started that do not announce (users' plain nodes) publish as the run's own
+            silent = sum(1 for i in infos if i.node_name in self.members and i.node_name not in own_names)
+            expected = sum(a["publishes"].count(topic) for a in own) + silent if self.run_id else 1 + silent
             if len(infos) > expected:
                 names = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
-                odd = {n for n in names if n.rsplit("/", 1)[-1] not in own_names}
+                odd = {n for n in names if n.rsplit("/", 1)[-1] not in own_names | self.members}
                 who = odd or {n for n in names if names.count(n) > 1} or set(names)
                 out.append(f"{len(infos)} publishers on {topic} where this run has {expected}: "
                            f"foreign {', '.join(sorted(who))}")

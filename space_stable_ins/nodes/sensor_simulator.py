@@ -34,7 +34,7 @@ from . import flow
 from .diagnostics import diagnostic_array
 from .guard import InputGuard
 from .lockstep import CreditGate
-from .params import RUN_ID, SCENARIO_PARAMS, NodeParameterError, Param, declare, declare_all, load_scenario
+from .params import RUN_ID, RUN_PARAMS, SCENARIO_PARAMS, NodeParameterError, Param, declare, declare_all, load_scenario
 from .process import EXIT_OK, NodeRuntimeError, run_node
 from .roster import RunRoster
 from .spinner import Spinner
@@ -75,7 +75,7 @@ OWN_PARAMS = (
     Param("plant_friction", ServoPlant.friction, "single-inertia plant: viscous friction, N m s/rad",
           lambda v: v >= 0, "must be >= 0"),
 )
-PARAMS = SCENARIO_PARAMS + OWN_PARAMS + (RUN_ID,)
+PARAMS = SCENARIO_PARAMS + OWN_PARAMS + RUN_PARAMS
 
 
 class SensorSimulatorNode(Node):
