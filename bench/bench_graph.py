@@ -15,13 +15,20 @@ mechanization, error_monitor and bag_recorder as separate processes on config/de
 * baselines (``--baselines``): the same flow control with stand-in nodes (bench/standin.py, no
   navigation maths: rclpy/DDS cost alone), and the stand-in simulator with the recorder only.
 
+* side by side (``--vs REF``): the same ``ssins graph`` run of this tree and of git revision REF (checked
+  out into a temporary worktree, run with PYTHONPATH on it), alternating ``--pairs`` times; prints each
+  run's IMU msg/s and CPU per sample, and the ratio pair by pair.
+
 Usage: python bench/bench_graph.py [--hours 0.05] [--rate 200] [--domain-id N] [--storage mcap]
        [--baselines] [--dds-profile auto|tuned|none|FILE] [--window N] [--strict] [--keep]
+       [--vs REF [--pairs 3]]
 """
 
 import argparse
+import json
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -110,6 +117,48 @@ def report(label, res, show_drops=True):
     return ok, util
 
 
+def run_tree(tree, root, label, args):
+    """``ssins graph`` of the code in ``tree`` as a subprocess; (IMU msg/s, CPU us per sample, ok)."""
+    record = root / label
+    env = dict(os.environ, PYTHONPATH=str(tree), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    cmd = [sys.executable, "-c", "import sys; from space_stable_ins.cli import main; sys.exit(main())", "graph",
+           "--scenario", str(Path(tree) / "config" / "default.yaml"), "--hours", str(args.hours),
+           "--imu-rate", str(args.rate), "--nav-rate", "10", "--record", str(record)]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=root)
+    summaries = sorted(root.rglob(f"{label}*summary.json"))
+    if not summaries:
+        print(f"  {label}: no summary ({r.returncode}): {r.stdout[-500:]} {r.stderr[-500:]}")
+        return 0.0, 0.0, False
+    g = json.loads(summaries[0].read_text())["graph"]
+    cpu = sum((g.get("cpu_run_s") or {}).values())
+    n = g.get("n_samples_planned") or g["n_samples"]
+    return g["imu_msgs_per_s"] or 0.0, 1e6 * cpu / n, bool(g["ok"])
+
+
+def side_by_side(args, root):
+    """This tree against git revision ``args.vs``, alternating runs (A B A B ...)."""
+    here = Path(__file__).resolve().parents[1]
+    old = root / "old-tree"
+    subprocess.run(["git", "-C", str(here), "worktree", "add", "--detach", "-q", str(old), args.vs], check=True)
+    try:
+        ratios = []
+        print(f"side by side: this tree vs {args.vs}, {args.hours:g} h at {args.rate:g} Hz, {args.pairs} pairs "
+              f"(load before: {os.getloadavg()[0]:.2f})")
+        for i in range(args.pairs):
+            new_rate, new_cpu, new_ok = run_tree(here, root, f"new{i}", args)
+            old_rate, old_cpu, old_ok = run_tree(old, root, f"old{i}", args)
+            ratio = new_rate / old_rate if old_rate else float("nan")
+            ratios.append(ratio)
+            print(f"  pair {i + 1}: this tree {new_rate:7.0f} IMU msg/s ({new_cpu:5.0f} us CPU/sample, "
+                  f"{'ok' if new_ok else 'FAILED'}), {args.vs} {old_rate:7.0f} ({old_cpu:5.0f} us, "
+                  f"{'ok' if old_ok else 'FAILED'}): ratio {ratio:.2f}")
+        ratios.sort()
+        print(f"  ratio this tree / {args.vs}: median {ratios[len(ratios) // 2]:.2f} "
+              f"(min {ratios[0]:.2f}, max {ratios[-1]:.2f})")
+    finally:
+        subprocess.run(["git", "-C", str(here), "worktree", "remove", "--force", str(old)], check=False)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=0.05, help="sim hours (default 0.05 = 36000 samples)")
@@ -122,10 +171,15 @@ def main():
     ap.add_argument("--baselines", action="store_true", help="also the stand-in (transport-only) runs")
     ap.add_argument("--strict", action="store_true", help="exit 1 below the target or with drops")
     ap.add_argument("--keep", action="store_true", help="keep the bags (printed path)")
+    ap.add_argument("--vs", default=None, metavar="REF", help="also run git revision REF, alternating")
+    ap.add_argument("--pairs", type=int, default=3, help="--vs: alternating pairs of runs")
     args = ap.parse_args()
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     root = Path(tempfile.mkdtemp(prefix="ssins_bench_graph_"))
     try:
+        if args.vs:
+            side_by_side(args, root)
+            return 0
         res = run("graph", root, args, read_counts=True)
         ok, util = report("full graph (4 nodes + bag_recorder)", res)
         rate = res.imu_rate_msgs

@@ -12,12 +12,14 @@
   ros__parameters:
     # Every node but sensor_simulator runs on the simulator's /clock.
     use_sim_time: true
-    # Scenario (nodes/common.py load_scenario), the same for every node:
-    # scenario_file: <share>/config/default.yaml   # default: the installed default scenario
+    # Scenario (nodes/params.py, nodes/consumer.py), the same for every node:
+    # scenario_file: a YAML file or a shipped name; default: the installed default scenario for
+    #   sensor_simulator and bag_replay, the stream's (the latched /ssins/scenario) for the consumers
     duration_h: 0.0       # > 0 overrides the scenario's duration (h)
     imu_rate_hz: 0.0      # > 0 overrides the IMU sample rate (Hz)
     nav_rate_hz: 0.0      # > 0 overrides the navigation rate (Hz); imu_rate must be a whole multiple
     run_id: ""            # set by `ssins graph`: the run's id; nodes of another run are reported as foreign
+    run_members: [""]     # set by `ssins graph`: users' plain nodes of the run (never foreign)
 
 sensor_simulator:
   ros__parameters:

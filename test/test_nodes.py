@@ -445,38 +445,26 @@ def test_bad_parameters_exit_2_without_traceback(ssins_node, tmp_path):
 
 
 # --------------------------------------------------------------------------- (g)
-def test_nodes_yaml_documents_every_parameter_with_its_default(ros_env, ros_domain):
-    """config/nodes.yaml: every declared parameter, each with the node's default; sim time but for the simulator."""
+def test_nodes_yaml_documents_every_parameter_with_its_default():
+    """config/nodes.yaml: every declared parameter (the nodes' Param specs, which --help prints and the
+    launcher checks against), each with the node's default; sim time for all but the simulator."""
+    import importlib
     from pathlib import Path
-    from rclpy.signals import SignalHandlerOptions
-    from space_stable_ins.nodes.error_monitor import ErrorMonitorNode
-    from space_stable_ins.nodes.gimbal_controller import GimbalControllerNode
-    from space_stable_ins.nodes.mechanization import MechanizationNode
-    from space_stable_ins.nodes.sensor_simulator import SensorSimulatorNode
 
     path = Path(__file__).resolve().parents[1] / "config" / "nodes.yaml"
     doc = yaml.safe_load(path.read_text())
-    contexts = []
-    for args in (["--ros-args", "--params-file", str(path)], None):
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, args=args, domain_id=ros_domain, signal_handler_options=SignalHandlerOptions.NO)
-        contexts.append(ctx)
-    try:
-        for cls in (SensorSimulatorNode, GimbalControllerNode, MechanizationNode, ErrorMonitorNode):
-            with_file, plain = cls(context=contexts[0]), cls(context=contexts[1])
-            name = with_file.get_name()
-            documented = dict(doc["/**"]["ros__parameters"], **doc[name]["ros__parameters"])
-            declared = set(with_file.list_parameters([], 0).names) - {"start_type_description_service"}
-            assert declared - {"scenario_file"} == set(documented), name
-            for key, value in documented.items():
-                if key == "use_sim_time":
-                    continue
-                default = plain.get_parameter(key).value
-                assert type(value) is type(default) and value == default, (name, key, value, default)
-                assert with_file.get_parameter(key).value == default
-            assert with_file.get_parameter("use_sim_time").value is (name != "sensor_simulator")
-            with_file.destroy_node()
-            plain.destroy_node()
-    finally:
-        for ctx in contexts:
-            rclpy.try_shutdown(context=ctx)
+    for name in ("sensor_simulator", "gimbal_controller", "mechanization", "error_monitor", "bag_recorder",
+                 "bag_play", "bag_replay"):
+        specs = {p.name: p for p in importlib.import_module(f"space_stable_ins.nodes.{name}").PARAMS}
+        own = doc[name]["ros__parameters"]
+        documented = dict(doc["/**"]["ros__parameters"], **own)
+        full = name in ("sensor_simulator", "gimbal_controller", "mechanization", "error_monitor")
+        if full:        # every parameter, scenario_file aside (its default is the install's / the stream's)
+            wanted = set(specs) - {"scenario_file"} | {"use_sim_time"}
+            assert set(documented) == wanted, (name, set(documented) ^ wanted)
+            assert documented["use_sim_time"] is (name != "sensor_simulator"), name
+        else:           # what is documented (the required and long ones are comments) is what it declares
+            assert set(own) - {"use_sim_time"} <= set(specs), (name, set(own) - set(specs))
+        for key, value in (documented if full else own).items():
+            if key != "use_sim_time":
+                assert type(value) is type(specs[key].default) and value == specs[key].default, (name, key, value)

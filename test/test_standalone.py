@@ -44,9 +44,9 @@ def test_simulator_alone_publishes_at_200_hz_of_wall_time(ros_context, ssins_nod
 
 
 @pytest.mark.parametrize("name, waits_for", [
-    ("gimbal_controller", "waiting for /ssins/imu"),
-    ("mechanization", "waiting for /ssins/imu"),
-    ("error_monitor", "waiting for /ssins/nav/fix"),
+    ("gimbal_controller", "waiting for the scenario on /ssins/scenario"),     # no scenario_file: the stream's
+    ("mechanization", "waiting for the scenario on /ssins/scenario"),
+    ("error_monitor", "waiting for the scenario on /ssins/scenario"),
     ("bag_recorder", "waiting for publishers on"),
 ])
 def test_a_consumer_alone_says_what_it_waits_for(ssins_node, tmp_path, name, waits_for):

@@ -32,8 +32,8 @@ class RunSupervision:
         self.res = GraphResult.new(scn, record, summary_path, log_dir, domain, run_id=run_id)
         self.replay = with_replay(opts, scn)
         self.producer = PLAY if opts.play else SIMULATOR
-        self.sup = Supervisor(node_specs(opts, scenario_file, record, summary_path, run_id, self.replay),
-                              graph_env(domain, opts.dds_profile, log_dir), log_dir)
+        self.specs = node_specs(opts, scenario_file, record, summary_path, run_id, self.replay)
+        self.sup = Supervisor(self.specs, {}, log_dir)
         self.state = HookState(self.sup, run_id, domain)
         self.watch = None
         self.failure = None
@@ -55,10 +55,15 @@ class RunSupervision:
                  + f"{'; raw-data replay (bag_replay)' if self.replay else ''}; ROS_DOMAIN_ID={res.domain_id} "
                  f"(free), run {res.run_id}; recording {res.record} ({opts.storage}); logs {res.log_dir}")
         try:
-            self.sup.start()
-            self.watch = Watch(res.domain_id, res.run_id, members=run_members(opts))
-            while not self._step():
-                pass
+            try:
+                self.sup.env = graph_env(res.domain_id, opts.dds_profile, res.log_dir)
+                self.sup.start()
+            except OSError as exc:          # a full disk or a read-only folder for the logs
+                self.failure = f"cannot write the node logs in {res.log_dir}: {exc.strerror or exc} (errno {exc.errno})"
+            if self.failure is None:
+                self.watch = Watch(res.domain_id, res.run_id, members=run_members(opts))
+                while not self._step():
+                    pass
             self._end_nodes()
         finally:
             if self.sup.procs:
@@ -186,12 +191,15 @@ class RunSupervision:
         if res.monitor_summary is None:
             res.monitor_summary = summary_ready(res.summary_path, self.t0_wall)
         rec = sup.procs.get(RECORDER)
-        if rec is not None and not rec.stopped_cleanly():
-            res.bag_error = f"bag_recorder ended with {describe_exit(rec.returncode)}"
+        if rec is None:
+            res.bag_error = "none recorded: bag_recorder did not start"
+        elif not rec.stopped_cleanly():
+            why = rec.last_error()
+            res.bag_error = f"bag_recorder ended with {describe_exit(rec.returncode)}" + (f": {why}" if why else "")
             res.failure = res.failure or res.bag_error
         if res.interrupted and not res.record.exists():
             res.bag_error = "none recorded: the run was interrupted before bag_recorder opened the bag"
-        else:
+        elif rec is not None:
             read_back(self.opts, res)
         for name, code in res.exit_codes.items():
             if code == EXIT_INCOMPLETE and not any(x.startswith(f"{name}") for x in res.incomplete):

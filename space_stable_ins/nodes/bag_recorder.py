@@ -197,8 +197,8 @@ class BagRecorder(Node):
             return
         try:
             self.bag.write(conn, ns, data)
-        except Exception as exc:       # noqa: BLE001 - a full disk, say: stop with status 1, bag closed
-            self.write_error = f"writing {conn.topic} failed: {type(exc).__name__}: {exc}"
+        except (BagError, OSError) as exc:      # a full disk, say: stop with status 1, what was flushed kept
+            self.write_error = f"writing {conn.topic} to {self.bag.path} failed: {_describe_os_error(exc)}"
             raise Stopped() from None
         self._last_rx = time.monotonic()
 
@@ -408,22 +408,42 @@ class BagRecorder(Node):
                         break
             except Stopped:
                 pass
-        self.close()
+        return self.close()
 
     def close(self):
+        """Close the bag and write its counts; a write failure here is returned as one line (exit status 1)."""
+        reported = self.write_error         # a write failure while recording already ended the node
         if self.rejected:
             self.bag.set_custom_data(REJECTED_KEY, yaml.safe_dump(self.rejected))
-        counts = self.bag.close()
+        try:
+            counts = self.bag.close()
+        except (BagError, OSError) as exc:
+            self.write_error = self.write_error or f"closing {self.bag.path} failed: {_describe_os_error(exc)} " \
+                "(what was flushed is kept: `ssins bag repair` rebuilds its index)"
+            return None if self.write_error == reported else self.write_error
         out = {"bag": str(self.bag.path), "storage": self.bag.storage, "counts": counts,
                "total": int(sum(counts.values())), "rejected": self.rejected,
                "foreign": list(self.roster.foreign), "run_id": self.roster.run_id}
-        counts_path(self.bag.path).write_text(json.dumps(out, indent=1, sort_keys=True) + "\n")
+        path = counts_path(self.bag.path)
+        try:
+            path.write_text(json.dumps(out, indent=1, sort_keys=True) + "\n")
+        except OSError as exc:
+            path.unlink(missing_ok=True)
+            self.write_error = self.write_error or f"writing {path} failed: {_describe_os_error(exc)}"
         width = max(len(x) for x in counts) if counts else 0
         lines = "\n".join(f"  {x:<{width}} {n}" for x, n in counts.items())
         refused = sum(sum(v.values()) for v in self.rejected.values())
         self.get_logger().info(f"bag {self.bag.path} closed, {sum(counts.values())} messages"
                                f"{f', {refused} refused' if refused else ''}:\n{lines}")
-        return counts
+        return None if self.write_error == reported else self.write_error
+
+
+def _describe_os_error(exc):
+    """'No space left on device (errno 28)' for an OSError (also one a BagError wraps), else its text."""
+    cause = exc if isinstance(exc, OSError) else exc.__cause__ or exc.__context__
+    if isinstance(cause, OSError) and cause.errno:
+        return f"{cause.strerror or cause} (errno {cause.errno})"
+    return f"{type(exc).__name__}: {exc}"
 
 
 def main(args=None):

@@ -81,7 +81,8 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, name
     ``factory()`` builds the node; a node with a ``run()`` method runs its own loop (its return
     value is the exit status), others are spun.  A node may define ``on_shutdown()`` (final
     diagnostics, files), called before it is destroyed, also after SIGINT/SIGTERM (the context is
-    still up then).  ``params`` and ``doc`` are what ``--help`` prints.
+    still up then); if it returns a string, that is what failed (logged, exit status 1).  ``params``
+    and ``doc`` are what ``--help`` prints.
     """
     args = list(sys.argv if args is None else args)
     if wants_help(args):
@@ -129,11 +130,16 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, name
         status = EXIT_RUNTIME_ERROR
     finally:
         if node is not None:
+            problem = None
             try:
                 if hasattr(node, "on_shutdown"):
-                    node.on_shutdown()
+                    problem = node.on_shutdown()        # a string: what failed (a file not written)
             except Exception as exc:           # noqa: BLE001 - best effort at shutdown
                 _logger(node, name).warning(f"at shutdown: {type(exc).__name__}: {exc}")
+            if isinstance(problem, str) and problem:
+                _logger(node, name).error(problem)
+                status = EXIT_RUNTIME_ERROR
+                _Stop.signum = None                     # the failure, not the signal, is the exit status
             node.destroy_node()
         rclpy.try_shutdown()
     if _Stop.signum is not None:

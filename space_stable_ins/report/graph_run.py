@@ -50,6 +50,7 @@ class GraphResult:
     diagnostics: dict = None           # last /diagnostics of each node (from the bag)
     plot: Path = None
     bag_error: str = None
+    done: dict = field(default_factory=dict)     # what was done: samples published, recorded, processed
 
     @classmethod
     def new(cls, scn, record, summary_path, log_dir, domain, **kw):
@@ -182,13 +183,45 @@ def read_back(opts, res):
         res.failure = res.failure or f"the recorder saw a foreign data source: {foreign[0]}"
 
 
+def what_was_done(res):
+    """Samples published (the producer's last diagnostics), recorded (the recorder's counts) and processed
+    (each consumer's): the summary of a failed run states these, not the plan."""
+    diag = res.diagnostics or {}
+    producer = diag.get("ssins: sensor simulator") or diag.get("ssins: bag play") or {}
+    counts = res.recorder_counts or res.bag_counts or {}
+
+    def number(v):
+        try:
+            return int(float(v))
+        except (TypeError, ValueError):
+            return None
+    done = {"samples_planned": res.n_samples,
+            "samples_published": number(producer.get("samples_published", producer.get("imu_samples_played"))),
+            "samples_recorded": counts.get(t.TOPIC_IMU),
+            "nav_steps_recorded": counts.get(t.TOPIC_NAV_FIX)}
+    mech = diag.get("ssins: mechanization") or {}
+    if "samples_processed" in mech:
+        done["samples_processed_mechanization"] = number(mech["samples_processed"])
+    return done
+
+
 def write_summary(res):
-    """The error monitor's summary JSON plus a ``graph`` section (run figures, counts, bag errors)."""
-    data = dict(res.monitor_summary or {})
-    data["graph"] = graph_section(res)
+    """The error monitor's summary JSON plus a ``graph`` section (run figures, counts, bag errors).
+
+    A write failure (a full disk, a read-only folder) fails the run with one line naming the path and
+    the error; nothing half-written is left (the temporary file is removed)."""
+    res.done = what_was_done(res)
     tmp = res.summary_path.with_name(res.summary_path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True, default=str) + "\n")
-    tmp.replace(res.summary_path)
+    try:
+        data = dict(res.monitor_summary or {})
+        data["graph"] = graph_section(res)
+        tmp.write_text(json.dumps(data, indent=1, sort_keys=True, default=str) + "\n")
+        tmp.replace(res.summary_path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        res.ok = False
+        res.failure = res.failure or f"cannot write the summary {res.summary_path}: {exc.strerror or exc} " \
+            f"(errno {exc.errno})"
 
 
 def graph_section(res):
@@ -196,12 +229,14 @@ def graph_section(res):
             "warnings": res.warnings, "incomplete": res.incomplete, "foreign": res.foreign,
             "other_nodes": res.others, "run_id": res.run_id, "scenario": res.scenario.name,
             "duration_h": res.scenario.duration / units.HOUR, "imu_rate_hz": res.scenario.imu_rate,
-            "nav_rate_hz": res.scenario.nav_rate, "n_samples": res.n_samples, "n_nav": res.n_nav,
-            "wall_s": res.wall_s, "run_wall_s": res.run_wall_s, "imu_msgs_per_s": res.imu_rate_msgs,
+            "nav_rate_hz": res.scenario.nav_rate, "n_samples_planned": res.n_samples, "n_nav": res.n_nav,
+            "n_samples": res.done.get("samples_published") if not res.ok else res.n_samples, "done": res.done,
+            "wall_s": res.wall_s, "run_wall_s": res.run_wall_s,
+            "imu_msgs_per_s": res.imu_rate_msgs if res.ok else None,
             "real_time_factor": res.scenario.duration / res.run_wall_s if res.run_wall_s > 0 else None,
             "max_stall_s": res.max_stall_s, "stalls": res.stalls, "machine_busy": res.machine_busy,
             "exit_codes": res.exit_codes, "cpu_s": res.cpu_s, "cpu_run_s": res.cpu_run_s, "bag": str(res.record),
-            "bag_counts": res.bag_counts, "recorder": res.recorder_report,
+            "bag_counts": res.bag_counts or res.recorder_counts, "recorder": res.recorder_report,
             "errors_from_bag": res.errors, "plot": str(res.plot) if res.plot else None,
             "bag_error": res.bag_error, "domain_id": res.domain_id}
 

@@ -1,0 +1,173 @@
+"""The graph as ROS 2 users run it (issue: one time base, replays that never lie, users' own nodes
+welcome): every message in sim time, ``--help`` of every node, a consumer on the stream's scenario,
+the end of stream, a paused consumer re-synchronising, a user's plain nodes beside the graph."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+import yaml
+
+from space_stable_ins.bags import reader
+from space_stable_ins.graph import domain
+from space_stable_ins.graph.options import GraphOptions, prepare
+from space_stable_ins.nodes import contract as tc
+from space_stable_ins.nodes.spinner import Spinner
+from space_stable_ins.resources import config_path
+
+NODES = ("sensor_simulator", "gimbal_controller", "mechanization", "error_monitor", "bag_recorder", "bag_replay",
+         "bag_play")
+SHORT = {"duration_h": 0.003, "imu_rate_hz": 100.0, "output_interval_s": 0.1}
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_help_prints_the_parameters_and_starts_nothing(name):
+    exe = str(Path(sys.executable).parent / name)
+    r = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=60,
+                       env=dict(os.environ, ROS_DOMAIN_ID="231"))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith(f"usage: ros2 run space_stable_ins {name}") and "parameters (default):" in r.stdout
+    assert "run_id" in r.stdout and "[INFO]" not in r.stdout + r.stderr         # no node was started
+
+
+def test_a_graph_bag_spans_the_sim_duration_only(ssins_graph):
+    """Every message, /diagnostics and the latched topics included, is stamped in the run's sim time."""
+    run = ssins_graph(SHORT)
+    info, _ = reader.bag_info(run.bag)
+    first = min(i.first_ns for i in info.values() if i.count)
+    last = max(i.last_ns for i in info.values() if i.count)
+    duration_s = run.scenario.duration
+    assert 0 <= first and last <= duration_s * 1e9 + 1, {t: (i.first_ns, i.last_ns) for t, i in info.items()}
+    diag = [ns for topic, ns, _ in reader.iter_raw(run.bag, {tc.TOPIC_DIAGNOSTICS})]
+    assert diag and max(diag) <= duration_s * 1e9 + 1 and max(diag) >= 0.9 * duration_s * 1e9, diag
+    # the consumers finished at the end of stream by themselves (exit 0), the summary says OK
+    assert run.summary["graph"]["status"] == "OK" and run.summary["graph"]["exit_status"] == 0
+    assert "end of stream" in run.logs["mechanization.log"].read_text()
+
+
+def test_graph_defaults_need_no_arguments(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    scn, scenario_file, record, summary, log_dir = prepare(GraphOptions())
+    assert scn.name == "default" and Path(scenario_file) == config_path("default.yaml").resolve()
+    assert record.parent == Path("out") and record.name.startswith("default-")
+
+
+def _wait_log(proc, needle, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while needle not in proc.log() and time.monotonic() < deadline and proc.alive():
+        time.sleep(0.1)
+    return needle in proc.log()
+
+
+def test_a_consumer_takes_the_streams_scenario_and_refuses_another(ssins_node, tmp_path):
+    scn_path = tmp_path / "short.yaml"
+    raw = yaml.safe_load(config_path("default.yaml").read_text())
+    raw.update(name="stream_scenario", duration_h=0.002)
+    scn_path.write_text(yaml.safe_dump(raw))
+    other = dict(raw, name="not_the_stream", duration_h=0.004)
+    other_path = tmp_path / "other.yaml"
+    other_path.write_text(yaml.safe_dump(other))
+    mech = ssins_node("mechanization")                                      # no scenario_file
+    wrong = ssins_node("error_monitor", params={"scenario_file": str(other_path)}, name="wrong_monitor")
+    sim = ssins_node("sensor_simulator", params={"scenario_file": str(scn_path), "pacing": "realtime",
+                                                 "real_time_factor": 4.0})
+    assert _wait_log(mech, "scenario 'stream_scenario' from /ssins/scenario"), mech.describe()
+    assert wrong.wait(40.0) == 2, wrong.describe()
+    line = next(x for x in wrong.log().splitlines() if "parameter error" in x)
+    assert "is not the stream's on /ssins/scenario" in line and "duration_h" in line, line
+    assert sim.wait(60.0) == 0, sim.describe()
+    # the simulator's end of stream ends the consumer that followed it (exit 0, or 3 with samples missed)
+    assert mech.wait(30.0) in (0, 3), mech.describe()
+    assert "end of stream" in mech.log() and "Traceback" not in mech.log()
+
+
+def test_the_probe_refuses_only_another_ssins_run(ros_context, ros_domain):
+    from std_msgs.msg import String
+    user = rclpy.create_node("talker", context=ros_context)
+    user.create_publisher(String, "/chatter", 10)
+    spinner = Spinner(user)
+    answers = [domain.probe(ros_domain, 1.0) for _ in range(2)]          # the same answer every time
+    for found in answers:
+        assert "/talker" in found.nodes and not found.ssins, found
+    pub = user.create_publisher(String, tc.TOPIC_RUN, tc.ROSTER_QOS)
+    pub.publish(String(data=json.dumps({"run_id": "other-run", "node": "sensor_simulator", "pid": 1,
+                                        "publishes": [tc.TOPIC_IMU]})))
+    spinner.drain()
+    found = domain.probe(ros_domain, 1.0)
+    assert found.runs == {"other-run": ["/sensor_simulator"]} and found.ssins == ["/sensor_simulator"], found
+    spinner.shutdown()
+    user.destroy_node()
+
+
+def test_plain_user_nodes_before_and_after_the_start_are_welcome(tmp_path, ros_env, ros_domain):
+    """A plain rclpy node (no ssins import) that subscribes to graph topics and publishes its own, started
+    before the graph, and one started by the graph (--extra-node): the run is OK, the first is listed
+    among the other nodes, the second's topic is recorded."""
+    script = tmp_path / "echo_node.py"
+    script.write_text(
+        "import sys, rclpy\n"
+        "from rclpy.node import Node\n"
+        "from sensor_msgs.msg import NavSatFix\n"
+        "from std_msgs.msg import Float64\n"
+        "rclpy.init(args=sys.argv)\n"
+        "n = Node(sys.argv[1] if len(sys.argv) > 1 and not sys.argv[1].startswith('-') else 'echo')\n"
+        "pub = n.create_publisher(Float64, '/user/' + n.get_name() + '/latitude', 10)\n"
+        "n.create_subscription(NavSatFix, '/ssins/nav/fix', lambda m: pub.publish(Float64(data=m.latitude)), 10)\n"
+        "try:\n    rclpy.spin(n)\nexcept BaseException:\n    pass\n")
+    before = subprocess.Popen([sys.executable, str(script), "early_user"], env=ros_env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(2.0)
+        scn = tmp_path / "short.yaml"
+        raw = yaml.safe_load(config_path("default.yaml").read_text())
+        raw.update(SHORT)
+        scn.write_text(yaml.safe_dump(raw))
+        r = subprocess.run([str(Path(sys.executable).parent / "ssins"), "graph", "--scenario", str(scn),
+                            "--domain-id", str(ros_domain), "--record", str(tmp_path / "run"),
+                            "--extra-node", f"late_user={sys.executable} {script}"],
+                           env=ros_env, capture_output=True, text=True, timeout=300)
+    finally:
+        before.send_signal(signal.SIGINT)
+        before.wait(10)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "ssins graph: OK" in r.stdout, r.stdout
+    summary = json.loads(next((tmp_path).rglob("*summary.json")).read_text())
+    assert "/early_user" in summary["graph"]["other_nodes"], summary["graph"]
+    info, _ = reader.bag_info(tmp_path / "run")
+    assert info["/user/late_user/latitude"].count > 0, sorted(info)
+
+
+def test_a_paused_realtime_consumer_resumes_and_the_run_says_so(ssins_graph):
+    """SIGSTOP of the mechanization for 20 s in a realtime run, then SIGCONT: it re-synchronises and
+    navigates to the end; what it missed is counted, and the run is INCOMPLETE (exit 3), never OK."""
+    pause = {}
+
+    def hook(state):
+        mech = state.sup.procs["mechanization"]
+        if "stopped" not in pause and state.sim_s >= 4.0:
+            os.kill(mech.pid, signal.SIGSTOP)
+            pause["stopped"] = time.monotonic()
+        elif "stopped" in pause and "resumed" not in pause and time.monotonic() - pause["stopped"] >= 20.0:
+            os.kill(mech.pid, signal.SIGCONT)
+            pause["resumed"] = time.monotonic()
+
+    run = ssins_graph({"duration_h": 0.0125, "imu_rate_hz": 400.0, "output_interval_s": 0.1}, pacing="realtime",
+                      hook=hook, allow_incomplete=True, stall_timeout=60.0)
+    assert "resumed" in pause, pause
+    g = run.summary["graph"]
+    mech = run.result.diagnostics["ssins: mechanization"]
+    n = run.scenario.n_samples
+    assert int(mech["samples_processed"]) == n, mech               # it went on to the last sample
+    assert len(run.nav) == run.scenario.n_nav, len(run.nav)         # a fix for every navigation step
+    filled = int(mech["samples_filled"])
+    if filled:
+        assert g["status"].startswith("INCOMPLETE") and g["exit_status"] == 3, g
+        assert any("samples filled" in x for x in g["incomplete"]), g
+    else:                                                          # the writer's history held the backlog
+        assert g["status"] == "OK", g
