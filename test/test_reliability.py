@@ -255,3 +255,43 @@ def test_domain_probe_sees_a_node_and_the_environment_is_honoured(ros_context, r
         domain.explicit_domain(None, {"ROS_DOMAIN_ID": "x"})
     node.destroy_node()
     assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+
+
+def test_a_foreign_copy_of_the_stream_never_takes_the_run_s_place_in_the_bag(ssins_graph, ros_context, tmp_path):
+    """A foreign /ssins/imu publisher copying the stream's rate and stamps (the next samples' stamps,
+    plausible values) from mid-run: the run fails, and every IMU message in its bag is byte for byte
+    the one a clean run of the same seed recorded at that stamp (the recorder tells whose message is
+    whose by the publisher's sequence, not by the stamp); the bag says it saw foreign messages."""
+    from sensor_msgs.msg import Imu
+
+    from space_stable_ins.bags import reader
+    from space_stable_ins.bags.runbag import TAINTED_KEY
+    clean = ssins_graph(SHORT, hours=0.02)
+    node = rclpy.create_node("copycat", context=ros_context)
+    box = {}
+    dt_ns = int(1e9 / SHORT["imu_rate_hz"])
+
+    def hook(state):
+        if state.sim_s < 2.0:
+            return
+        pub = box.setdefault("imu", node.create_publisher(Imu, tc.TOPIC_IMU, tc.DATA_QOS))
+        k = int(round(state.sim_s * SHORT["imu_rate_hz"]))
+        for j in range(k + 1, k + 21):          # the next samples' stamps, as the simulator will send them
+            m = Imu()
+            m.header.frame_id = "stable_element"
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(j * dt_ns, 1_000_000_000)
+            m.linear_acceleration.z = 9.8
+            pub.publish(m)
+
+    with pytest.raises(GraphTestError, match=r"foreign"):
+        ssins_graph(SHORT, hours=0.02, hook=hook)
+    node.destroy_node()
+    bag = tmp_path / "graph2" / "run.mcap"
+    ours = {ns: bytes(d) for _t, ns, d in reader.iter_raw(clean.bag, {tc.TOPIC_IMU})}
+    got = [(ns, bytes(d)) for _t, ns, d in reader.iter_raw(bag, {tc.TOPIC_IMU})]
+    assert len(got) > 2 * SHORT["imu_rate_hz"], len(got)            # it recorded past the intrusion's start
+    different = [ns for ns, d in got if ours.get(ns) != d]
+    assert different == [], f"{len(different)} IMU messages not the run's own, first at {different[:3]}"
+    _, custom = reader.bag_info(bag)
+    tainted = yaml.safe_load(custom[TAINTED_KEY])
+    assert tainted["topics"] == [tc.TOPIC_IMU] and tainted["refused"][tc.TOPIC_IMU] > 0, tainted

@@ -14,7 +14,7 @@ import pytest
 import rclpy
 import yaml
 
-from space_stable_ins.bags import reader
+from space_stable_ins.bags import reader, runbag
 from space_stable_ins.graph import domain
 from space_stable_ins.graph.options import GraphOptions, prepare
 from space_stable_ins.nodes import contract as tc
@@ -39,15 +39,13 @@ def test_help_prints_the_parameters_and_starts_nothing(name):
 def test_a_graph_bag_spans_the_sim_duration_only(ssins_graph):
     """Every message, /diagnostics and the latched topics included, is stamped in the run's sim time."""
     run = ssins_graph(SHORT)
-    info, _ = reader.bag_info(run.bag)
-    first = min(i.first_ns for i in info.values() if i.count)
-    last = max(i.last_ns for i in info.values() if i.count)
+    s = runbag.summary(run.bag)
     duration_s = run.scenario.duration
-    assert 0 <= first and last <= duration_s * 1e9 + 1, {t: (i.first_ns, i.last_ns) for t, i in info.items()}
+    assert 0 <= s.first_ns and s.last_ns <= duration_s * 1e9 + 1, (s.first_ns, s.last_ns)
     diag = [ns for topic, ns, _ in reader.iter_raw(run.bag, {tc.TOPIC_DIAGNOSTICS})]
     assert diag and max(diag) <= duration_s * 1e9 + 1 and max(diag) >= 0.9 * duration_s * 1e9, diag
     # the consumers finished at the end of stream by themselves (exit 0), the summary says OK
-    assert run.summary["graph"]["status"] == "OK" and run.summary["graph"]["exit_status"] == 0
+    assert run.result.status == "OK" and run.result.exit_status == 0
     assert "end of stream" in run.logs["mechanization.log"].read_text()
 
 
@@ -92,14 +90,14 @@ def test_the_probe_refuses_only_another_ssins_run(ros_context, ros_domain):
     user = rclpy.create_node("talker", context=ros_context)
     user.create_publisher(String, "/chatter", 10)
     spinner = Spinner(user)
-    answers = [domain.probe(ros_domain, 1.0) for _ in range(2)]          # the same answer every time
+    answers = [domain.probe(ros_domain, 2.5) for _ in range(2)]          # the same answer every time
     for found in answers:
         assert "/talker" in found.nodes and not found.ssins, found
     pub = user.create_publisher(String, tc.TOPIC_RUN, tc.ROSTER_QOS)
     pub.publish(String(data=json.dumps({"run_id": "other-run", "node": "sensor_simulator", "pid": 1,
                                         "publishes": [tc.TOPIC_IMU]})))
-    spinner.drain()
-    found = domain.probe(ros_domain, 1.0)
+    spinner.spin_for(0.1)
+    found = domain.probe(ros_domain, 2.5)
     assert found.runs == {"other-run": ["/sensor_simulator"]} and found.ssins == ["/sensor_simulator"], found
     spinner.shutdown()
     user.destroy_node()
@@ -120,7 +118,8 @@ def test_plain_user_nodes_before_and_after_the_start_are_welcome(tmp_path, ros_e
         "pub = n.create_publisher(Float64, '/user/' + n.get_name() + '/latitude', 10)\n"
         "n.create_subscription(NavSatFix, '/ssins/nav/fix', lambda m: pub.publish(Float64(data=m.latitude)), 10)\n"
         "try:\n    rclpy.spin(n)\nexcept BaseException:\n    pass\n")
-    before = subprocess.Popen([sys.executable, str(script), "early_user"], env=ros_env, stdout=subprocess.DEVNULL,
+    env = dict(ros_env, SSINS_DOMAIN_LOCK_DIR=str(tmp_path / "locks"))      # the user's domain, not the test's lease
+    before = subprocess.Popen([sys.executable, str(script), "early_user"], env=env, stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)
     try:
         time.sleep(2.0)
@@ -131,7 +130,7 @@ def test_plain_user_nodes_before_and_after_the_start_are_welcome(tmp_path, ros_e
         r = subprocess.run([str(Path(sys.executable).parent / "ssins"), "graph", "--scenario", str(scn),
                             "--domain-id", str(ros_domain), "--record", str(tmp_path / "run"),
                             "--extra-node", f"late_user={sys.executable} {script}"],
-                           env=ros_env, capture_output=True, text=True, timeout=300)
+                           env=env, capture_output=True, text=True, timeout=300)
     finally:
         before.send_signal(signal.SIGINT)
         before.wait(10)
@@ -160,14 +159,14 @@ def test_a_paused_realtime_consumer_resumes_and_the_run_says_so(ssins_graph):
     run = ssins_graph({"duration_h": 0.0125, "imu_rate_hz": 400.0, "output_interval_s": 0.1}, pacing="realtime",
                       hook=hook, allow_incomplete=True, stall_timeout=60.0)
     assert "resumed" in pause, pause
-    g = run.summary["graph"]
-    mech = run.result.diagnostics["ssins: mechanization"]
+    g = run.result
+    mech = g.diagnostics["ssins: mechanization"]
     n = run.scenario.n_samples
     assert int(mech["samples_processed"]) == n, mech               # it went on to the last sample
     assert len(run.nav) == run.scenario.n_nav, len(run.nav)         # a fix for every navigation step
     filled = int(mech["samples_filled"])
     if filled:
-        assert g["status"].startswith("INCOMPLETE") and g["exit_status"] == 3, g
-        assert any("samples filled" in x for x in g["incomplete"]), g
+        assert g.status.startswith("INCOMPLETE") and g.exit_status == 3, g.status
+        assert any("samples filled" in x for x in g.incomplete), g.incomplete
     else:                                                          # the writer's history held the backlog
-        assert g["status"] == "OK", g
+        assert g.status == "OK", g.status

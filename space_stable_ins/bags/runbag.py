@@ -25,6 +25,8 @@ REJECTED_KEY = "ssins.rejected"
 RUN_ID_KEY = "ssins.run_id"
 #: custom_data key of the foreign sources the recorder saw (YAML list)
 FOREIGN_KEY = "ssins.foreign"
+#: custom_data key of foreign messages the recorder saw and refused (YAML: topics, counts, span)
+TAINTED_KEY = "ssins.tainted"
 #: custom_data key set by ``ssins bag repair`` (YAML: when, what was dropped, what was restored)
 REPAIR_KEY = "ssins.repair"
 

@@ -43,7 +43,7 @@ def new_run_id(raw):
     return f"{secrets.token_hex(4)}-{scenario_hash(raw)}"
 
 
-SETTLE_S = 0.6             # the probe ends when discovery found nothing new for this long ...
+SETTLE_S = 1.0             # the probe ends when discovery found nothing new for this long ...
 MAX_EXTRA_S = 3.5          # ... at most this long after probe_s (Fast DDS re-announces every 3 s)
 
 

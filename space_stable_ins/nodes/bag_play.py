@@ -21,7 +21,8 @@ from . import contract as t
 from . import flow
 from .diagnostics import diagnostic_array
 from .lockstep import CreditGate
-from .params import RUN_ID, RUN_PARAMS, NodeParameterError, Param, check_unknown_parameters, declare, declare_all
+from .params import (RUN_ID, RUN_MEMBERS, RUN_PARAMS, NodeParameterError, Param, check_unknown_parameters,
+                     declare, declare_all)
 from .process import EXIT_OK, NodeRuntimeError, process_args, run_node
 from .roster import RunRoster
 from .spinner import Spinner
@@ -68,6 +69,7 @@ class BagPlayNode(Node):
         self.start_timeout = p["start_timeout_s"]
         self.finish_timeout = p["finish_timeout_s"]
         run_id = declare(self, RUN_ID)
+        declare(self, RUN_MEMBERS)             # the roster takes it (users' nodes of the run)
         check_unknown_parameters(self, process_args())
         try:
             topics, _ = reader.bag_info(self.bag)

@@ -22,16 +22,17 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from ..bags.errors import BagError
-from ..bags.runbag import FOREIGN_KEY, REJECTED_KEY, RUN_ID_KEY, SCENARIO_KEY, counts_path
+from ..bags.runbag import FOREIGN_KEY, REJECTED_KEY, RUN_ID_KEY, SCENARIO_KEY, TAINTED_KEY, counts_path
 from ..bags.typestore import leading_stamp
 from ..bags.writer import BagWriter
 from . import contract as t
 from .adapters import cdr_frame_id, cdr_stamp_ns, index_of_ns
 from .guard import InputGuard
 from .lockstep import FlowAcker
-from .params import RUN_ID, RUN_PARAMS, NodeParameterError, Param, check_unknown_parameters, declare, declare_all, \
-    explicit_parameters
+from .params import (RUN_ID, RUN_MEMBERS, RUN_PARAMS, NodeParameterError, Param, check_unknown_parameters,
+                     declare, declare_all, explicit_parameters)
 from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node, stop_requested, stop_signal_name
+from .provenance import OwnStream
 from .roster import RunRoster
 from .spinner import Spinner, steady_clock
 
@@ -121,6 +122,7 @@ class BagRecorder(Node):
         self.flush_s = p["flush_s"]
         self.idle_ack_s = p["idle_ack_s"]
         run_id = declare(self, RUN_ID)
+        declare(self, RUN_MEMBERS)             # the roster takes it (users' nodes of the run)
         check_unknown_parameters(self, process_args())
         try:
             self.bag = BagWriter(p["output"], p["storage"]).open()
@@ -131,6 +133,7 @@ class BagRecorder(Node):
         self._next_discovery = 0.0
         # the run's own messages only: the sample grid and the end are set from /ssins/scenario
         self.guard = InputGuard(self, verb="refused a message (not the run's own, not recorded)")
+        self.own_stream = OwnStream()
         for topic, frame in t.TOPIC_FRAMES.items():
             self.guard.expect_frame(topic, frame)
         self._tracked = {x: 0 for x in complete if x}
@@ -210,13 +213,19 @@ class BagRecorder(Node):
             out.setdefault(topic, {})[reason] = n
         return out
 
-    def _accept_sample(self, topic, msgtype, data):
-        """The stamp (ns) of a message on a sample-stamped topic if it is the run's own, else None (refused)."""
+    def _accept_sample(self, topic, msgtype, data, seq=None):
+        """The stamp (ns) of a message on a sample-stamped topic if it is the run's own, else None (refused):
+        the publisher's sequence first (nodes/provenance.py), so that a foreign copy of the next stamp can
+        never make the run's own message look like a duplicate."""
         try:
             ns = cdr_stamp_ns(data)
             frame = cdr_frame_id(data).decode("utf-8", "replace")
         except (ValueError, IndexError, struct.error):       # a runt message
             self.guard.drop(topic, "unreadable message")
+            return None
+        if not self.own_stream.own(topic, seq, ns):
+            self.guard.drop(topic, "not from the run's publisher (publication sequence)")
+            self._mark_tainted()
             return None
         if not finite_payload(msgtype, data):
             self.guard.drop(topic, "non-finite value (NaN/inf)")
@@ -227,8 +236,8 @@ class BagRecorder(Node):
         is_imu = topic == t.TOPIC_IMU
         tracked = self._tracked if topic in self._tracked else None
 
-        def cb(data):
-            ns = self._accept_sample(topic, msgtype, data)
+        def cb(data, info):
+            ns = self._accept_sample(topic, msgtype, data, info.get("publication_sequence_number"))
             if ns is None:
                 return
             self._write(conn, ns, data)
@@ -286,6 +295,16 @@ class BagRecorder(Node):
             self._try_final()
         elif self.acker is not None and not self._stopping:
             self.acker.done(ns)
+
+    def _mark_tainted(self):
+        """The bag's custom data says which topics saw foreign messages, over which span (none recorded)."""
+        self.bag.set_custom_data(TAINTED_KEY, yaml.safe_dump({
+            "topics": sorted(self.own_stream.foreign), "refused": dict(self.own_stream.foreign),
+            "span_s": {x: [a * 1e-9, b * 1e-9] for x, (a, b) in self.own_stream.foreign_span.items()},
+            "recorded": "only the run's own messages (the foreign ones were refused)"}))
+        if self.own_stream.foreign and not self.roster.foreign:
+            self.roster.foreign["foreign messages on " + ", ".join(sorted(self.own_stream.foreign))] = time.time()
+            self._on_foreign(None)
 
     def _on_foreign(self, description):
         self.bag.set_custom_data(FOREIGN_KEY, yaml.safe_dump(list(self.roster.foreign)))

@@ -1,0 +1,34 @@
+"""Which message is the run's own (nodes/provenance.py), without DDS: a foreign publisher copying the
+stream's stamps is told apart by its publication sequence."""
+
+from space_stable_ins.nodes.provenance import OwnStream
+
+DT = 5_000_000          # ns, 200 Hz
+
+
+def test_a_foreign_copy_of_the_next_stamps_is_refused_and_the_run_s_own_taken():
+    s = OwnStream()
+    own = [(seq, (seq) * DT) for seq in range(1, 101)]
+    foreign = [(seq, (50 + seq) * DT + DT) for seq in range(1, 30)]       # the next sample's stamp, its own counter
+    taken = []
+    it = iter(foreign)
+    for seq, ns in own:
+        if seq > 50:
+            f = next(it, None)
+            if f is not None and not s.own("/ssins/imu", *f):
+                pass
+            elif f is not None:
+                taken.append(("foreign", f))
+        if s.own("/ssins/imu", seq, ns):
+            taken.append(("own", seq))
+    assert [x for x in taken if x[0] == "foreign"] == []
+    assert [x[1] for x in taken if x[0] == "own"] == list(range(1, 101))
+    assert s.foreign["/ssins/imu"] == 29 and s.foreign_span["/ssins/imu"][0] == 52 * DT
+
+
+def test_lost_messages_of_the_run_stay_its_own():
+    s = OwnStream()
+    assert s.own("/t", 1, DT) and s.own("/t", 2, 2 * DT)
+    assert s.own("/t", 7, 7 * DT)                # five lost: sequence and stamp advance alike
+    assert not s.own("/t", 3, 8 * DT)            # another counter
+    assert s.own("/t", None, 9 * DT)             # no sequence from the middleware: taken
