@@ -32,6 +32,8 @@ setup(
         'matplotlib',
         'dask',
         'distributed',
+        'pyarrow',
+        'h5py',
     ],
     python_requires='>=3.10',
     zip_safe=False,

@@ -68,6 +68,8 @@ def load(cfg, imu_rate, duration=None, progress=None):
     series = reader.read_series(path, c["topic"], fields + [f for f in reg_fields if f not in fields],
                                     time_source=c["time_source"], progress=progress)
     rep.file, rep.topic, rep.msgtype, rep.time_source = str(path), c["topic"], msgtype, series.time_source
+    for f in series.values:
+        rp.check_finite(series.values[f], f"{path} {c['topic']} {f}", "replay.axes")
     grid = rp.check_timestamps(series.t_ns, allow_reorder=c["allow_reorder"],
                             allow_duplicates=c["allow_duplicates"], max_gap_s=c["max_gap_s"], report=rep,
                             what=f"{path} {c['topic']}")

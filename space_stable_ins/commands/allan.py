@@ -48,6 +48,7 @@ def run(args):
     field = bag_reader.resolve_field(msgtype, args.field, args.channel)
     series = bag_reader.read_series(args.bag, args.topic, [field],
                                     progress=Progress("read", 0.25, enabled=not args.quiet))
+    replay.check_finite(series.values[field], f"{args.bag} {args.topic} {field}", "--field / --channel")
     rep = replay.ReplayReport()
     grid = replay.check_timestamps(series.t_ns, allow_reorder=args.allow_reorder,
                                    allow_duplicates=args.allow_duplicates, max_gap_s=args.max_gap_s,

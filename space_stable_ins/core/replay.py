@@ -309,6 +309,16 @@ def check_timestamps(t_ns, *, allow_reorder=False, allow_duplicates=False, max_g
     return Grid(order=order, k=k, dt=dt, t0_ns=t0)
 
 
+def check_finite(values, what, option):
+    """ReplayError naming the NaN / inf in a field (a field nothing measured, e.g. one that
+    ``ssins raw import`` had no column for, is NaN); ``option`` is how to choose other fields."""
+    bad = ~np.isfinite(np.asarray(values, np.float64))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ReplayError(f"{what}: {int(bad.sum())} of {bad.size} values are NaN or inf (first at sample {i}); "
+                          f"a field that was not measured? choose the fields with {option}")
+
+
 def to_grid(values, grid):
     """Values on the full uniform grid 0 .. k[-1]; gaps linearly interpolated."""
     v = np.asarray(values, np.float64)[grid.order]

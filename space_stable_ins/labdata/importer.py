@@ -36,6 +36,7 @@ FORMATS = {".csv": "csv", ".tsv": "csv", ".tab": "csv", ".txt": "csv", ".dat": "
 MSGTYPES = {"comag": (tsm.COMAG_SAMPLE, {"x": "rate_x", "y": "rate_y"}, "comag_polar"),
             "imu": (tsm.IMU, {a: f"angular_velocity.{a}" for a in "xyz"}, "imu")}
 AXES = ("x", "y", "z")
+WRITE_ROWS = 1 << 16            # messages serialised per write_block call
 
 
 @dataclass
@@ -378,10 +379,11 @@ def _stream(res, src, selected, tcol, tunit_ns, progress, bag, conn):
 
     def write(chunk):
         n = len(chunk)
-        if n and bag is not None:
-            M = np.repeat(template[None, :], n, axis=0)
-            M[:, idx] = chunk.values
-            bag.write_block(conn, chunk.t_ns, enc.encode(chunk.t_ns, M))
+        for a in range(0, n if bag is not None else 0, WRITE_ROWS):      # bounded serialisation buffers
+            t = chunk.t_ns[a:a + WRITE_ROWS]
+            M = np.repeat(template[None, :], t.shape[0], axis=0)
+            M[:, idx] = chunk.values[a:a + WRITE_ROWS]
+            bag.write_block(conn, t, enc.encode(t, M))
         res.written += n
 
     def take_bad_rows():

@@ -1,10 +1,12 @@
-"""CSV / TSV / whitespace-separated lab logs, streamed with pyarrow's CSV reader.
+"""CSV / TSV / whitespace-separated lab logs, parsed block by block with pyarrow's CSV reader.
 
-pyarrow parses (``pyarrow.csv.open_csv``, serial so that its rows keep their numbers); its
-``invalid_row_handler`` reports every row with a wrong number of fields, too few or too many,
-with its number and text (pandas' C reader fills a short row with NaN without a word).  pyarrow
-has no comment character and no runs-of-blanks delimiter, so the bytes pass through
-:class:`_Filter` first, which works on whole lines and never changes their count:
+The file is cut into blocks of whole lines (``BLOCK_BYTES``); each is parsed by
+``pyarrow.csv.read_csv`` (C++), whose ``invalid_row_handler`` reports every row with a wrong
+number of fields, too few or too many, with its number and text (pandas' C reader fills a short
+row with NaN without a word).  Blocks are parsed one at a time, on purpose: pyarrow's streaming
+reader reads its input ahead of a slower consumer without bound (measured: the whole file), so
+memory would grow with the file.  pyarrow has no comment character and no runs-of-blanks
+delimiter, so :func:`_clean` first rewrites each block, never changing its count of lines:
 
 * a comment (``--comment``, to the end of its line) is removed; a line left empty, and any
   empty line, becomes a *marker* line with one field too many, which the row handler skips
@@ -12,9 +14,9 @@ has no comment character and no runs-of-blanks delimiter, so the bytes pass thro
   be the file's line numbers);
 * ``--delimiter whitespace``: runs of blanks become one tab, leading and trailing blanks go.
 
-Blocks without a comment character or an empty line (the usual case) pass unchanged; the
-filter also feeds the SHA-256 of the file.  The preamble (``--skip-rows``, comment and empty
-lines, the header) is read here with the :mod:`csv` module.
+Blocks without a comment character or an empty line (the usual case) pass unchanged.  The
+SHA-256 of the file is computed on the same reads.  The preamble (``--skip-rows``, comment and
+empty lines, the header) is read here with the :mod:`csv` module.
 """
 
 import csv
@@ -28,7 +30,7 @@ import numpy as np
 from ..core.rawimport import ImportOptionError, split_header_unit
 
 HEAD_BYTES = 1 << 20
-BLOCK_BYTES = 4 << 20
+BLOCK_BYTES = 2 << 20          # 1 MiB: 0.79 M rows/s, +21 MiB; 4 MiB: 1.03 M rows/s, +77 MiB (measured)
 DELIMITERS = {",": ",", "tab": "\t", "\t": "\t", ";": ";", "|": "|", "space": " ", " ": " ",
               "whitespace": None}
 _CONVERSION = re.compile(r"column #(\d+): Row #(\d+): CSV conversion error to \w+: invalid value '(.*)'", re.S)
@@ -42,73 +44,48 @@ def _is_number(text):
     return True
 
 
-class _Filter(io.RawIOBase):
-    """The file's bytes from ``start`` on, comments and empty lines turned into marker lines (see the
-    module docstring); every byte read, from the first, goes into ``hasher``."""
-
-    def __init__(self, path, start, comment, whitespace, marker, hasher, on_bytes=None):
-        super().__init__()
-        self._f = open(path, "rb")
-        self._skip = start
-        self._comment = comment.encode() if comment else None
-        self._ws = whitespace
-        self._marker = marker.encode() + b"\n"
-        self._hasher = hasher
-        self._on_bytes = on_bytes
-        self._carry = b""
-        self._out = bytearray()
-        self._eof = False
-        if self._comment:
-            self._comment_re = re.compile(rb"[ \t]*" + re.escape(self._comment) + rb"[^\n]*")
-        self.bytes_read = 0
-
-    def readable(self):
-        return True
-
-    def close(self):
-        self._f.close()
-        super().close()
-
-    def _refill(self):
-        raw = self._f.read(BLOCK_BYTES)
-        self.bytes_read += len(raw)
-        self._hasher.update(raw)
-        if self._on_bytes is not None:
-            self._on_bytes(self.bytes_read)
-        if self._skip:
-            cut = min(self._skip, len(raw))
-            raw, self._skip = raw[cut:], self._skip - cut
-        if not raw:
-            self._eof = True
-            block, self._carry = self._carry, b""
-            if block and not block.endswith(b"\n"):
-                block += b"\n"
-        else:
-            data = self._carry + raw
+def _blocks(path, start, hasher, on_bytes=None):
+    """Blocks of whole lines of the file from byte ``start`` on; every byte read goes into ``hasher``."""
+    carry = b""
+    with open(path, "rb") as f:
+        head = f.read(start)
+        hasher.update(head)
+        done = len(head)
+        while True:
+            raw = f.read(BLOCK_BYTES)
+            hasher.update(raw)
+            done += len(raw)
+            if on_bytes is not None:
+                on_bytes(done)
+            if not raw:
+                if carry:
+                    yield carry if carry.endswith(b"\n") else carry + b"\n"
+                return
+            data = carry + raw
             nl = data.rfind(b"\n")
             if nl < 0:
-                self._carry = data
-                return
-            block, self._carry = data[:nl + 1], data[nl + 1:]
-        self._out += self._clean(block)
+                carry = data
+                continue
+            carry = data[nl + 1:]
+            yield data[:nl + 1]
 
-    def _clean(self, block):
-        if self._comment and self._comment in block:
-            block = self._comment_re.sub(b"", block)
-        if self._ws:
+
+def _cleaner(comment, whitespace, marker):
+    """The block rewrite of the module docstring: bytes -> bytes with the same lines."""
+    comment = comment.encode() if comment else None
+    comment_re = re.compile(rb"[ \t]*" + re.escape(comment) + rb"[^\n]*") if comment else None
+    marker_line = marker.encode().replace(b"\\", b"\\\\") + b"\n"
+
+    def clean(block):
+        if comment and comment in block:
+            block = comment_re.sub(b"", block)
+        if whitespace:
             block = re.sub(rb"[ \t]+", b"\t", block)
             block = re.sub(rb"(?m)^\t|\t(?=\r?$)", b"", block)
         if b"\n\n" in block or b"\n\r\n" in block or block.startswith((b"\n", b"\r\n")):
-            block = re.sub(rb"(?m)^\r?\n", self._marker.replace(b"\\", b"\\\\"), block)
+            block = re.sub(rb"(?m)^\r?\n", marker_line, block)
         return block
-
-    def readinto(self, buf):
-        while not self._out and not self._eof:
-            self._refill()
-        n = min(len(buf), len(self._out))
-        buf[:n] = self._out[:n]
-        del self._out[:n]
-        return n
+    return clean
 
 
 class TextSource:
@@ -165,7 +142,6 @@ class TextSource:
         sep = self.delimiter if self.delimiter is not None else "\t"
         self._sep = sep
         self._marker = sep * self.ncols
-        self._pending = []           # (number, is_marker) of rows the handler skipped, in order
         self.comment_lines = 0
         self.bad_rows = []           # positions reported to on_bad_rows, not yet taken
 
@@ -206,99 +182,78 @@ class TextSource:
             d["skip_rows"] = self.skip_rows
         return d
 
-    def _handler(self, row):
-        text = row.text or ""
-        marker = text == self._marker or not text.strip()
-        self._pending.append((row.number, marker))
-        if marker:
-            self.comment_lines += 1
-        else:
-            self.bad_rows.append(row.number + self.first_line - 1)
-        return "skip"
-
     def chunks(self, selected, progress=None):
-        """Yield ``(pos, k, values)`` per parsed block: line numbers, data-row numbers (0-based;
-        bad rows count, comment and empty lines do not) and the ``selected`` columns (indices)
-        as float64 (n, len(selected)); NaN where a field is empty or "nan"."""
+        """Yield ``(pos, k, values)`` per block: line numbers, data-row numbers (0-based; bad rows
+        count, comment and empty lines do not) and the ``selected`` columns (indices) as float64
+        (n, len(selected)); NaN where a field is empty or "nan"."""
         import pyarrow as pa
         import pyarrow.csv as pcsv
         names = [f"c{i}" for i in range(self.ncols)]
         want = [names[i] for i in selected]
         hasher = hashlib.sha256()
         size = max(self.size, 1)
+        clean = _cleaner(self.comment, self.delimiter is None, self._marker)
+        skipped = []                 # (row number in the block, is a marker) from the row handler
+
+        def handler(row):
+            text = row.text or ""
+            skipped.append((row.number, text == self._marker or not text.strip()))
+            return "skip"
+
+        read_opts = pcsv.ReadOptions(column_names=names, use_threads=False, block_size=2 * BLOCK_BYTES)
+        parse_opts = pcsv.ParseOptions(delimiter=self._sep, invalid_row_handler=handler, ignore_empty_lines=False)
+        conv_opts = pcsv.ConvertOptions(include_columns=want, column_types={c: pa.float64() for c in want})
 
         def on_bytes(b):
             if progress is not None and b < size:       # 1.0 once, at the end (importer)
                 progress(b / size)
-        stream = _Filter(self.path, self.data_offset, self.comment, self.delimiter is None, self._marker, hasher,
-                         on_bytes)
-        try:
-            reader = pcsv.open_csv(
-                stream,
-                read_options=pcsv.ReadOptions(column_names=names, use_threads=False, block_size=BLOCK_BYTES),
-                parse_options=pcsv.ParseOptions(delimiter=self._sep, invalid_row_handler=self._handler,
-                                                ignore_empty_lines=False),
-                convert_options=pcsv.ConvertOptions(include_columns=want,
-                                                    column_types={c: pa.float64() for c in want}))
-            nxt = 1                   # pyarrow's next row number (1: the first data line)
-            markers_before = 0        # marker rows before nxt
-            while True:
-                try:
-                    batch = reader.read_next_batch()
-                except StopIteration:
-                    break
-                n = batch.num_rows
-                numbers, marks, nxt = self._numbers(nxt, n)
-                # data-row number: rows before it, less the marker rows
-                k = numbers - 1 - (markers_before + np.searchsorted(marks, numbers))
-                markers_before += marks.size
-                cols = [batch.column(c).to_numpy(zero_copy_only=False) for c in want]
-                values = np.column_stack(cols).astype(np.float64, copy=False) if cols else np.zeros((n, 0))
-                yield numbers + self.first_line - 1, k, values
-        except pa.ArrowInvalid as exc:
-            raise ImportOptionError(self._arrow_message(exc)) from None
-        finally:
-            stream.close()
-        self.sha256 = self._finish_hash(hasher, stream)
-
-    def _finish_hash(self, hasher, stream):
-        """Hash what pyarrow left unread (it stops at the last row it needs)."""
-        with open(self.path, "rb") as f:
-            f.seek(stream.bytes_read)
-            for block in iter(lambda: f.read(BLOCK_BYTES), b""):
-                hasher.update(block)
-        return hasher.hexdigest()
+        line0 = self.first_line      # file line of the block's first line
+        k0 = 0                       # data-row number of the block's first data row
+        for block in _blocks(self.path, self.data_offset, hasher, on_bytes):
+            block = clean(block)
+            skipped.clear()
+            try:
+                table = pcsv.read_csv(io.BytesIO(block), read_options=read_opts, parse_options=parse_opts,
+                                      convert_options=conv_opts)
+            except pa.ArrowInvalid as exc:
+                raise ImportOptionError(self._arrow_message(exc, line0)) from None
+            n_lines = block.count(b"\n")
+            rows = np.ones(n_lines + 1, bool)          # block row numbers 1..n_lines
+            rows[0] = False
+            marker = np.zeros(n_lines + 1, bool)
+            for number, is_marker in skipped:
+                rows[number] = False
+                marker[number] = is_marker
+                if not is_marker:
+                    self.bad_rows.append(line0 + number - 1)
+            numbers = np.flatnonzero(rows)
+            if numbers.size != table.num_rows:
+                raise ImportOptionError(f"{self.path}: lines {line0}..{line0 + n_lines - 1}: {table.num_rows} rows "
+                                        f"parsed from {numbers.size} lines (a quoted field across lines?)")
+            self.comment_lines += int(marker.sum())
+            # data-row number: the data rows (valid and bad, not markers) before it
+            is_data = ~marker
+            is_data[0] = False
+            data_rows = np.cumsum(is_data)              # [r]: data rows among block rows 1..r
+            k = k0 + data_rows[numbers] - 1
+            k0 += int(data_rows[-1])
+            cols = [table.column(c).to_numpy(zero_copy_only=False) for c in want]
+            values = np.column_stack(cols).astype(np.float64, copy=False) if cols else np.zeros((numbers.size, 0))
+            yield numbers + line0 - 1, k, values
+            line0 += n_lines
+        self.sha256 = hasher.hexdigest()
 
     def take_bad_rows(self):
         """Positions of the rows with a wrong number of fields reported since the last call."""
         out, self.bad_rows = self.bad_rows, []
         return out
 
-    def _numbers(self, start, n):
-        """Row numbers of the ``n`` valid rows from ``start`` (skipping the handler's rows), the
-        marker rows among the skipped ones, and the next row number."""
-        pend = np.array([p[0] for p in self._pending], np.int64)
-        end = start + n
-        while True:
-            k = int(np.searchsorted(pend, end))
-            new_end = start + n + k
-            if new_end == end:
-                break
-            end = new_end
-        skipped = pend[:k]
-        marks = np.array([p[0] for p in self._pending[:k] if p[1]], np.int64)
-        del self._pending[:k]
-        numbers = np.arange(start, end, dtype=np.int64)
-        if skipped.size:
-            numbers = numbers[~np.isin(numbers, skipped)]
-        return numbers, marks, end
-
-    def _arrow_message(self, exc):
+    def _arrow_message(self, exc, line0):
         text = str(exc)
         m = _CONVERSION.search(text)
         if m:
             col, row, value = int(m.group(1)), int(m.group(2)), m.group(3)
             label = self.labels[col] if col < len(self.labels) else f"#{col + 1}"
-            return (f"{self.path} line {row + self.first_line - 1}, column {col + 1} ({label!r}): "
+            return (f"{self.path} line {row + line0 - 1}, column {col + 1} ({label!r}): "
                     f"{value!r} is not a number")
         return f"{self.path}: cannot parse as delimited text: {text.splitlines()[0] if text else exc!r}"
