@@ -140,7 +140,8 @@ def add_import_parser(sub):
                    help="format of FILE (default: from its extension)")
     s.add_argument("--delimiter", default=None,
                    help="text: one character, or tab, space, whitespace (runs of blanks); default: the first "
-                        "of , tab ; | in the first line, else whitespace (reported)")
+                        "of , ; | in the first line, else tab if the tab-separated fields hold no blanks, "
+                        "else whitespace (reported)")
     s.add_argument("--comment", default="#", help="text: comment character, to the end of the line "
                    "(default #; '' for none)")
     s.add_argument("--header", dest="header", action="store_true", default=None,
@@ -235,8 +236,9 @@ def run_import(args):
         topic=args.topic, frame_id=args.frame_id, storage=args.format, compress=args.compress,
         actions={c: getattr(args, f"on_{c}") for c in rawchecks.CLASSES}, gap_factor=args.gap_factor,
         rate_tolerance=args.rate_tolerance, force=args.force, dry_run=args.dry_run)
-    print(f"importing {args.file}" + (f" -> {args.out}" if args.out and not args.dry_run else " (dry run)"),
-          file=sys.stderr)
+    if not args.quiet:
+        print(f"importing {args.file}" + (f" -> {args.out}" if args.out and not args.dry_run else " (dry run)"),
+              file=sys.stderr)
     try:
         res = importer.run_import(opts, progress=Progress("import", enabled=not args.quiet))
     except ImportOptionError as exc:

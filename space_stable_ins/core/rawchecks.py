@@ -25,9 +25,10 @@ time: a non-finite value between its column's finite neighbours (a row whose tim
 is dropped: its place in time is unknown); a gap with ``round(dt / period) - 1`` rows evenly
 spaced in it.  ``refuse`` stops the output but the checks go on to the end, so the table counts
 every class.  The rate of a window is the mean of its intervals shorter than ``gap_factor``
-times the window's median (gaps do not bias it; a clock quantised to 1 ms at 300 Hz averages
-out); the sample period for the gap check is ``1 / --rate``, else the median interval of the
-first chunk (reported as estimated).
+times the shorter of the sample period and the window's median (gaps do not bias it; a clock
+quantised to 1 ms at 300 Hz averages out; a log at half the rate still shows as one); the
+sample period for the gap check is ``1 / --rate``, else the median interval of the first chunk
+(reported as estimated).
 """
 
 from dataclasses import dataclass, field
@@ -336,8 +337,13 @@ class StreamChecker:
             self._win, self._win_pos = d[nfull * w:], p[nfull * w:]
         if blocks.size == 0:
             return
+        # intervals that are not gaps: shorter than gap_factor x the nominal period or the window's
+        # median, whichever is shorter; if none is (a rate far off --rate), then the median alone
         med = np.median(blocks, axis=1, keepdims=True)
-        ok = (blocks > 0) & (blocks < self.gap_factor * med)
+        ok = (blocks > 0) & (blocks < self.gap_factor * np.minimum(med, self.period_ns))
+        none = ~ok.any(axis=1)
+        if none.any():
+            ok[none] = (blocks[none] > 0) & (blocks[none] < self.gap_factor * med[none])
         sums = np.where(ok, blocks, 0.0).sum(axis=1)
         cnt = ok.sum(axis=1)
         self._rate_sum += float(sums.sum())

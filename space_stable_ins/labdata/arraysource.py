@@ -128,7 +128,11 @@ class ArraySource:
         self.n = stream.n
         if stream.fortran:
             self.notes.append(f"{what} is Fortran-ordered: loaded whole")
-        self._read = lambda a, b, want: [np.asarray(get(stream.rows(a, b), lab), np.float64) for lab in want]
+
+        def read(a, b, want):
+            rows = stream.rows(a, b)
+            return [np.asarray(get(rows, lab), np.float64) for lab in want]
+        self._read = read
 
     def _open_npy(self):
         if self.dataset:
@@ -207,7 +211,11 @@ class ArraySource:
         elif units is not None and obj.ndim == 1 and not obj.dtype.names:
             self.units = {self.labels[0]: _text(units)}
         self.n = int(obj.shape[0])
-        self._read = lambda a, b, want: [np.asarray(get(obj[a:b], lab), np.float64) for lab in want]
+
+        def read(a, b, want):
+            rows = obj[a:b]
+            return [np.asarray(get(rows, lab), np.float64) for lab in want]
+        self._read = read
 
     # --- reading
     def describe(self):

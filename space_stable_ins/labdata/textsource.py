@@ -88,11 +88,22 @@ def _cleaner(comment, whitespace, marker):
     return clean
 
 
+def _detect_delimiter(line):
+    """The first of , ; | in ``line``; else tab if its tab-separated fields hold no blanks; else
+    None (runs of blanks)."""
+    for d in (",", ";", "|"):
+        if d in line:
+            return d
+    if "\t" in line and not any(" " in f.strip() for f in line.split("\t")):
+        return "\t"
+    return None
+
+
 class TextSource:
     """A delimited text log: its columns, header units, and its rows in chunks (:meth:`chunks`).
 
-    ``delimiter``: a key of :data:`DELIMITERS` or one character; None: the first of ``,``, tab,
-    ``;``, ``|`` found in the first line, else whitespace (reported as detected).  ``header``:
+    ``delimiter``: a key of :data:`DELIMITERS` or one character; None: detected from the first
+    line (:func:`_detect_delimiter`, reported as detected).  ``header``:
     True, False or None (detected: a first line with a field that is not a number).
     Positions are the file's line numbers (1-based).
     """
@@ -114,8 +125,7 @@ class TextSource:
                                     f"and empty lines)")
         first_no, first_off, first_text = content[0]
         if delimiter is None:
-            found = [d for d in (",", "\t", ";", "|") if d in first_text]
-            self.delimiter = found[0] if found else None
+            self.delimiter = _detect_delimiter(first_text)
             self.delimiter_from = "detected"
         else:
             if delimiter not in DELIMITERS and len(delimiter) != 1:
