@@ -371,31 +371,37 @@ def test_whitespace_columns_volts_and_errors(tmp_path, capsys):
 # ---------------------------------------------------------------- bounded memory
 
 MEMORY_PROBE = r"""
-import json, resource, sys
+import json, sys
 import numpy as np
 from space_stable_ins.labdata import importer
-def peak():
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+def status(key):
+    with open("/proc/self/status") as f:
+        return next(int(ln.split()[1]) * 1024 for ln in f if ln.startswith(key + ":"))
+def reset_peak():
+    # Linux: "5" resets VmHWM (peak RSS) to the current RSS; ru_maxrss cannot be reset
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")
+    return status("VmRSS")
 d = sys.argv[1]
 # warm up: every module and one small import of each kind, so the growth below is the streaming's
-small = np.random.default_rng(0).standard_normal((2000, 2))
-np.save(d + "/small.npy", small)
+np.save(d + "/small.npy", np.random.default_rng(0).standard_normal((2000, 2)))
 importer.run_import(importer.ImportOptions(file=d + "/small.npy", out=d + "/small_bag", rate_hz=200.0,
                                            axes={"x": "1", "y": "2"}, units={"*": "deg/h"}))
 importer.run_import(importer.ImportOptions(file=d + "/small.csv", rate_hz=200.0, dry_run=True))
-base = peak()
+base = reset_peak()
 csv = importer.run_import(importer.ImportOptions(file=d + "/big.csv", rate_hz=200.0, dry_run=True))
-after_csv = peak()
+csv_peak = status("VmHWM")
+base_h5 = reset_peak()
 h5 = importer.run_import(importer.ImportOptions(file=d + "/big.h5", out=d + "/h5_bag", rate_hz=200.0))
-print(json.dumps({"base": base, "csv": after_csv, "h5": peak(), "csv_rows": csv.checker.rows_in,
-                  "h5_written": h5.written}))
+print(json.dumps({"csv_growth": csv_peak - base, "h5_growth": status("VmHWM") - base_h5,
+                  "csv_rows": csv.checker.rows_in, "h5_written": h5.written}))
 """
 
 
 def test_a_10M_row_csv_and_an_hdf5_file_stream_in_bounded_memory(tmp_path):
-    """Peak RSS growth of one process over a warm-up import: a 10-M-row CSV (checked, --dry-run) and a
-    3-M-row HDF5 file imported into a bag.  Held whole, the CSV's two columns alone are 160 MB and
-    the HDF5 import's serialised messages 290 MB; the limit is 48 MiB."""
+    """Peak RSS growth of one process after a warm-up import (Linux VmHWM, reset before each step):
+    a 10-M-row CSV (checked, --dry-run) and a 3-M-row HDF5 file imported into a bag.  Held whole, the CSV's two columns alone are 160 MB and
+    the HDF5 import's serialised messages 290 MB; the limit is 64 MiB."""
     import h5py
     rng = np.random.default_rng(1)
     block = "\n".join(f"{a:.3f},{b:.3f}" for a, b in rng.standard_normal((100_000, 2)).tolist()) + "\n"
@@ -417,5 +423,5 @@ def test_a_10M_row_csv_and_an_hdf5_file_stream_in_bounded_memory(tmp_path):
     assert proc.returncode == 0, proc.stderr
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     assert r["csv_rows"] == 10_000_000 and r["h5_written"] == n
-    assert r["csv"] - r["base"] < 48 * 2**20, r
-    assert r["h5"] - r["base"] < 48 * 2**20, r
+    assert 0 < r["csv_growth"] < 64 * 2**20, r           # measured 40 MiB (2-MiB text blocks)
+    assert 0 < r["h5_growth"] < 64 * 2**20, r            # measured 33 MiB

@@ -411,8 +411,13 @@ def _stream(res, src, selected, tcol, tunit_ns, progress, bag, conn):
 
 
 def peak_rss():
-    """Peak resident memory of this process, bytes (Linux: ru_maxrss in KiB)."""
-    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
+    """Peak resident memory of this process, bytes: Linux VmHWM (ru_maxrss would include the parent's
+    peak before exec), else ru_maxrss (KiB on Linux)."""
+    try:
+        with open("/proc/self/status") as f:
+            return next(int(ln.split()[1]) * 1024 for ln in f if ln.startswith("VmHWM:"))
+    except (OSError, StopIteration, ValueError):
+        return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
 
 
 def import_record(res, src, frame_id, msgtype, start_ns):
