@@ -24,7 +24,7 @@ def run_script(name, out, ros_domain, timeout=300):
 
 def test_every_script_is_strict_bash_with_localhost_discovery():
     scripts = sorted(SCRIPTS.glob("*.sh"))
-    assert {p.name for p in scripts} >= {"compare_damping.sh", "foreign_imu_replay.sh"}
+    assert {p.name for p in scripts} >= {"compare_damping.sh", "foreign_imu_replay.sh", "lab_csv_replay.sh"}
     for p in scripts:
         text = p.read_text()
         assert text.startswith("#!/usr/bin/env bash\n") and "set -euo pipefail" in text, p
@@ -56,4 +56,17 @@ def test_foreign_imu_replay(tmp_path, ros_domain):
     assert [r["run"] for r in data["rows"]] == ["plain", "replay"]
     keys = {d["key"] for d in data["scenario_diff"]}
     assert {"replay.file", "replay.topic", "replay.level_deg_h"} <= keys
+    assert data["max_difference"]["max_radial_nmi"] > 1e-6            # the replayed error is in the run
+
+
+def test_lab_csv_replay(tmp_path, ros_domain):
+    out = tmp_path / "lab"
+    text = run_script("lab_csv_replay.sh", out, ros_domain)
+    assert "lab_log.csv: 71996 rows" in text and "wrote 72000 ComagnetometerSample messages" in text
+    assert "1 value interpolated (rate_x 1)" in text and "4 samples interpolated" in text
+    assert "scale 0.002 V/(deg/h), offset 0.25 V" in text
+    assert "angle random walk" in text and (out / "allan_x.png").is_file()
+    data = json.loads((out / "compare.json").read_text())
+    assert [r["run"] for r in data["rows"]] == ["plain", "replay"]
+    assert {"replay.file", "replay.level_deg_h"} <= {d["key"] for d in data["scenario_diff"]}
     assert data["max_difference"]["max_radial_nmi"] > 1e-6            # the replayed error is in the run
