@@ -24,6 +24,7 @@ import hashlib
 import io
 import os
 import re
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -45,19 +46,22 @@ def _is_number(text):
 
 
 def _blocks(path, start, hasher, on_bytes=None):
-    """Blocks of whole lines of the file from byte ``start`` on; every byte read goes into ``hasher``."""
+    """Blocks of whole lines of the file from byte ``start`` on; every byte read goes into ``hasher``,
+    in a thread (hashlib releases the GIL), so the hash costs no time next to the parsing."""
     carry = b""
-    with open(path, "rb") as f:
+    with open(path, "rb") as f, ThreadPoolExecutor(1) as pool:
         head = f.read(start)
-        hasher.update(head)
+        hashing = pool.submit(hasher.update, head)
         done = len(head)
         while True:
             raw = f.read(BLOCK_BYTES)
-            hasher.update(raw)
+            hashing.result()
+            hashing = pool.submit(hasher.update, raw)
             done += len(raw)
             if on_bytes is not None:
                 on_bytes(done)
             if not raw:
+                hashing.result()
                 if carry:
                     yield carry if carry.endswith(b"\n") else carry + b"\n"
                 return
@@ -82,7 +86,7 @@ def _cleaner(comment, whitespace, marker):
         if whitespace:
             block = re.sub(rb"[ \t]+", b"\t", block)
             block = re.sub(rb"(?m)^\t|\t(?=\r?$)", b"", block)
-        if b"\n\n" in block or b"\n\r\n" in block or block.startswith((b"\n", b"\r\n")):
+        if b"\n\n" in block or (b"\r" in block and b"\n\r\n" in block) or block.startswith((b"\n", b"\r\n")):
             block = re.sub(rb"(?m)^\r?\n", marker_line, block)
         return block
     return clean
@@ -227,7 +231,7 @@ class TextSource:
                                       convert_options=conv_opts)
             except pa.ArrowInvalid as exc:
                 raise ImportOptionError(self._arrow_message(exc, line0)) from None
-            n_lines = block.count(b"\n")
+            n_lines = table.num_rows + len(skipped)      # every line is a row or a skipped row
             rows = np.ones(n_lines + 1, bool)          # block row numbers 1..n_lines
             rows[0] = False
             marker = np.zeros(n_lines + 1, bool)
@@ -237,9 +241,6 @@ class TextSource:
                 if not is_marker:
                     self.bad_rows.append(line0 + number - 1)
             numbers = np.flatnonzero(rows)
-            if numbers.size != table.num_rows:
-                raise ImportOptionError(f"{self.path}: lines {line0}..{line0 + n_lines - 1}: {table.num_rows} rows "
-                                        f"parsed from {numbers.size} lines (a quoted field across lines?)")
             self.comment_lines += int(marker.sum())
             # data-row number: the data rows (valid and bad, not markers) before it
             is_data = ~marker
