@@ -12,7 +12,7 @@ its own: Linux VmHWM, reset after the imports; growth over the process after its
   filter, line numbers), ``ssins raw import --dry-run`` (+ units and every check) and the whole import
   into an mcap bag (+ serialising and writing ComagnetometerSample messages).
 
-Usage: python bench/bench_raw_import.py [--rows 5e6] [--only NAME ...] [--keep]
+Usage: python bench/bench_raw_import.py [--rows 5e6] [--repeat 3] [--only NAME ...] [--keep]
 (``--rows 121e6``: the 7-day, 200-Hz, 3-axis log of the issue: about 5 GB of CSV, 15 GB of bag.)
 """
 
@@ -100,6 +100,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=float, default=5e6)
     ap.add_argument("--only", nargs="*", choices=RUNS, default=None)
+    ap.add_argument("--repeat", type=int, default=3, help="passes over the readers; the best of each is shown")
     ap.add_argument("--keep", action="store_true", help="keep the CSV and the bag in /tmp")
     ap.add_argument("--child", nargs=3, metavar=("NAME", "CSV", "BAG"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -114,19 +115,25 @@ def main():
         write_csv(csv, rows)
         print(f"wrote {csv}: {rows} rows, {csv.stat().st_size / 1e6:.0f} MB in {time.perf_counter() - t0:.1f} s; "
               f"load average {os.getloadavg()[0]:.1f}")
-        print(f"{'reader':<26} {'rows/s':>10} {'seconds':>8} {'peak memory growth':>20}")
-        for name in args.only or RUNS:
-            if name == "numpy.loadtxt" and rows > 20_000_000:
-                print(f"{name:<26} {'skipped (> 20 M rows, whole file in memory)':>40}")
-                continue
-            proc = subprocess.run([sys.executable, __file__, "--child", name, str(csv), str(root / "bag")],
-                                  capture_output=True, text=True)
-            if proc.returncode != 0:
-                print(f"{name:<26} failed: {proc.stderr.strip().splitlines()[-1]}")
-                continue
-            r = json.loads(proc.stdout.strip().splitlines()[-1])
+        best = {}
+        for rep in range(args.repeat):          # interleaved, so a change of machine load hits every reader
+            for name in args.only or RUNS:
+                if name == "numpy.loadtxt" and rows > 20_000_000:
+                    continue
+                proc = subprocess.run([sys.executable, __file__, "--child", name, str(csv), str(root / "bag")],
+                                      capture_output=True, text=True)
+                if proc.returncode != 0:
+                    print(f"{name}: failed: {proc.stderr.strip().splitlines()[-1]}")
+                    continue
+                r = json.loads(proc.stdout.strip().splitlines()[-1])
+                if name not in best or r["seconds"] < best[name]["seconds"]:
+                    best[name] = r
+            print(f"pass {rep + 1}/{args.repeat} done; load average {os.getloadavg()[0]:.1f}", flush=True)
+        print(f"{'reader':<26} {'rows/s':>10} {'seconds':>8} {'peak memory growth':>20}   (best of {args.repeat})")
+        for name, r in best.items():
             print(f"{name:<26} {r['rows'] / r['seconds']:10.3g} {r['seconds']:8.2f} {r['growth'] / 2**20:15.0f} MiB")
-            sys.stdout.flush()
+        if "numpy.loadtxt" not in best and (args.only is None or "numpy.loadtxt" in args.only):
+            print("numpy.loadtxt skipped (> 20 M rows: the whole file in memory)")
         print(f"load average {os.getloadavg()[0]:.1f} at the end")
     finally:
         if args.keep:

@@ -3,9 +3,9 @@
 The file is cut into blocks of whole lines (``BLOCK_BYTES``); each is parsed by
 ``pyarrow.csv.read_csv`` (C++), whose ``invalid_row_handler`` reports every row with a wrong
 number of fields, too few or too many, with its number and text (pandas' C reader fills a short
-row with NaN without a word).  Blocks are parsed one at a time, on purpose: pyarrow's streaming
-reader reads its input ahead of a slower consumer without bound (measured: the whole file), so
-memory would grow with the file.  pyarrow has no comment character and no runs-of-blanks
+row with NaN without a word).  One block is parsed ahead, in a thread, while the caller checks
+and writes the current one; no more, on purpose: pyarrow's streaming reader reads its input ahead
+of a slower consumer without bound (measured: the whole file), so memory would grow with the file.  pyarrow has no comment character and no runs-of-blanks
 delimiter, so :func:`_clean` first rewrites each block, never changing its count of lines:
 
 * a comment (``--comment``, to the end of its line) is removed; a line left empty, and any
@@ -207,30 +207,36 @@ class TextSource:
         hasher = hashlib.sha256()
         size = max(self.size, 1)
         clean = _cleaner(self.comment, self.delimiter is None, self._marker)
-        skipped = []                 # (row number in the block, is a marker) from the row handler
-
-        def handler(row):
-            text = row.text or ""
-            skipped.append((row.number, text == self._marker or not text.strip()))
-            return "skip"
-
         read_opts = pcsv.ReadOptions(column_names=names, use_threads=False, block_size=2 * BLOCK_BYTES)
-        parse_opts = pcsv.ParseOptions(delimiter=self._sep, invalid_row_handler=handler, ignore_empty_lines=False)
         conv_opts = pcsv.ConvertOptions(include_columns=want, column_types={c: pa.float64() for c in want})
+
+        def parse(block):
+            """(table or None, [(row number in the block, is a marker)] the handler skipped, error)."""
+            skipped = []
+
+            def handler(row):
+                text = row.text or ""
+                skipped.append((row.number, text == self._marker or not text.strip()))
+                return "skip"
+            parse_opts = pcsv.ParseOptions(delimiter=self._sep, invalid_row_handler=handler,
+                                           ignore_empty_lines=False)
+            try:
+                return pcsv.read_csv(io.BytesIO(clean(block)), read_options=read_opts, parse_options=parse_opts,
+                                     convert_options=conv_opts), skipped, None
+            except pa.ArrowInvalid as exc:
+                return None, skipped, exc
 
         def on_bytes(b):
             if progress is not None and b < size:       # 1.0 once, at the end (importer)
                 progress(b / size)
         line0 = self.first_line      # file line of the block's first line
         k0 = 0                       # data-row number of the block's first data row
-        for block in _blocks(self.path, self.data_offset, hasher, on_bytes):
-            block = clean(block)
-            skipped.clear()
-            try:
-                table = pcsv.read_csv(io.BytesIO(block), read_options=read_opts, parse_options=parse_opts,
-                                      convert_options=conv_opts)
-            except pa.ArrowInvalid as exc:
-                raise ImportOptionError(self._arrow_message(exc, line0)) from None
+
+        def rows_of(parsed):
+            nonlocal line0, k0
+            table, skipped, exc = parsed
+            if exc is not None:
+                raise ImportOptionError(self._arrow_message(exc, line0))
             n_lines = table.num_rows + len(skipped)      # every line is a row or a skipped row
             rows = np.ones(n_lines + 1, bool)          # block row numbers 1..n_lines
             rows[0] = False
@@ -250,8 +256,21 @@ class TextSource:
             k0 += int(data_rows[-1])
             cols = [table.column(c).to_numpy(zero_copy_only=False) for c in want]
             values = np.column_stack(cols).astype(np.float64, copy=False) if cols else np.zeros((numbers.size, 0))
-            yield numbers + line0 - 1, k, values
+            out = numbers + line0 - 1, k, values
             line0 += n_lines
+            return out
+
+        # one block parsed ahead in a thread (pyarrow releases the GIL) while the caller checks and
+        # writes the current one: the overlap of pyarrow's streaming reader, with one block of memory
+        with ThreadPoolExecutor(1) as pool:
+            ahead = None
+            for block in _blocks(self.path, self.data_offset, hasher, on_bytes):
+                fut = pool.submit(parse, block)
+                if ahead is not None:
+                    yield rows_of(ahead.result())
+                ahead = fut
+            if ahead is not None:
+                yield rows_of(ahead.result())
         self.sha256 = hasher.hexdigest()
 
     def take_bad_rows(self):
