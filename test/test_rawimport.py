@@ -400,8 +400,9 @@ print(json.dumps({"csv_growth": csv_peak - base, "h5_growth": status("VmHWM") - 
 
 def test_a_10M_row_csv_and_an_hdf5_file_stream_in_bounded_memory(tmp_path):
     """Peak RSS growth of one process after a warm-up import (Linux VmHWM, reset before each step):
-    a 10-M-row CSV (checked, --dry-run) and a 3-M-row HDF5 file imported into a bag.  Held whole, the CSV's two columns alone are 160 MB and
-    the HDF5 import's serialised messages 290 MB; the limit is 64 MiB."""
+    a 10-M-row CSV (checked, --dry-run) and a 3-M-row HDF5 file imported into a bag.  Held whole,
+    the CSV's two columns alone are 160 MB and the HDF5 import's serialised messages 290 MB; the
+    limit is 64 MiB."""
     import h5py
     rng = np.random.default_rng(1)
     block = "\n".join(f"{a:.3f},{b:.3f}" for a, b in rng.standard_normal((100_000, 2)).tolist()) + "\n"
