@@ -125,7 +125,7 @@ def run_info(args):
     return 0
 
 
-def add_import_parser(sub):
+def add_import_parser(sub) -> None:
     from ..core import rawchecks
     from ..core.rawimport import SCALE_UNITS, TIME_UNITS
     p = sub.add_parser("import", help="import a lab log (CSV/TSV, .npy/.npz, HDF5) as a raw-data bag, with "
@@ -214,7 +214,7 @@ def _axis_values(items, option, cast=str):
     return out
 
 
-def run_import(args):
+def run_import(args) -> int:
     from ..core import rawchecks
     from ..core.rawimport import ImportOptionError
     from ..labdata import importer

@@ -57,7 +57,7 @@ class ClassCount:
     done: int = 0               # rows dropped / values or samples filled
     detail: dict = field(default_factory=dict)
 
-    def note(self, n, positions, t_rel=None):
+    def note(self, n: int, positions: np.ndarray, t_rel: np.ndarray | None = None) -> None:
         """Count ``n`` more occurrences; ``positions`` (array) of them, first first."""
         if n and self.first is None:
             self.first = int(positions[0])
@@ -85,8 +85,9 @@ class StreamChecker:
     ``start_ns`` is added to the stamps out; ``t_first_ns`` / ``t_last_ns`` are relative.
     """
 
-    def __init__(self, columns, actions=None, *, rate_hz=None, start_ns=0, gap_factor=DEFAULT_GAP_FACTOR,
-                 rate_tolerance=DEFAULT_RATE_TOLERANCE, rate_window=RATE_WINDOW):
+    def __init__(self, columns: list, actions: dict | None = None, *, rate_hz: float | None = None, start_ns: int = 0,
+                 gap_factor: float = DEFAULT_GAP_FACTOR, rate_tolerance: float = DEFAULT_RATE_TOLERANCE,
+                 rate_window: int = RATE_WINDOW):
         actions = dict(DEFAULT_ACTIONS, **(actions or {}))
         for c, a in actions.items():
             if c not in ACTIONS:
@@ -124,19 +125,19 @@ class StreamChecker:
 
     # ------------------------------------------------------------------ state
     @property
-    def refused(self):
+    def refused(self) -> bool:
         """Whether a class set to refuse has found something (the output then stops)."""
         return any(c.action == "refuse" and c.count for c in self.counts.values())
 
     @property
-    def measured_rate_hz(self):
+    def measured_rate_hz(self) -> float | None:
         return 1e9 * self._rate_n / self._rate_sum if self._rate_sum > 0 else None
 
     def _t_rel(self, t_ns):
         return None if self.t_first_ns is None else (np.asarray(t_ns, np.float64) - self.t_first_ns) * 1e-9
 
     # ------------------------------------------------------------------ input
-    def bad_rows(self, positions):
+    def bad_rows(self, positions) -> None:
         """Rows the parser found with a wrong number of fields (dropped there; counted here)."""
         positions = np.asarray(positions, np.int64)
         c = self.counts["bad_rows"]
@@ -144,7 +145,8 @@ class StreamChecker:
         if c.action == "drop":
             c.done += int(positions.size)
 
-    def feed(self, pos, values, t_ns=None, k=None):
+    def feed(self, pos: np.ndarray, values: np.ndarray, t_ns: np.ndarray | None = None,
+             k: np.ndarray | None = None) -> Chunk:
         """One chunk: ``pos`` (n,) positions; ``values`` (n, m) SI; ``t_ns`` (n,) float stamps (ns from
         ``start_ns``, non-finite allowed) or None with ``k`` (n,) data-row numbers (stamps k / rate).
         Returns the :class:`Chunk` to write (empty once refused)."""
@@ -165,7 +167,7 @@ class StreamChecker:
         out = self._fill(pos, values, t, final=False)
         return self._gaps_and_rate(*out)
 
-    def finish(self):
+    def finish(self) -> Chunk:
         """The rows still held (fill stage), the last rate window; returns the last :class:`Chunk`."""
         out = self._fill(np.zeros(0, np.int64), np.zeros((0, len(self.columns))), np.zeros(0), final=True)
         chunk = self._gaps_and_rate(*out)
@@ -397,7 +399,7 @@ def _done(name, c, stamps_from_rate, checker):
     return str(c.done)
 
 
-def format_table(checker, position, stamps_from_rate=False):
+def format_table(checker: StreamChecker, position, stamps_from_rate: bool = False) -> list[str]:
     """The check table (lines): class, count, first position, action, what was done.
 
     ``position(ClassCount)`` formats a first position (the caller knows lines from rows)."""

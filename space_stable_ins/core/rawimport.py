@@ -11,6 +11,8 @@ import math
 import re
 from dataclasses import dataclass
 
+import numpy as np
+
 from . import units as u
 
 #: rate units -> rad/s per unit
@@ -35,7 +37,7 @@ class ImportOptionError(ValueError):
     """An import option or a header unit is unusable or contradicts the file; the message names it."""
 
 
-def normalise_unit(text):
+def normalise_unit(text: str | None) -> str | None:
     """The canonical unit of ``text`` (``deg/h``, ``V``, ``ms`` ...), or None if not recognised."""
     if text is None:
         return None
@@ -52,7 +54,7 @@ def normalise_unit(text):
     return None
 
 
-def split_header_unit(header):
+def split_header_unit(header: str) -> tuple[str, str | None]:
     """``"rate_x [deg/h]"`` -> ``("rate_x", "deg/h")``; ``"rate_x"`` -> ``("rate_x", None)``."""
     m = _HEADER_UNIT.match(str(header).strip())
     if m and m.group("name"):
@@ -72,11 +74,11 @@ class ColumnCal:
     scale: float = None           # V per scale_unit (columns in volts)
     scale_unit: str = None
 
-    def convert(self, values):
+    def convert(self, values: np.ndarray) -> np.ndarray:
         """The column in SI (rad/s for rates)."""
         return (values - self.offset) * self.factor if self.offset else values * self.factor
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
         d = {"column": self.column, "unit": self.unit, "unit_from": self.unit_from}
         if self.offset:
             d["offset"] = self.offset
@@ -85,7 +87,8 @@ class ColumnCal:
         return d
 
 
-def resolve_unit(label, header_unit, option_unit, *, allowed, what):
+def resolve_unit(label: str, header_unit: str | None, option_unit: str | None, *, allowed: tuple,
+                 what: str) -> tuple[str, str]:
     """``(canonical unit, where it came from)`` for a column; the header's unit is used where present.
 
     ``allowed``: the canonical units that make sense for the column.  A header unit and an
@@ -119,7 +122,8 @@ def resolve_unit(label, header_unit, option_unit, *, allowed, what):
                             f"--unit (one of {', '.join(allowed)})")
 
 
-def rate_calibration(field, label, unit, unit_from, *, scale=None, scale_unit=None, offset=0.0):
+def rate_calibration(field: str, label: str, unit: str, unit_from: str, *, scale: float | None = None,
+                     scale_unit: str | None = None, offset: float | None = 0.0) -> ColumnCal:
     """:class:`ColumnCal` of a rate column in ``unit`` (a rate unit, or V / mV with a calibration)."""
     offset = 0.0 if offset is None else float(offset)
     if not math.isfinite(offset):

@@ -309,7 +309,7 @@ def check_timestamps(t_ns, *, allow_reorder=False, allow_duplicates=False, max_g
     return Grid(order=order, k=k, dt=dt, t0_ns=t0)
 
 
-def check_finite(values, what, option):
+def check_finite(values, what: str, option: str) -> None:
     """ReplayError naming the NaN / inf in a field (a field nothing measured, e.g. one that
     ``ssins raw import`` had no column for, is NaN); ``option`` is how to choose other fields."""
     bad = ~np.isfinite(np.asarray(values, np.float64))

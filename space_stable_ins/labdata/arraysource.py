@@ -18,6 +18,7 @@ Layouts (``--dataset`` names the array, the npz member or the HDF5 dataset or gr
 import hashlib
 import os
 import zipfile
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -26,7 +27,7 @@ from ..core.rawimport import ImportOptionError
 CHUNK_ROWS = 1 << 18
 
 
-def file_sha256(path):
+def file_sha256(path) -> str:
     with open(path, "rb") as f:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
@@ -80,7 +81,7 @@ class _NpyStream:
         self._whole = None
         self._at = 0
 
-    def rows(self, a, b):
+    def rows(self, a: int, b: int) -> np.ndarray:
         """Rows a..b (in order: each call continues where the last one ended)."""
         if self.fortran:            # columns are contiguous: rows cannot be streamed
             if self._whole is None:
@@ -103,7 +104,7 @@ class ArraySource:
 
     pos_label = "index"
 
-    def __init__(self, path, kind, dataset=None):
+    def __init__(self, path, kind: str, dataset: str | None = None):
         self.path = os.fspath(path)
         self.kind = kind
         self.size = os.path.getsize(self.path)
@@ -218,7 +219,7 @@ class ArraySource:
         self._read = read
 
     # --- reading
-    def describe(self):
+    def describe(self) -> dict:
         d = {"rows": self.n, "columns": self.ncols}
         if self.dataset:
             d["dataset"] = self.dataset
@@ -226,10 +227,10 @@ class ArraySource:
             d["notes"] = list(self.notes)
         return d
 
-    def take_bad_rows(self):
+    def take_bad_rows(self) -> list:
         return []             # arrays have no rows with a wrong number of fields
 
-    def chunks(self, selected, progress=None, chunk_rows=CHUNK_ROWS):
+    def chunks(self, selected: list, progress=None, chunk_rows: int = CHUNK_ROWS) -> Iterator[tuple]:
         """Yield ``(pos, k, values)``: row indices (twice) and the ``selected`` columns, float64."""
         want = [self.labels[i] for i in selected]
         try:
@@ -246,7 +247,7 @@ class ArraySource:
             self.close()
         self.sha256 = file_sha256(self.path)
 
-    def close(self):
+    def close(self) -> None:
         for c in self._closers[::-1]:
             c()
         self._closers = []

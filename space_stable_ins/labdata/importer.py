@@ -86,7 +86,7 @@ class ImportResult:
     peak_rss_bytes: int = 0
     record: dict = None              # the ssins.import metadata
 
-    def refusal(self):
+    def refusal(self) -> str:
         """The one line naming what was refused and the option that would accept it."""
         parts = []
         for name, c in self.checker.counts.items():
@@ -96,7 +96,7 @@ class ImportResult:
                 parts.append(f"{c.count} {rawchecks.TITLES[name]} (first at {self.position(c)}; {flag} {other})")
         return "refused, no bag written: " + "; ".join(parts)
 
-    def position(self, c):
+    def position(self, c: rawchecks.ClassCount) -> str:
         if c.first is None:
             return "-"
         s = f"{self.source.pos_label} {c.first}"
@@ -104,7 +104,7 @@ class ImportResult:
             s += f", t = {c.first_t_s:.6g} s"
         return s
 
-    def format(self):
+    def format(self) -> str:
         o, src, ch = self.options, self.source, self.checker
         mb = src.size / 1e6
         lines = [f"source     {o.file} ({src.kind}, {mb:.4g} MB, sha256 {src.sha256 or '-'})"]
@@ -142,7 +142,7 @@ class ImportResult:
         return "\n".join(lines)
 
 
-def source_format(o):
+def source_format(o: ImportOptions) -> str:
     if o.source_format != "auto":
         return o.source_format
     fmt = FORMATS.get(Path(o.file).suffix.lower())
@@ -152,7 +152,7 @@ def source_format(o):
     return fmt
 
 
-def open_source(o):
+def open_source(o: ImportOptions):
     """The source object of :mod:`.textsource` / :mod:`.arraysource` for the file."""
     if not os.path.isfile(o.file):
         raise ImportOptionError(f"{o.file}: no such file")
@@ -167,7 +167,7 @@ def open_source(o):
     return ArraySource(o.file, fmt, o.dataset)
 
 
-def resolve_column(ref, labels, what):
+def resolve_column(ref: str, labels: list, what: str) -> int:
     """Index of the column ``ref``: its label, its label without a unit, or its number (1-based)."""
     ref = str(ref).strip()
     if ref in labels:
@@ -181,12 +181,12 @@ def resolve_column(ref, labels, what):
     raise ImportOptionError(f"{what}: no column {ref!r}; the columns are {shown}")
 
 
-def column_label(i, labels, source):
+def column_label(i: int, labels: list, source) -> str:
     lab = labels[i]
     return f"column {i + 1}" if lab == str(i + 1) and source.kind == "csv" else f"column {i + 1} {lab!r}"
 
 
-def parse_start(text):
+def parse_start(text: str | None) -> int:
     """``--start``: seconds since the Unix epoch, or ISO 8601 (UTC when no zone is given) -> ns."""
     if text is None:
         return 0
@@ -206,7 +206,7 @@ def parse_start(text):
     return int(round(v * 1e9))
 
 
-def iso(ns):
+def iso(ns: int) -> str:
     return dt.datetime.fromtimestamp(ns * 1e-9, dt.timezone.utc).isoformat().replace("+00:00", "Z")
 
 
@@ -214,7 +214,7 @@ def _per_axis(d, axis):
     return d.get(axis, d.get("*"))
 
 
-def plan_columns(o, src):
+def plan_columns(o: ImportOptions, src) -> tuple:
     """``(time column index or None, time ns per unit, its unit note, [ColumnCal], [column index])``."""
     msgtype, axis_fields, _ = MSGTYPES[o.msgtype]
     labels = src.labels
@@ -303,7 +303,7 @@ def _output_dirs(o):
     return final, tmpdir, tmpdir / final.name
 
 
-def run_import(o, progress=None):
+def run_import(o: ImportOptions, progress=None) -> ImportResult:
     """Import ``o.file`` as :class:`ImportOptions` say; returns the :class:`ImportResult`.
 
     Problems with the file or the options raise :class:`ImportOptionError` (one line); a refused
@@ -410,7 +410,7 @@ def _stream(res, src, selected, tcol, tunit_ns, progress, bag, conn):
         raise ImportOptionError(f"{o.file}: {exc}") from None
 
 
-def peak_rss():
+def peak_rss() -> int:
     """Peak resident memory of this process, bytes: Linux VmHWM (ru_maxrss would include the parent's
     peak before exec), else ru_maxrss (KiB on Linux)."""
     try:
@@ -420,7 +420,7 @@ def peak_rss():
         return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
 
 
-def import_record(res, src, frame_id, msgtype, start_ns):
+def import_record(res: ImportResult, src, frame_id: str, msgtype: str, start_ns: int) -> dict:
     """The ``ssins.import`` mapping stored in the bag."""
     o, ch = res.options, res.checker
     opts = {k: v for k, v in asdict(o).items() if v not in (None, {}, False) or k in ("header",)}

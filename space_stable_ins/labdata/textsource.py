@@ -25,6 +25,7 @@ import hashlib
 import io
 import os
 import re
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -116,7 +117,8 @@ class TextSource:
     kind = "csv"
     pos_label = "line"
 
-    def __init__(self, path, *, delimiter=None, comment="#", header=None, skip_rows=0):
+    def __init__(self, path, *, delimiter: str | None = None, comment: str = "#", header: bool | None = None,
+                 skip_rows: int = 0):
         self.path = os.fspath(path)
         self.size = os.path.getsize(self.path)
         self.comment = comment or ""
@@ -187,7 +189,7 @@ class TextSource:
             return text.split()
         return next(csv.reader([text], delimiter=self.delimiter))
 
-    def describe(self):
+    def describe(self) -> dict:
         """What was found or assumed about the layout (for the table and the bag's metadata)."""
         d = {"delimiter": {None: "whitespace", "\t": "tab", " ": "space"}.get(self.delimiter, self.delimiter),
              "delimiter_from": self.delimiter_from,
@@ -197,7 +199,7 @@ class TextSource:
             d["skip_rows"] = self.skip_rows
         return d
 
-    def chunks(self, selected, progress=None):
+    def chunks(self, selected: list, progress=None) -> Iterator[tuple]:
         """Yield ``(pos, k, values)`` per block: line numbers, data-row numbers (0-based; bad rows
         count, comment and empty lines do not) and the ``selected`` columns (indices) as float64
         (n, len(selected)); NaN where a field is empty or "nan"."""
@@ -274,7 +276,7 @@ class TextSource:
                 yield rows_of(ahead.result())
         self.sha256 = hasher.hexdigest()
 
-    def take_bad_rows(self):
+    def take_bad_rows(self) -> list:
         """Positions of the rows with a wrong number of fields reported since the last call."""
         out, self.bad_rows = self.bad_rows, []
         return out
