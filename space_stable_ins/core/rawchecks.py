@@ -195,10 +195,10 @@ class StreamChecker:
                 d[name] = d.get(name, 0) + nj
         keep = rows_ok if c.action != "fill" else tfin
         dropped = int((~keep).sum())
-        if c.action != "refuse":
-            c.done += dropped if c.action == "drop" else 0
-            if c.action == "fill" and dropped:
-                d["rows dropped (time not finite)"] = d.get("rows dropped (time not finite)", 0) + dropped
+        if c.action == "drop":
+            c.done += dropped
+        elif c.action == "fill" and dropped:
+            d["rows dropped (time not finite)"] = d.get("rows dropped (time not finite)", 0) + dropped
         return pos[keep], values[keep], t[keep]
 
     def _monotonic(self, pos, values, t):
