@@ -5,9 +5,10 @@ The file is cut into blocks of whole lines (``BLOCK_BYTES``); each is parsed by
 number of fields, too few or too many, with its number and text (pandas' C reader fills a short
 row with NaN without a word).  One block is parsed ahead, in a thread, while the caller checks
 and writes the current one; no more, on purpose: pyarrow's streaming reader reads its input ahead
-of a slower consumer without bound (measured: the whole file), so memory would grow with the
-file.  pyarrow has no comment character and no runs-of-blanks delimiter, so :func:`_cleaner`'s
-rewrite is applied to each block first, never changing its count of lines:
+of a slower consumer without a bound (a 10-M-row, 128-MB CSV imported into a bag through it:
+peak RSS 559 MiB, block by block 401 MiB), so memory would grow with the file.  pyarrow has no
+comment character and no runs-of-blanks delimiter, so :func:`_cleaner`'s rewrite is applied to
+each block first, never changing its count of lines:
 
 * a comment (``--comment``, to the end of its line) is removed; a line left empty, and any
   empty line, becomes a *marker* line with one field too many, which the row handler skips
