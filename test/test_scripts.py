@@ -61,7 +61,7 @@ def test_foreign_imu_replay(tmp_path, ros_domain):
 
 def test_lab_csv_replay(tmp_path, ros_domain):
     out = tmp_path / "lab"
-    text = run_script("lab_csv_replay.sh", out, ros_domain)
+    text = run_script("lab_csv_replay.sh", out, ros_domain, timeout=600)     # 5 min measured at load 10
     assert "lab_log.csv: 71996 rows" in text and "wrote 72000 ComagnetometerSample messages" in text
     assert "1 value interpolated (rate_x 1)" in text and "4 samples interpolated" in text
     assert "scale 0.002 V/(deg/h), offset 0.25 V" in text
