@@ -1,11 +1,10 @@
-"""pytest plugin (entry point ``pytest11``): test your own ROS nodes against the simulated INS.
+"""pytest plugin (entry point ``pytest11``): test your own ROS nodes against the simulated INS (docs/testing.md).
 
-Fixtures (README "Testing your own nodes"): ``ros_domain`` (a free ROS domain, localhost
-discovery, the environment restored afterwards; safe under pytest-xdist), ``ros_env``,
-``ros_context``, ``ssins_node`` (start a node as a process, stopped at teardown), ``spin_until``,
-``ssins_graph`` (the graph with any node replaced by your command; returns a
-:class:`space_stable_ins.testing.GraphRun`) and ``ssins_bag`` (a bag as numpy arrays).  Suites
-that use none of them are not touched: nothing runs at import or collection.
+Fixtures: ``ros_domain``, ``ros_env``, ``ros_context``, ``ssins_node``, ``spin_until``, ``ssins_graph``,
+``ssins_stepped``, ``ssins_reference``, ``ssins_pool``, ``ssins_bag`` (``pytest --fixtures`` shows each one's
+docstring).  One ROS domain per test process (per pytest-xdist worker), leased at its first use and held for
+the session.  Suites that use none of the fixtures are not touched: nothing runs at import or collection but
+the registration of the ``ssins_pooled`` marker (a test of pooled statistics runs after the tests it pools).
 """
 
 import gc
@@ -13,21 +12,53 @@ import os
 
 import pytest
 
+_ENV_KEYS = ("ROS_DOMAIN_ID", "ROS_STATIC_PEERS")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "ssins_pooled: a test of statistics pooled over other tests' runs "
+                            "(ssins_pool): run after them")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Tests marked ``ssins_pooled`` last, in their order (pytest-xdist hands tests out in this order)."""
+    pooled = [i for i in items if i.get_closest_marker("ssins_pooled")]
+    if pooled:
+        items[:] = [i for i in items if not i.get_closest_marker("ssins_pooled")] + pooled
+
+
+@pytest.fixture(scope="session")
+def ssins_worker_domain(tmp_path_factory):
+    """The ROS domain of this test process (one per pytest-xdist worker, zero cross-talk between workers):
+    chosen free (a lock file and a probe for other nodes), held until the session ends.  Before its probe
+    (the process's first DDS participant) it points Fast DDS at the graph's profile (20-ms heartbeats:
+    graph/launch.py FAST_DDS_PROFILE) unless FASTRTPS_DEFAULT_PROFILES_FILE is set."""
+    from .graph.domain import lease_domain
+    from .graph.launch import FAST_DDS_PROFILE
+    from .testing import ROS_ENV, quiet_ros_imports
+    quiet_ros_imports()
+    os.environ.update({k: v for k, v in ROS_ENV.items() if k not in os.environ})
+    if not os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
+        profile = tmp_path_factory.mktemp("ssins-dds") / "fastdds_graph.xml"
+        profile.write_text(FAST_DDS_PROFILE)
+        os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile)
+    lease = lease_domain(None, environ={}, probe_s=0.5)
+    yield lease.domain
+    lease.release()
+
 
 @pytest.fixture
-def ros_domain():
-    """A free ROS_DOMAIN_ID for this test (the launcher's check: lock file + probe), with
-    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; os.environ is restored afterwards."""
-    from .graph.domain import lease_domain
+def ros_domain(ssins_worker_domain):
+    """This test's ROS_DOMAIN_ID (the test process's domain, ``ssins_worker_domain``) in os.environ, with
+    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (discovery never leaves the machine); os.environ is restored after
+    the test.  Everything a test starts through these fixtures is gone before the next test."""
     from .testing import ROS_ENV
-    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_STATIC_PEERS", *ROS_ENV)}
-    lease = lease_domain(None, environ={}, probe_s=0.5)
-    os.environ.update(ROS_ENV, ROS_DOMAIN_ID=str(lease.domain))
+    saved = {k: os.environ.get(k) for k in (*_ENV_KEYS, *ROS_ENV)}
+    os.environ.update(ROS_ENV, ROS_DOMAIN_ID=str(ssins_worker_domain))
     os.environ.pop("ROS_STATIC_PEERS", None)
     try:
-        yield lease.domain
+        yield ssins_worker_domain
     finally:
-        lease.release()
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
@@ -37,20 +68,21 @@ def ros_domain():
 
 @pytest.fixture
 def ros_env(ros_domain):
-    """The environment for node subprocesses on the test's domain."""
+    """The environment (a dict) for node subprocesses on the test's domain."""
     return dict(os.environ)
 
 
 @pytest.fixture
 def ros_context(ros_domain):
-    """An initialised ``rclpy.Context`` on the test's domain (no rclpy signal handlers)."""
+    """An initialised ``rclpy.Context`` on the test's domain (no rclpy signal handlers); its executors and
+    nodes are destroyed after the test, then the context (its DDS participant leaves the domain)."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=ros_domain, signal_handler_options=SignalHandlerOptions.NO)
     yield ctx
-    _destroy_entities(ctx)              # the test's executors and nodes go first, then the context,
-    rclpy.try_shutdown(context=ctx)     # so that its DDS participant leaves the domain before the next test
+    _destroy_entities(ctx)
+    rclpy.try_shutdown(context=ctx)
     ctx.destroy()
 
 
@@ -71,8 +103,10 @@ def _destroy_entities(ctx):
 
 @pytest.fixture
 def ssins_node(ros_env, tmp_path):
-    """``ssins_node("mechanization", params={...}, remaps={...}, params_file=..., name=...)`` (a console
-    script or an argv list) -> :class:`space_stable_ins.testing.NodeProcess`; stopped at teardown."""
+    """``ssins_node(command, params={...}, remaps={...}, params_file=..., name=...)`` starts one node as a
+    process on the test's domain: ``command`` a console script ("mechanization") or an argv list (your own
+    node); returns a :class:`space_stable_ins.testing.NodeProcess` (``alive()``, ``log()``, ``stop()``),
+    stopped at teardown."""
     from .testing import NodeProcess, node_args
     procs = []
 
@@ -91,16 +125,23 @@ def ssins_node(ros_env, tmp_path):
 
 @pytest.fixture(name="spin_until")
 def spin_until_fixture():
+    """``spin_until(node_or_executor, predicate, timeout, procs=())``: spin an rclpy Node, an rclpy Executor,
+    a Spinner or a stepped graph until ``predicate()`` holds; True if it did within ``timeout`` s.  It fails
+    at once, with the log, if one of ``procs`` (from ``ssins_node``) exits meanwhile."""
     from .testing import spin_until
     return spin_until
 
 
 @pytest.fixture
 def ssins_graph(ros_domain, tmp_path):
-    """``ssins_graph(scenario, hours=..., pacing="lockstep", replace={node: argv}, extra_nodes={name: argv},
-    params={node: {...}})`` runs the graph on the test's domain and returns a GraphRun; a failed
-    run raises one line naming the node, its exit code and its log tail.  Every process is torn
-    down, also when the test fails or is interrupted."""
+    """``ssins_graph(scenario="default", hours=..., replace={node: argv}, extra_nodes={name: argv},
+    lockstep_on=[topic, ...], params={node: {...}}, timeout=s, window=samples, pacing="lockstep")`` runs the
+    graph on the test's domain and returns a :class:`space_stable_ins.testing.GraphRun` (``.topic(name)``,
+    ``.nav``, ``.truth``, ``.errors``, ``.counts``, ``.summary``, ``.result``).  ``scenario``: a path, a
+    shipped scenario's name, a dict of overrides or a Scenario.  The project's nodes run in this process
+    (one executor: about a second for 0.003 h), your nodes as processes; ``lockstep_on`` makes the
+    simulator wait for your node's output topic.  A failed run raises one line naming the node, its exit
+    code and its log tail; everything is torn down, also when the test fails."""
     from .testing import run_graph
     count = [0]
 
@@ -112,7 +153,57 @@ def ssins_graph(ros_domain, tmp_path):
 
 
 @pytest.fixture
+def ssins_stepped(ros_domain, tmp_path):
+    """``graph = ssins_stepped(scenario="default", hours=..., ...)`` (the options of ``ssins_graph``): the graph
+    started and stopped before the first sample; sim time moves only when the test says so:
+    ``graph.step(n)`` (n IMU samples), ``graph.run_until(t_s)``, each returning once the samples are processed;
+    ``graph.capture(topic)`` keeps every message of a topic (``.messages``, ``.stamps``, ``.array(field)``);
+    ``graph.finish()`` runs to the end and gives the GraphRun.  Stopped at teardown."""
+    from .testing import stepped_graph
+    graphs = []
+
+    def start(scenario="default", **kw):
+        g = stepped_graph(tmp_path / f"stepped{len(graphs) + 1}", scenario, domain_id=ros_domain, **kw)
+        graphs.append(g)
+        return g
+
+    yield start
+    for g in graphs:
+        g.close()
+
+
+@pytest.fixture(scope="session")
+def ssins_reference(ssins_worker_domain, tmp_path_factory):
+    """``ssins_reference(scenario="default", hours=..., **options)``: a GraphRun made once per test process
+    and kept for the session (the same arguments give the same run): the reference that several tests
+    compare against, paid for once."""
+    from .testing import run_graph
+    runs = {}
+
+    def get(scenario="default", **kw):
+        key = repr((scenario, sorted(kw.items())))
+        if key not in runs:
+            runs[key] = run_graph(tmp_path_factory.mktemp("ssins-reference"), scenario, domain_id=ssins_worker_domain,
+                                  **kw)
+        return runs[key]
+
+    return get
+
+
+@pytest.fixture
+def ssins_pool(tmp_path_factory):
+    """``pool = ssins_pool("name")``: runs gathered across tests (and pytest-xdist workers) for pooled statistics:
+    ``pool.add(run)`` in each parametrised test; ``pool.runs(n)`` in the test marked
+    ``@pytest.mark.ssins_pooled`` (run last) waits until the pool holds n runs and returns them."""
+    from .testing import RunPool
+    base = tmp_path_factory.getbasetemp()
+    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base     # the session's, all workers'
+    return lambda name: RunPool(shared / "ssins-pools", name)
+
+
+@pytest.fixture
 def ssins_bag():
-    """``ssins_bag(path)`` -> :class:`space_stable_ins.testing.BagData` (topics as numpy arrays)."""
+    """``ssins_bag(path)`` -> :class:`space_stable_ins.testing.BagData`: any graph or batch bag's topics as
+    numpy arrays (``.topic("/ssins/nav/fix").latitude``, ``.stamps``, ``.position_covariance``)."""
     from .testing import BagData
     return BagData

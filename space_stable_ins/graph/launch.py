@@ -25,6 +25,9 @@ def node_specs(opts, scenario_file, record, summary, run_id, replay=False):
         wanted.append(REPLAY)
     producer = PLAY if opts.play else SIMULATOR
     consumers = [n for n in wanted if n in CONSUMER_NODES + (RECORDER,)]
+    follow = lockstep_topics(opts)
+    if follow:      # the gate follows these topics; a replaced node is then a plain one (no acks of its own)
+        consumers = [n for n in consumers if n not in (opts.executables or {})] + [f"lockstep:{x}" for x in follow]
     params = {
         SIMULATOR: dict(common, use_sim_time=False, pacing=opts.pacing, real_time_factor=float(opts.real_time_factor),
                         consumers=consumers, use_replay=bool(replay), start_handshake=True),
@@ -57,12 +60,25 @@ def node_specs(opts, scenario_file, record, summary, run_id, replay=False):
         params[name]["run_members"] = users or [""]
     if opts.extra_nodes:
         params[RECORDER].setdefault("record_nodes", list(opts.extra_nodes))
+    if follow:
+        params[RECORDER]["lockstep_topics"] = follow
     specs = [NodeSpec(name, node_argv(exes.get(name) or console_script(name), params[name])
                       + (["-r", f"__node:={name}"] if name in exes else []))
              for name in START_ORDER if name in wanted]
     extra = [NodeSpec(name, node_argv(argv, dict(common, use_sim_time=True)) + ["-r", f"__node:={name}"])
              for name, argv in (opts.extra_nodes or {}).items()]
     return extra + specs
+
+
+def lockstep_topics(opts):
+    """``opts.lockstep_on``, checked: the (users') topics the lockstep gate follows."""
+    topics = list(dict.fromkeys(opts.lockstep_on or ()))
+    bad = [x for x in topics if not (isinstance(x, str) and x.startswith("/") and len(x) > 1)]
+    if bad:
+        raise GraphError(f"lockstep_on: {bad[0]!r} is not a topic name (absolute, e.g. '/my/topic')")
+    if topics and opts.pacing != "lockstep":
+        raise GraphError("lockstep_on follows topics in lockstep pacing only")
+    return topics
 
 
 def run_members(opts):

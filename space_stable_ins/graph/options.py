@@ -59,6 +59,8 @@ class GraphOptions:
     probe_s: float = 1.5               # how long a domain is probed for other nodes
     hook: object = None                # hook(runner_state) once per supervision loop (tests)
     quiet: bool = False
+    lockstep_on: list = None           # topics (users' nodes' output) the lockstep gate follows, besides the acks
+    inprocess: bool = False            # the project's nodes in this process on one executor (graph/inprocess.py)
 
 
 

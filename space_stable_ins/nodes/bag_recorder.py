@@ -9,7 +9,11 @@ Crash safety: the bag is flushed every ``flush_s`` (1 s) of wall time, so a SIGK
 the messages of the last second; ``ssins bag repair`` rebuilds the index.  In lockstep it is a
 consumer of the credit window (the nodes' acker: every ``ack_every`` recorded IMU messages, hello once
 every publisher in the graph is matched); the ack of the scenario's last sample waits until every
-``complete_topics`` topic is recorded up to it.
+``complete_topics`` topic is recorded up to it.  ``lockstep_topics`` (a user's output topics,
+``ssins graph``'s ``lockstep_on``): recorded, and acked for as the consumer ``lockstep:/the/topic``
+with the stamp of each message, so that the simulator does not run more than its window ahead of
+that topic; the last sample is acked for it once the topic's next message (at its observed period)
+would fall after the end.
 """
 
 import json
@@ -74,6 +78,8 @@ OWN_PARAMS = (
           "must be in (0, 60] s"),
     Param("record_nodes", [""], "nodes (e.g. a user's, beside the graph) whose published topics are recorded too, "
           "as they appear"),
+    Param("lockstep_topics", [""], "lockstep: topics (header-stamped) recorded and acked for as the consumer "
+          "lockstep:TOPIC, message by message (a user's node in lockstep without acks of its own)"),
 )
 PARAMS = OWN_PARAMS + RUN_PARAMS
 
@@ -107,9 +113,30 @@ def finite_payload(msgtype, data):
     return bool(np.isfinite(v).all())
 
 
+class TopicAcks:
+    """The acks for one followed topic (consumer ``lockstep:TOPIC``): each message's stamp, and the end."""
+
+    def __init__(self, acker):
+        self.acker = acker
+        self.last_ns = None
+        self.period_ns = None
+
+    def seen(self, ns):
+        if self.last_ns is not None and ns > self.last_ns:
+            self.period_ns = ns - self.last_ns
+        if self.last_ns is None or ns > self.last_ns:
+            self.last_ns = ns
+            self.acker.done(ns)
+
+    def complete(self, final_ns):
+        """Whether the topic has all it will have up to the last sample (its next message would come after)."""
+        return self.last_ns is not None and (self.last_ns >= final_ns or (
+            self.period_ns is not None and self.last_ns + self.period_ns > final_ns))
+
+
 class BagRecorder(Node):
-    def __init__(self):
-        super().__init__(NODE_NAME)
+    def __init__(self, **node_kwargs):
+        super().__init__(NODE_NAME, **node_kwargs)
         if "use_sim_time" not in explicit_parameters(NODE_NAME, process_args()):
             self.set_parameters([Parameter("use_sim_time", value=True)])
         p = declare_all(self, OWN_PARAMS)
@@ -130,6 +157,8 @@ class BagRecorder(Node):
             raise NodeParameterError(f"parameter 'output': {exc}") from None
         topics, complete, storage = p["topics"], p["complete_topics"], p["storage"]
         self.record_nodes = [x.lstrip("/") for x in p["record_nodes"] if x]
+        self.lockstep_topics = [x for x in dict.fromkeys(p["lockstep_topics"]) if x]
+        self.topic_acks = {}             # followed topic -> TopicAcks, once subscribed and the recorder is ready
         self._next_discovery = 0.0
         # the run's own messages only: the sample grid and the end are set from /ssins/scenario
         self.guard = InputGuard(self, verb="refused a message (not the run's own, not recorded)")
@@ -149,7 +178,7 @@ class BagRecorder(Node):
         self._final_since = None
         self._t_start = self._last_flush = time.monotonic()
         self.write_error = None
-        for topic in dict.fromkeys(topics):
+        for topic in dict.fromkeys(topics + [x for x in self.lockstep_topics if x not in topics]):
             msgtype = t.TOPIC_TYPES.get(topic)
             if msgtype is None:
                 self._pending.append(topic)
@@ -183,6 +212,11 @@ class BagRecorder(Node):
             cb = self._scenario_cb(conn)
         elif topic in t.SAMPLE_STAMPED_TOPICS:
             cb = self._sample_cb(conn, topic, msgtype)
+        elif topic in self.lockstep_topics:
+            if not leading_stamp(msgtype):
+                raise NodeParameterError(f"parameter 'lockstep_topics': {topic} has type {msgtype}, without a "
+                                         "header stamp to follow")
+            cb = self._followed_cb(conn, topic)
         elif leading_stamp(msgtype):
             cb = self._stamped_cb(conn)
         else:
@@ -259,6 +293,31 @@ class BagRecorder(Node):
                 return
             self._write(conn, ns, data)
         return cb
+
+    def _followed_cb(self, conn, topic):
+        write = self._stamped_cb(conn)
+
+        def cb(data):
+            write(data)
+            acks = self.topic_acks.get(topic)
+            if acks is not None and not self._stopping:
+                try:
+                    acks.seen(cdr_stamp_ns(data))
+                except (ValueError, IndexError, struct.error):
+                    pass                # counted by the write above
+                if self._final is not None:
+                    self._try_final()
+        return cb
+
+    def _follow_topics(self):
+        """Ackers for the followed topics once subscribed (the recorder's own acker first: one publisher)."""
+        for topic in self.lockstep_topics:
+            sub = self._subs.get(topic)
+            if sub is not None and topic not in self.topic_acks:
+                self.topic_acks[topic] = TopicAcks(FlowAcker(
+                    self, ack_every=self.ack_every, flush_s=self.idle_ack_s, name=f"lockstep:{topic}",
+                    ready=sub.get_publisher_count, publisher=self.acker.publisher))
+                self.get_logger().info(f"lockstep: following {topic} (acks as lockstep:{topic})")
 
     def _received_cb(self, conn):
         clock = self.get_clock()
@@ -342,6 +401,8 @@ class BagRecorder(Node):
         final_ns = self._final
         lagging = [x for x, ns in self._tracked.items() if ns < final_ns and x in self._subs
                    and (self.bag.counts.get(x) or self._subs[x].get_publisher_count())]
+        lagging += [x for x in self.lockstep_topics if x not in self.topic_acks or
+                    not self.topic_acks[x].complete(final_ns)]
         if lagging:
             if time.monotonic() - self._final_since < self.final_timeout:
                 return
@@ -353,6 +414,8 @@ class BagRecorder(Node):
             self._check_ready()
         if not self._stopping:
             self.acker.done(final_ns, force=True)
+            for acks in self.topic_acks.values():
+                acks.acker.done(final_ns, force=True)
 
     def _on_tick(self):
         if self._final is not None:
@@ -364,6 +427,8 @@ class BagRecorder(Node):
             self._discover_node_topics()
         if self.acker is None:
             self._check_ready()
+        if self.acker is not None and len(self.topic_acks) < len(self.lockstep_topics):
+            self._follow_topics()
 
     def _discover_node_topics(self):
         """The topics the ``record_nodes`` publish, recorded from when they appear (their types from the graph)."""
@@ -400,6 +465,12 @@ class BagRecorder(Node):
                 self._subscribe(topic, types[0])
 
     # -- run and shutdown ------------------------------------------------------
+    def attach(self, spinner):
+        """In an in-process graph (graph/inprocess.py): spun by ``spinner``'s executor, flushed on a timer
+        (what :meth:`run` does in a process of its own)."""
+        self._spin = spinner
+        self.create_timer(self.flush_s, self._flush_if_due, clock=steady_clock())
+
     def run(self):
         self._spin = Spinner(self, poll_s=self.poll_s)
         try:

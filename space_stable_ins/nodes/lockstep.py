@@ -13,6 +13,15 @@ from . import contract
 from .process import NodeRuntimeError
 from .spinner import steady_clock
 
+#: consumer names of the form ``lockstep:/a/topic``: the recorder acks for a (user's) topic it records
+TOPIC_CONSUMER = "lockstep:"
+
+
+def consumer_topic(name: str) -> str | None:
+    """The topic a ``lockstep:/a/topic`` consumer follows, or None for a node name."""
+    return name[len(TOPIC_CONSUMER):] if name.startswith(TOPIC_CONSUMER) else None
+
+
 class FlowAcker:
     """Consumer side of the sensor simulator's credit window (see nodes/flow.py).
 
@@ -24,20 +33,24 @@ class FlowAcker:
     first ``done`` the timer publishes a *hello* ack (stamp 0, sample index -1)
     every ``hello_s`` once every subscription in ``inputs`` has a matched
     publisher (or ``ready()`` is true): the simulator starts only when every consumer said hello.
+    ``name``: the consumer name it acks as (default: the node's name; the recorder acks for a followed
+    topic as ``lockstep:/the/topic``); ``publisher``: an ack publisher of the node to share (one per node,
+    so that the run's roster counts it once).
     """
 
     TICK_S = 0.05
 
     def __init__(self, node: Any, inputs: Iterable[Any] = (), ack_every: int = 1, flush_s: float = 0.1,
-                 hello_s: float = 0.25, ready: Callable[[], bool] | None = None) -> None:
+                 hello_s: float = 0.25, ready: Callable[[], bool] | None = None, name: str | None = None,
+                 publisher: Any = None) -> None:
         from std_msgs.msg import Header
         self._node = node
         self._inputs = list(inputs)
         self._ready = ready or (lambda: all(sub.get_publisher_count() > 0 for sub in self._inputs))
         self._every = max(1, int(ack_every))
         self._msg = Header()
-        self._msg.frame_id = node.get_name()
-        self._pub = node.create_publisher(Header, contract.TOPIC_ACK, contract.DATA_QOS)
+        self._msg.frame_id = name or node.get_name()
+        self.publisher = publisher or node.create_publisher(Header, contract.TOPIC_ACK, contract.DATA_QOS)
         self._done = None        # (sec, nanosec) of the latest processed sample
         self._acked = None
         self._pending = 0
@@ -58,7 +71,7 @@ class FlowAcker:
 
     def _publish(self, sec_nsec):
         self._msg.stamp.sec, self._msg.stamp.nanosec = sec_nsec
-        self._pub.publish(self._msg)
+        self.publisher.publish(self._msg)
         self._acked = sec_nsec
         self._pending = 0
         self.acks_sent += 1
@@ -135,8 +148,7 @@ class CreditGate:
                     log.warning(f"starting with unmatched subscriptions on {unmatched} (incompatible QoS?)")
                     break
             if now - t0 > self.start_timeout:
-                detail = "; ".join(f"{n}: " + ("discovered, no hello ack yet" if n in seen
-                                               else f"no publisher on {contract.TOPIC_ACK}") for n in missing)
+                detail = "; ".join(f"{n}: " + self._not_ready(n, n in seen) for n in missing)
                 raise NodeRuntimeError(
                     f"consumers not ready after start_timeout_s = {self.start_timeout:g} s: {detail} "
                     f"(parameter 'consumers' = {consumers}; pacing:=realtime runs without them)")
@@ -147,6 +159,13 @@ class CreditGate:
                         f"{self.SILENT_READY_S:g} s after their discovery")
         self.window.start()
         log.info(f"all consumers ready after {time.monotonic() - t0:.2f} s: starting")
+
+    def _not_ready(self, name, seen):
+        topic = consumer_topic(name)
+        if topic is not None:
+            return (f"nobody publishes {topic} (lockstep_on: the recorder follows it once it has a publisher)"
+                    if not self.node.count_publishers(topic) else f"{topic} not yet matched by the recorder")
+        return "discovered, no hello ack yet" if seen else f"no publisher on {contract.TOPIC_ACK}"
 
     DISCOVERY_S = 1.5           # a new participant has discovered the ones already on the domain
 
@@ -195,18 +214,21 @@ class CreditGate:
     def describe_window(self, k):
         laggers = self.window.laggers(k)
         return (f"waiting for the ack of sample {k - self.window.window} on {contract.TOPIC_ACK} from: "
-                + ", ".join(f"{n} (last ack {self.window.acked[n]})" for n in laggers))
+                + ", ".join(f"{n} (last ack {self.window.acked[n]})" if consumer_topic(n) is None else
+                            f"{consumer_topic(n)} (lockstep_on; last message at sample {self.window.acked[n]})"
+                            for n in laggers))
 
     def _check_lost(self, laggers, now, k):
         if not laggers:
             return
         present = self.ack_publishers()
         for name in laggers:
-            if name in present:
+            topic = consumer_topic(name)
+            if (name in present) if topic is None else self.node.count_publishers(topic) > 0:
                 self._lost_since.pop(name, None)
             elif now - self._lost_since.setdefault(name, now) > self.CONSUMER_LOST_S:
                 raise NodeRuntimeError(
-                    f"consumer '{name}' left the graph (no publisher on {contract.TOPIC_ACK} for "
+                    f"consumer '{name}' left the graph (no publisher on {topic or contract.TOPIC_ACK} for "
                     f"{self.CONSUMER_LOST_S:.0f} s) at sample {k}; giving up")
 
     def finish(self, last, strict=True):

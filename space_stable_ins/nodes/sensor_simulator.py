@@ -221,7 +221,15 @@ class SensorSimulatorNode(Node):
 
     # ------------------------------------------------------------------ main loop
     def run(self):
-        self._spin = Spinner(self)
+        self.start()
+        self.advance(self.n)
+        self.finish()
+        return EXIT_OK
+
+    def start(self, spinner=None):
+        """Up to the first sample: the scenario out, the consumers ready (lockstep) or matched (realtime).
+        ``spinner``: the executor of an in-process graph (graph/inprocess.py), else this node's own."""
+        self._spin = spinner or Spinner(self)
         self.gate = CreditGate(self, self._spin, self.window, self._data_pubs, self.start_timeout,
                                   self.finish_timeout, self._check)
         self.pub_scn.publish(String(data=yaml.safe_dump(self.scn.raw, sort_keys=False)))
@@ -231,12 +239,14 @@ class SensorSimulatorNode(Node):
             self.gate.settle_matches()
         self._resolve_servo()
         self._wall0 = time.monotonic()
+
+    def advance(self, until):
+        """Publish samples up to (not including) sample ``until`` (at most the scenario's end)."""
+        until = min(int(until), self.n)
         if self.pacer is None:
-            self._run_lockstep()
+            self._run_lockstep(until)
         else:
-            self._run_realtime()
-        self._finish()
-        return EXIT_OK
+            self._run_realtime(until)
 
     def _check(self):
         self._spin.check_stop()
@@ -244,13 +254,13 @@ class SensorSimulatorNode(Node):
             raise NodeRuntimeError(f"{t.FOREIGN_FAILURE}{self._foreign[0]}; stopping "
                                       f"at sample {self.k}/{self.n}")
 
-    def _run_lockstep(self):
-        while self.k < self.n:
+    def _run_lockstep(self, until):
+        while self.k < until:
             self._check()
             self._spin.drain()
             sent = 0
             reason = None
-            while sent < BURST and self.k < self.n:
+            while sent < BURST and self.k < until:
                 reason = self._blocking_reason(self.k)
                 if reason:
                     break
@@ -261,11 +271,12 @@ class SensorSimulatorNode(Node):
             else:
                 self.gate.blocked(self.k, lambda: self._describe(reason))
 
-    def _run_realtime(self):
-        self._raise_priority()
-        gc.freeze()                 # what exists now is never scanned again: shorter collector pauses
+    def _run_realtime(self, until):
+        if self.pacer.t0 is None:
+            self._raise_priority()
+            gc.freeze()             # what exists now is never scanned again: shorter collector pauses
         wait = self._spin.wait
-        while self.k < self.n:
+        while self.k < until:
             self._check()
             s = self._step()
             if self.pacer.t0 is None:           # after the first step's set-up (noise chunk, truth block)
@@ -401,8 +412,9 @@ class SensorSimulatorNode(Node):
                     f"{self.sub_cmd.topic_name} (is gimbal_controller running? servo:=ideal runs without it)")
         return f"waiting for replay drift sample {self.k} on {self.sub_replay.topic_name}"
 
-    def _finish(self):
-        """Until the consumers acked the last sample (realtime: those present in the graph)."""
+    def finish(self):
+        """After the last sample: until the consumers acked it (realtime: those present in the graph), the
+        final diagnostics, the end of stream."""
         self.gate.finish(self.n - 1, strict=self.pacer is None)
         wall = time.monotonic() - self._wall0
         # a short run can end before discovery has matched a /diagnostics reader (a loaded

@@ -53,15 +53,19 @@ class Spinner:
     :meth:`spin_for` a while, :meth:`spin` until a stop signal.
 
     ``poll_s``: :meth:`wait` sleeps that long and then drains (one wake-up per batch of messages,
-    the recorder's choice) instead of waking at each message.
+    the recorder's choice) instead of waking at each message.  ``share``: another node's Spinner
+    whose executor this node joins.  ``watchdog``: called by :meth:`check_stop` (it may raise).
     """
 
-    def __init__(self, node: Any, poll_s: float | None = None) -> None:
+    def __init__(self, node: Any, poll_s: float | None = None, share: Spinner | None = None) -> None:
         from rclpy.task import Future
         self.node = node
         self.poll_s = poll_s
-        self.executor = events_executor(node.context)
+        self.executor = share.executor if share is not None else events_executor(node.context)
         self.executor.add_node(node)
+        self._peers: list[Spinner] = share._peers if share is not None else []
+        self._peers.append(self)
+        self.watchdog: Any = None
         self._never = Future()
         self.callbacks = 0              # subscription callbacks run
         self.callback_errors: dict[str, int] = {}   # topic -> messages whose callback raised (dropped)
@@ -123,12 +127,21 @@ class Spinner:
             exc, self._raised = self._raised, None
             raise exc
 
+    def take_raised(self) -> BaseException | None:
+        """What a callback of this node raised to end it (Finished, Stopped, a node error), once; or None."""
+        exc, self._raised = self._raised, None
+        return exc
+
+    def _guard_peers(self) -> None:
+        for s in self._peers:
+            if len(s._guarded) != s._entities():
+                s._guard_new()
+
     # -- running ---------------------------------------------------------------
     def drain(self) -> int:
         """Run the callbacks of what is ready now (messages, due timers); returns the messages taken."""
         n0 = self.callbacks
-        if len(self._guarded) != self._entities():
-            self._guard_new()
+        self._guard_peers()
         self.executor.spin_until_future_complete(self._never, timeout_sec=0)
         self._reraise()
         return self.callbacks - n0
@@ -141,6 +154,7 @@ class Spinner:
         if self.poll_s is not None:
             time.sleep(min(self.poll_s, timeout))
         elif timeout > 0:
+            self._guard_peers()
             self.executor.spin_once(timeout_sec=timeout)
             self._reraise()
         self.drain()
@@ -149,8 +163,7 @@ class Spinner:
     def spin_for(self, seconds: float) -> int:
         """Run callbacks for ``seconds`` of wall time (at most SLICE_S); returns the messages taken."""
         n0 = self.callbacks
-        if len(self._guarded) != self._entities():
-            self._guard_new()
+        self._guard_peers()
         self.executor.spin_until_future_complete(self._never, timeout_sec=min(seconds, SLICE_S))
         self._reraise()
         return self.callbacks - n0
@@ -158,6 +171,8 @@ class Spinner:
     def check_stop(self) -> None:
         if stop_requested() or not self.node.context.ok():
             raise Stopped()
+        if self.watchdog is not None:
+            self.watchdog()
 
     def spin(self) -> None:
         """Until a stop signal (raises :class:`Stopped`)."""

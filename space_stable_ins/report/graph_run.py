@@ -151,29 +151,48 @@ def run_warnings(diagnostics, refused):
 
 def read_back(opts, res):
     """Counts, errors and the nodes' final diagnostics from the bag (the proof that it is readable)."""
+    read_recorder_report(res)
+    try:
+        res.bag_counts = (runbag.topic_counts if opts.read_counts else runbag.metadata_counts)(res.record)
+        take_diagnostics(res, runbag.last_diagnostics(res.record))
+        take_errors(opts, res, runbag.error_series(res.record))
+    except BagError as exc:
+        res.bag_error = str(exc)
+        res.failure = res.failure or f"bag not readable: {exc}"
+    judge(res)
+
+
+def read_recorder_report(res):
+    """``<bag>.counts.json``: what the recorder wrote, refused and saw."""
     try:
         res.recorder_report = json.loads(runbag.counts_path(res.record).read_text())
         res.recorder_counts = res.recorder_report["counts"]
     except (OSError, ValueError, KeyError, TypeError):
         res.recorder_report = res.recorder_counts = None
+
+
+def take_diagnostics(res, diagnostics):
+    """The nodes' last diagnostics ({status name: {key: value}}) and the producer's own wall time."""
+    res.diagnostics = diagnostics
+    producer = diagnostics.get("ssins: sensor simulator") or diagnostics.get("ssins: bag play") or {}
     try:
-        res.bag_counts = (runbag.topic_counts if opts.read_counts else runbag.metadata_counts)(res.record)
-        res.diagnostics = runbag.last_diagnostics(res.record)
-        producer = res.diagnostics.get("ssins: sensor simulator") or res.diagnostics.get("ssins: bag play") or {}
-        try:
-            if int(producer.get("samples_published", producer.get("imu_samples_played", -1))) == res.n_samples:
-                res.sim_wall_s = float(producer["wall_time_s"])
-        except (KeyError, ValueError):
-            pass
-        series = runbag.error_series(res.record)
-        res.errors = runbag.error_summary(series)
-        if opts.plot:
-            from ..plots import plot_error_series
-            res.plot = Path(plot_error_series(opts.plot, series, title=f"{res.scenario.name}: node graph, "
-                                              f"{res.scenario.duration / units.HOUR:g} h"))
-    except BagError as exc:
-        res.bag_error = str(exc)
-        res.failure = res.failure or f"bag not readable: {exc}"
+        if int(producer.get("samples_published", producer.get("imu_samples_played", -1))) == res.n_samples:
+            res.sim_wall_s = float(producer["wall_time_s"])
+    except (KeyError, ValueError):
+        pass
+
+
+def take_errors(opts, res, series):
+    """The error figures (and the plot) of an error series (runbag.error_series)."""
+    res.errors = runbag.error_summary(series)
+    if opts.plot:
+        from ..plots import plot_error_series
+        res.plot = Path(plot_error_series(opts.plot, series, title=f"{res.scenario.name}: node graph, "
+                                          f"{res.scenario.duration / units.HOUR:g} h"))
+
+
+def judge(res):
+    """Incomplete, warnings and foreign sources from the diagnostics and the recorder's report."""
     report = res.recorder_report or {}
     res.incomplete = run_incomplete(res.diagnostics)
     res.warnings = [w for w in run_warnings(res.diagnostics, report.get("rejected")) if w not in res.incomplete]
