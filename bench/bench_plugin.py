@@ -40,9 +40,9 @@ def measured(request):
         fh.write(json.dumps({"test": request.node.name, "cpu_s": _cpu() - c0,
                              "wall_s": time.perf_counter() - t0}) + "\\n")
 
-@pytest.mark.parametrize("i", range(N))
+@pytest.mark.parametrize("i", range(@TESTS@))
 def test_minimal_graph(ssins_graph, i):
-    run = ssins_graph("default", hours=0.003, inprocess=INPROCESS)
+    run = ssins_graph("default", hours=0.003, inprocess=@INPROCESS@)
     assert run.counts["/ssins/nav/fix"] == 108 and len(run.errors) == 108
 '''
 
@@ -54,8 +54,8 @@ def main():
     ap.add_argument("--keep", action="store_true", help="keep the test directory")
     args = ap.parse_args()
     root = Path(tempfile.mkdtemp(prefix="bench_plugin_"))
-    (root / "test_minimal.py").write_text(TESTS.replace("N)", f"{args.tests})")
-                                          .replace("INPROCESS", str(not args.multiprocess)))
+    (root / "test_minimal.py").write_text(TESTS.replace("@TESTS@", str(args.tests))
+                                          .replace("@INPROCESS@", str(not args.multiprocess)))
     out = root / "measured.jsonl"
     env = dict(os.environ, BENCH_PLUGIN_OUT=str(out), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     load0 = os.getloadavg()

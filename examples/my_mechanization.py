@@ -1,10 +1,11 @@
 #!/usr/bin/env python3
-"""A user's navigation node, for examples/test_my_mechanization.py.
+"""A user's navigation node replacing the project's ``mechanization`` (``replace={"mechanization": ...}``).
 
-It is the project's mechanization (space_stable_ins.nodes.mechanization) with one hook a user
-would change: the IMU sample before it enters the navigation computer.  ``--flip-x`` is a
-deliberate bug (the sign of the x accelerometer flipped) that the example test must catch.
-It keeps the node name ``mechanization``, so it acks the simulator's credit window as ours does.
+It is the project's mechanization (space_stable_ins.nodes.mechanization) with the two public hooks a user
+changes: :meth:`process_sample` (input: each IMU sample before the navigation computer) and
+:meth:`publish_step` (output: each navigation step's fix and velocity).  ``--bias-ug B`` is a deliberate
+error: B ug added to the x accelerometer, which the example tests must catch.  It keeps the node name
+``mechanization``, so it acks the simulator's credit window as the project's does.
 """
 
 import sys
@@ -14,21 +15,31 @@ import numpy as np
 from space_stable_ins.nodes.mechanization import PARAMS, MechanizationNode
 from space_stable_ins.nodes.process import run_node
 
+G = 9.80665
+
 
 class MyMechanization(MechanizationNode):
-    def __init__(self, flip_x):
+    def __init__(self, bias_ug):
         super().__init__()
-        self.sign = np.array([-1.0 if flip_x else 1.0, 1.0, 1.0])
+        self.bias = np.array([bias_ug * 1e-6 * G, 0.0, 0.0])
+        self.steps_out = 0
 
-    def process_sample(self, f_p, omega, ns):        # the node's public input hook
-        super().process_sample(self.sign * f_p, omega, ns)
+    def process_sample(self, f_p, omega, ns):        # input hook
+        super().process_sample(f_p + self.bias, omega, ns)
+
+    def publish_step(self, stamp, out, sigma_h):     # output hook
+        self.steps_out += 1
+        super().publish_step(stamp, out, sigma_h)
 
 
 def main():
-    flip_x = "--flip-x" in sys.argv
-    args = [a for a in sys.argv if a != "--flip-x"]
-    return run_node(lambda: MyMechanization(flip_x), args=args, name="mechanization", params=PARAMS,
-                    doc=__doc__)
+    args = list(sys.argv)
+    bias = 0.0
+    if "--bias-ug" in args:
+        i = args.index("--bias-ug")
+        bias = float(args[i + 1])
+        del args[i:i + 2]
+    return run_node(lambda: MyMechanization(bias), args=args, name="mechanization", params=PARAMS, doc=__doc__)
 
 
 if __name__ == "__main__":

@@ -27,6 +27,17 @@ def pytest_collection_modifyitems(session, config, items):
         items[:] = [i for i in items if not i.get_closest_marker("ssins_pooled")] + pooled
 
 
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A test that was to add to a pool (``ssins_pool``) and failed or was skipped: its pools know at once."""
+    report = yield
+    pools = getattr(item, "_ssins_pools", None)
+    if pools and (report.failed or report.skipped) and not item.get_closest_marker("ssins_pooled"):
+        for pool in pools:
+            pool.failed(item.nodeid, f"{report.outcome} in {report.when}")
+    return report
+
+
 @pytest.fixture(scope="session")
 def ssins_worker_domain(tmp_path_factory):
     """The ROS domain of this test process (one per pytest-xdist worker, zero cross-talk between workers):
@@ -191,14 +202,21 @@ def ssins_reference(ssins_worker_domain, tmp_path_factory):
 
 
 @pytest.fixture
-def ssins_pool(tmp_path_factory):
+def ssins_pool(request, tmp_path_factory):
     """``pool = ssins_pool("name")``: runs gathered across tests (and pytest-xdist workers) for pooled statistics:
     ``pool.add(run)`` in each parametrised test; ``pool.runs(n)`` in the test marked
-    ``@pytest.mark.ssins_pooled`` (run last) waits until the pool holds n runs and returns them."""
+    ``@pytest.mark.ssins_pooled`` (run last) waits until the pool holds n runs and returns them (at once an
+    error naming the tests that failed before adding theirs)."""
     from .testing import RunPool
     base = tmp_path_factory.getbasetemp()
     shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base     # the session's, all workers'
-    return lambda name: RunPool(shared / "ssins-pools", name)
+    request.node._ssins_pools = []
+
+    def pool(name):
+        p = RunPool(shared / "ssins-pools", name)
+        request.node._ssins_pools.append(p)
+        return p
+    return pool
 
 
 @pytest.fixture

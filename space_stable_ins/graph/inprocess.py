@@ -74,6 +74,13 @@ class Capture:
     def __len__(self) -> int:
         return len(self.messages)
 
+    def last_ns(self) -> int:
+        """The stamp (ns) of the newest message (-1: none yet)."""
+        if not self.messages or not hasattr(self.messages[-1], "header"):
+            return -1
+        s = self.messages[-1].header.stamp
+        return s.sec * 1_000_000_000 + s.nanosec
+
     def __getitem__(self, i: int) -> Any:
         return self.messages[i]
 
@@ -185,9 +192,22 @@ class InProcessGraph:
         self.captures.clear()
         self._started = True
         self._call(self.sim.start, self.spin)
+        self._refuse_foreign()
         self._t_first = time.monotonic()
         self._progress = (self.sim.k, self._t_first)
         return self
+
+    def _refuse_foreign(self) -> None:
+        """What looks foreign at the start (a publisher on the run's topics that is not the run's, another run's
+        node) is given the roster's persistence time before the first sample: a short run in-process would
+        end before it (the multi-process launcher has its own start-up and its watch node for this)."""
+        roster = self.sim.roster
+        deadline = time.monotonic() + roster.persist_s + 1.0
+        while roster.problems() and not roster.foreign and time.monotonic() < deadline:
+            self._call(self.spin.wait, 0.05)
+        if roster.foreign:
+            self.status[SIMULATOR] = 1
+            self._fail(f"node '{SIMULATOR}' failed (exit code 1): {t.FOREIGN_FAILURE}{next(iter(roster.foreign))}")
 
     # -- sim time ----------------------------------------------------------------
     @property
@@ -248,6 +268,8 @@ class InProcessGraph:
             period = a.period_ns or 0
             if a.last_ns + period <= (last + 1) * round(1e9 / self.scn.imu_rate):
                 out.append(topic)
+            elif any(c.topic == topic and c.last_ns() < a.last_ns for c in self.captures):
+                out.append(topic)           # a capture's copy of the message is still on its way
         return out
 
     def capture(self, topic: str, msgtype: str | None = None) -> Capture:

@@ -151,9 +151,13 @@ class BagData:
             self._info()
         return self._custom
 
-    def topic(self, name: str) -> TopicData:
-        """Every numeric field of ``name`` (raises TopicNotFoundError naming the topics there are)."""
-        return self.read([name])[name]
+    def topic(self, name: str, fields: list[str] | None = None) -> TopicData:
+        """Every numeric field of ``name``, or only ``fields`` (raises TopicNotFoundError naming the topics there
+        are)."""
+        data = self.read([name])[name]
+        if fields is None:
+            return data
+        return TopicData(name, data.msgtype, data.stamps, {f: data[f] for f in fields})
 
     def read(self, names: list[str]) -> dict[str, TopicData]:
         """Several topics in one pass over the bag."""

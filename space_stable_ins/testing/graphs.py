@@ -112,7 +112,7 @@ def graph_options(directory: str | Path, scenario: Any = "default", hours: float
                         pacing=pacing, storage=storage, executables=dict(replace or {}),
                         extra_nodes=dict(extra_nodes or {}), node_params=params or None, quiet=quiet,
                         log_dir=str(directory / "logs"), lockstep_on=list(lockstep_on or []),
-                        inprocess=inprocess is not False, **options)
+                        inprocess=inprocess is not False and options.get("hook") is None, **options)
 
 
 def run_graph(directory: str | Path, scenario: Any = "default", hours: float | None = None, *,
@@ -123,7 +123,7 @@ def run_graph(directory: str | Path, scenario: Any = "default", hours: float | N
     node's output: the simulator never runs more than ``window`` samples ahead of it); ``params``:
     {node: {parameter: value}}; ``timeout`` (s): a start or a stall longer than this fails the run;
     ``inprocess`` (default: where the scenario allows, i.e. not bag play or raw-data replay): the project's
-    nodes in this process."""
+    nodes in this process (not with a ``hook``: that is the multi-process launcher's)."""
     from ..graph import inprocess as inproc
     from ..graph import runner
     from ..graph.options import GraphError

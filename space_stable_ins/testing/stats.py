@@ -207,7 +207,9 @@ def assert_within_budget(run: Any, n_sigma: float = 3.0, budget: Any = None, top
     terms drawn ``draw`` ("normal": each term's value is its sigma, as the Monte Carlo draws it).  The error is
     /ssins/error/position (the project's error monitor), or that of ``topic`` (a NavSatFix, e.g. a user's
     filter) against ``truth``.  Raises an AssertionError naming the first time beyond the budget and the
-    worst ratio (error / budget)."""
+    worst ratio (error / budget).  Every fix is checked: a run of a consistent error model goes beyond 3 sigma
+    somewhere more often than 0.27 % (its random walks wander; measured: 1 of 8 Monte Carlo seeds of the
+    default scenario over 0.003 h); ``n_sigma=4`` keeps such false alarms rare."""
     from ..core import units
     scn = _budget_scenario(budget, run.scenario)
     if topic is None:
@@ -277,28 +279,44 @@ class RunPool:
         self.dir = Path(directory) / safe
         self.dir.mkdir(parents=True, exist_ok=True)
 
+    def _path(self, key: str | None, suffix: str) -> Path:
+        key = key or os.environ.get("PYTEST_CURRENT_TEST", "run").split(" ")[0]
+        return self.dir / ("".join(c if c.isalnum() or c in "-_." else "_" for c in key) + suffix)
+
+    def _write(self, path: Path, data: dict) -> None:
+        tmp = path.with_name("." + path.name + ".tmp")
+        tmp.write_text(json.dumps(data))
+        tmp.replace(path)
+
     def add(self, run: Any, key: str | None = None) -> None:
         """Keep ``run`` (its bag) in the pool, under ``key`` (default: the current test's id)."""
-        key = key or os.environ.get("PYTEST_CURRENT_TEST", "run").split(" ")[0]
-        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in key)
-        tmp = self.dir / f".{safe}.json.tmp"
-        tmp.write_text(json.dumps({"key": key, "bag": str(Path(run.bag).resolve())}))
-        tmp.replace(self.dir / f"{safe}.json")
+        path = self._path(key, ".json")
+        self._write(path, {"key": key or path.stem, "bag": str(Path(run.bag).resolve())})
+
+    def failed(self, key: str, why: str) -> None:
+        """A test that was to add to the pool failed before it did (the plugin says so): no waiting for it."""
+        if not self._path(key, ".json").exists():
+            self._write(self._path(key, ".failed"), {"key": key, "why": why})
 
     def keys(self) -> list[str]:
         return sorted(json.loads(p.read_text())["key"] for p in self.dir.glob("*.json"))
 
     def runs(self, expected: int, timeout: float = 600.0) -> list[Any]:
-        """The pool's runs once it holds ``expected`` (waits up to ``timeout`` s for the other tests)."""
+        """The pool's runs once it holds ``expected``: waits up to ``timeout`` s for the other tests, fails at
+        once when one of them failed."""
         from .graphs import GraphRun
         deadline = time.monotonic() + timeout
         while True:
             entries = sorted(self.dir.glob("*.json"))
             if len(entries) >= expected:
                 break
+            failed = [json.loads(p.read_text()) for p in sorted(self.dir.glob("*.failed"))]
+            if failed and len(entries) + len(failed) >= expected:
+                raise AssertionError(f"pool '{self.name}' holds {len(entries)} of {expected} runs: "
+                                     + "; ".join(f"{f['key']} {f['why']}" for f in failed))
             if time.monotonic() > deadline:
                 raise AssertionError(f"pool '{self.name}' holds {len(entries)} of {expected} runs after {timeout:g} s "
-                                     f"({', '.join(self.keys()) or 'none'}): the tests that add to it failed or "
-                                     "were not selected")
+                                     f"({', '.join(self.keys()) or 'none'}): the tests that add to it were not "
+                                     "selected?")
             time.sleep(0.2)
-        return [GraphRun.from_bag(json.loads(p.read_text())["bag"]) for p in entries]
+        return [GraphRun.from_bag(json.loads(p.read_text())["bag"]) for p in entries[:expected]]
