@@ -145,6 +145,27 @@ def test_graph_matches_batch_and_records_every_message(scenario_file, tmp_path, 
         assert needle in report
 
 
+def test_the_inprocess_graph_matches_batch(ssins_graph, scenario_file):
+    """The plugin's path: the project's nodes in one process on one executor (graph/inprocess.py) record every
+    message and navigate as the batch engine does, as the separate processes above."""
+    run = ssins_graph(str(scenario_file))
+    res, scn = run.result, scenario.load(scenario_file)
+    assert res.ok and res.status == "OK" and set(res.exit_codes.values()) == {0}, (res.status, res.exit_codes)
+    for topic in PER_SAMPLE:
+        assert run.counts[topic] == res.n_samples == 3600, (topic, run.counts)
+    for topic in PER_STEP:
+        assert run.counts[topic] == res.n_nav == 360, (topic, run.counts)
+    assert run.counts == runbag.topic_counts(run.bag)                  # the recorder's counts are the bag's
+    ref = batch.run(scn)
+    err = run.errors
+    np.testing.assert_allclose(err.stamps, ref.t, rtol=0, atol=1e-9)
+    d = max(np.max(np.abs(err.vector.x / 1852.0 - ref.lat_err_nmi)), np.max(np.abs(err.vector.y / 1852.0 -
+                                                                                ref.lon_err_nmi)))
+    print(f"in-process graph vs batch: {d:.3g} nmile")
+    assert d < TOLERANCE_NMI
+    assert res.errors["max_lat_nmi"] == pytest.approx(float(np.max(np.abs(ref.lat_err_nmi))), abs=TOLERANCE_NMI)
+
+
 def test_killed_node_is_reported_and_the_bag_still_closes(scenario_file, tmp_path, ros_env, ros_domain):
     killed = []
 

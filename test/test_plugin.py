@@ -133,12 +133,13 @@ def test_plugin_from_the_entry_point_in_a_suite_without_conftest(pytester, monke
     assert never["text"] == "graph run not started: node 'mechanization': command '/no/such/my_mech' not found"
     silent = notes["never_publishes"]
     assert re.search(r"^graph run failed: node 'sensor_simulator' failed \(exit code 1\): consumers not ready after "
-                     r"start_timeout_s = 5 s: lockstep:/my/out: nobody publishes /my/out.*; node 'my_node' \(.*\) "
-                     r"(still running|exit code -?\d+).*\n--- last lines of .*\nmy_node: loading",
+                     r"start_timeout_s = 5 s: lockstep:/my/out: nobody publishes /my/out.*; node 'my_node' \(.*\) .*"
+                     r"exit code -?\d+.*\n--- last lines of .*\nmy_node: loading",
                      silent["text"]), silent
     mute = notes["publishes_nothing"]
     assert re.search(r"^graph run failed: stalled: sim time stuck at 1\.000 s \(sample 200\) for 5 s: waiting for the "
-                     r"ack of sample 0 .* /my/out \(lockstep_on; last message at sample -1\).*; node 'mute' .*\n"
+                     r"ack of sample 0 .* /my/out \(lockstep_on; last message at sample -1\); users' nodes: 'mute' "
+                     r"\(running\); node 'mute' \(.*\) exit code 0 \(stopped by the launcher\)\n"
                      r"--- last lines of .*\nmute: publisher up, publishing nothing", mute["text"]), mute
     acks = notes["never_acks"]
     assert re.search(r"^graph run failed: node 'sensor_simulator' failed \(exit code 1\): consumers not ready after "

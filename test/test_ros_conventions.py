@@ -46,7 +46,7 @@ def test_a_graph_bag_spans_the_sim_duration_only(ssins_graph):
     assert diag and max(diag) <= duration_s * 1e9 + 1 and max(diag) >= 0.9 * duration_s * 1e9, diag
     # the consumers finished at the end of stream by themselves (exit 0), the summary says OK
     assert run.result.status == "OK" and run.result.exit_status == 0
-    assert "end of stream" in run.logs["mechanization.log"].read_text()
+    assert run.result.exit_codes["mechanization"] == run.result.exit_codes["error_monitor"] == 0
 
 
 def test_graph_defaults_need_no_arguments(tmp_path, monkeypatch):

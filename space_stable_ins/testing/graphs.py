@@ -170,9 +170,11 @@ def failure_line(res: Any, users: Mapping[str, Sequence[str]], logs: Mapping[str
     for n in named[:1]:
         code = codes.get(n)
         exit_text = describe_exit(code) if code is not None else "still running"
-        if code in (130, 143, -2, -15):
+        ended = f"node '{n}' died" in failure or f"node '{n}' exited" in failure
+        if code in (0, 130, 143, -2, -15) and not ended:
             exit_text += " (stopped by the launcher)"
-        text += f"; node '{n}' ({' '.join(map(str, users[n]))}) {exit_text}"
+        command = " ".join(map(str, users[n])).replace("\n", "\\n")
+        text += f"; node '{n}' ({command if len(command) <= 200 else command[:197] + '...'}) {exit_text}"
         path = logs.get(f"{n}.log")
         if path is not None:
             lines = path.read_text(errors="replace").rstrip().splitlines()[-tail:]
