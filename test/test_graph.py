@@ -159,6 +159,7 @@ def test_killed_node_is_reported_and_the_bag_still_closes(scenario_file, tmp_pat
     text = out.getvalue()
     assert killed, text
     assert rc == 1, text
+    assert isinstance(json.loads(Path(tmp_path / "summary.json").read_text())["graph"]["shm_removed"], list)
     assert "node 'mechanization' died (killed by SIGKILL (exit code -9))" in text, text
     summ = json.loads(Path(tmp_path / "summary.json").read_text())["graph"]
     assert summ["ok"] is False and "mechanization" in summ["failure"]

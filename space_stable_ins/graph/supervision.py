@@ -10,6 +10,7 @@ from ..nodes import contract as t
 from ..nodes.process import EXIT_INCOMPLETE
 from ..report.graph_run import GraphResult, read_back, summary_ready, timing, write_summary
 from .launch import graph_env, node_specs, run_members
+from .shm import clean_dead_segments
 from .options import PLAY, RECORDER, REPLAY, SIMULATOR, with_replay
 from .supervisor import Supervisor, describe_exit, machine_cpu_seconds
 from .watch import Watch
@@ -205,6 +206,8 @@ class RunSupervision:
             if code == EXIT_INCOMPLETE and not any(x.startswith(f"{name}") for x in res.incomplete):
                 res.incomplete.append(f"{name}: ended with exit status {EXIT_INCOMPLETE} (input samples missing)")
         timing(res, self.t_sim_done, self.cpu_done, self.machine_done, self.cpu_hist)
+        if any(c is not None and c < 0 for c in res.exit_codes.values()):      # killed: their DDS files stay
+            res.shm_removed = clean_dead_segments(self.t0_wall - 1.0)
         res.ok = res.failure is None
         write_summary(res)
         return res

@@ -51,6 +51,7 @@ class GraphResult:
     plot: Path = None
     bag_error: str = None
     done: dict = field(default_factory=dict)     # what was done: samples published, recorded, processed
+    shm_removed: list = field(default_factory=list)   # Fast DDS files of the run's killed processes, removed
 
     @classmethod
     def new(cls, scn, record, summary_path, log_dir, domain, **kw):
@@ -238,7 +239,7 @@ def graph_section(res):
             "exit_codes": res.exit_codes, "cpu_s": res.cpu_s, "cpu_run_s": res.cpu_run_s, "bag": str(res.record),
             "bag_counts": res.bag_counts or res.recorder_counts, "recorder": res.recorder_report,
             "errors_from_bag": res.errors, "plot": str(res.plot) if res.plot else None,
-            "bag_error": res.bag_error, "domain_id": res.domain_id}
+            "bag_error": res.bag_error, "domain_id": res.domain_id, "shm_removed": res.shm_removed}
 
 
 def format_report(res):
