@@ -1,17 +1,21 @@
-"""Why the package has hand-written bag code: measured against rosbags' per-message API.
+"""Why the package has hand-written bag code: its MCAP scan and bulk writer against the libraries.
 
-On a 7-h, 200-Hz raw-data record (5.04 M ComagnetometerSample messages, Sect. 5.2):
+On a raw-data record of ComagnetometerSample messages (default 7 h at 200 Hz, 5.04 M messages,
+Sect. 5.2), uncompressed mcap:
 
-1. read two fields: ``reader.read_series`` (bulk: mcapscan walks the chunks with numba,
-   codec.decode reads the fields of all rows with numpy; sqlite3: one query) vs rosbags'
-   ``AnyReader.messages`` + ``deserialize`` per message (what the code would be without them);
-2. write: ``BagWriter.write_block`` (numpy-built MCAP chunks + indexes) vs one rosbags
-   ``Writer.write`` per message (the same serialized rows).  For sqlite3 write_block is one
-   ``Writer.write`` per message too: an ``executemany`` measured 1.0x here (SQLite's inserts
-   bound it) and was removed.
+read two fields, four ways, each split into the message walk (serialized bytes of the topic
+into one byte matrix) and the decode (the two fields of every row):
 
-Both sides produce the same values / the same messages (checked).  Prints the times and the
-speed-ups.  Usage: python bench/bench_bags.py [--hours 7] [--storage mcap|sqlite3]
+1. rosbags raw + codec: ``AnyReader.messages`` (raw bytes), then ``cdr.decode``;
+2. mcap reader + codec: the ``mcap`` library's ``make_reader(...).iter_messages``, then ``cdr.decode``;
+3. our scan + codec: ``reader.read_series`` (the numba chunk scan of ``mcapfile``, then ``cdr.decode``);
+4. rosbags deserialize: ``AnyReader.messages`` + ``deserialize`` per message (no codec).
+
+write the same serialized rows: ``BagWriter.write_block`` (numpy-built chunks) against one rosbags
+``Writer.write`` per message; plus ``BagWriter.write`` per message (the recorder's path).
+
+Every way gives the same values / the same messages (checked).  Prints the times and rates.
+Usage: python bench/bench_bags.py [--hours 7] [--rate 200]
 """
 
 import argparse
@@ -21,13 +25,18 @@ import time
 from pathlib import Path
 
 import numpy as np
+from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 
+from space_stable_ins.bags import cdr, mcapfile
 from space_stable_ins.bags import rawdata as rawbag
 from space_stable_ins.bags.reader import read_series
 from space_stable_ins.bags.typestore import COMAG_SAMPLE, get_typestore
 from space_stable_ins.bags.writer import BAG_VERSION, BagWriter
+
+TOPIC = "/comag/raw"
+FIELDS = ["rate_x", "rate_y"]
 
 
 def timed(fn):
@@ -36,69 +45,94 @@ def timed(fn):
     return time.perf_counter() - t0, out
 
 
-def read_per_message(bag):
+def walk_rosbags(bag):
     with AnyReader([Path(bag)], default_typestore=get_typestore()) as r:
-        conns = [c for c in r.connections if c.topic == "/comag/raw"]
+        conns = [c for c in r.connections if c.topic == TOPIC]
+        return cdr.stack_messages([bytes(raw) for _c, _t, raw in r.messages(connections=conns)])
+
+
+def walk_mcap(bag):
+    datas = []
+    for f in sorted(Path(bag).glob("*.mcap")):
+        with open(f, "rb") as fh:
+            datas += [m.data for _s, _c, m in make_reader(fh).iter_messages(topics=[TOPIC], log_time_order=False)]
+    return cdr.stack_messages(datas)
+
+
+def walk_scan(bag):
+    parts = [mcapfile.read_topics(f, [TOPIC])[TOPIC] for f in sorted(Path(bag).glob("*.mcap"))]
+    return np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts])
+
+
+def read_deserialize(bag):
+    with AnyReader([Path(bag)], default_typestore=get_typestore()) as r:
+        conns = [c for c in r.connections if c.topic == TOPIC]
         n = sum(c.msgcount for c in conns)
         x, y = np.empty(n), np.empty(n)
         for i, (conn, _t, raw) in enumerate(r.messages(connections=conns)):
             msg = r.deserialize(raw, conn.msgtype)
             x[i], y[i] = msg.rate_x, msg.rate_y
-    return x, y
+    return {"rate_x": x, "rate_y": y}
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=7.0)
     ap.add_argument("--rate", type=float, default=200.0)
-    ap.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     args = ap.parse_args()
     root = Path(tempfile.mkdtemp(prefix="ssins_bench_bags_"))
     try:
         bag = root / "raw"
-        t_syn, info = timed(lambda: rawbag.write_bag(bag, None, args.rate, args.hours, seed=1, storage=args.storage))
+        t_syn, info = timed(lambda: rawbag.write_bag(bag, None, args.rate, args.hours, seed=1))
         n = info["samples"]
         size = sum(f.stat().st_size for f in bag.iterdir()) / 2**20
-        print(f"record: {n} messages, {args.hours:g} h at {args.rate:g} Hz, {args.storage}, {size:.0f} MiB "
+        print(f"record: {n} messages, {args.hours:g} h at {args.rate:g} Hz, mcap, {size:.0f} MiB "
               f"(synthesised + written in {t_syn:.1f} s)")
+        layout = cdr.build_layout(get_typestore(), COMAG_SAMPLE)
+        read_series(bag, TOPIC, FIELDS)                      # numba compile, page cache warm
+        t_all, ref = timed(lambda: read_series(bag, TOPIC, FIELDS))
+        print(f"read 2 fields                   walk s   decode s    total s       msg/s")
+        for name, walk in (("rosbags raw + codec", walk_rosbags), ("mcap reader + codec", walk_mcap),
+                           ("our scan + codec", walk_scan)):
+            t_walk, (M, lengths) = timed(lambda w=walk: w(bag))
+            t_dec, vals = timed(lambda M=M, lengths=lengths: cdr.decode(M, lengths, layout, FIELDS))
+            assert all(np.array_equal(vals[f], ref.values[f]) for f in FIELDS), name
+            print(f"  {name:<26} {t_walk:8.2f}  {t_dec:9.3f}  {t_walk + t_dec:9.2f}  {n / (t_walk + t_dec):10.3g}")
+        t_des, vals = timed(lambda: read_deserialize(bag))
+        assert all(np.array_equal(vals[f], ref.values[f]) for f in FIELDS)
+        print(f"  {'rosbags deserialize':<26} {t_des:8.2f}  {'-':>9}  {t_des:9.2f}  {n / t_des:10.3g}")
+        print(f"  read_series (what the package calls): {t_all:.2f} s, {n / t_all:.3g} msg/s")
 
-        t_bulk, s = timed(lambda: read_series(bag, "/comag/raw", ["rate_x", "rate_y"]))
-        t_msg, (x, y) = timed(lambda: read_per_message(bag))
-        assert np.array_equal(s.values["rate_x"], x) and np.array_equal(s.values["rate_y"], y)
-        print(f"read 2 fields, bulk (read_series)          : {t_bulk:7.2f} s  {n / t_bulk:10.3g} msg/s")
-        print(f"read 2 fields, rosbags messages+deserialize: {t_msg:7.2f} s  {n / t_msg:10.3g} msg/s")
-        print(f"  -> bulk read is {t_msg / t_bulk:.1f}x faster")
-
-        # the same serialized rows, written both ways
-        stamps, M = s.t_ns, None
-        with AnyReader([bag], default_typestore=get_typestore()) as r:
-            rows = [bytes(raw) for _c, _t, raw in r.messages()]
-        M = np.frombuffer(b"".join(rows), np.uint8).reshape(len(rows), -1)
-        del rows
-        log = np.asarray(stamps, np.int64)
+        log = np.asarray(ref.t_ns, np.int64)
+        M, _ = walk_scan(bag)
 
         def bulk():
-            with BagWriter(root / "w_bulk", args.storage) as w:
-                w.write_block(w.add_topic("/comag/raw", COMAG_SAMPLE), log, M)
+            with BagWriter(root / "w_bulk") as w:
+                w.write_block(w.add_topic(TOPIC, COMAG_SAMPLE), log, M)
 
-        def per_message():
-            w = Writer(root / "w_msg", version=BAG_VERSION,
-                       storage_plugin=StoragePlugin.MCAP if args.storage == "mcap" else StoragePlugin.SQLITE3)
+        def ours_per_message():
+            with BagWriter(root / "w_ours") as w:
+                conn = w.add_topic(TOPIC, COMAG_SAMPLE)
+                write = w.write
+                for t, row in zip(log.tolist(), M):
+                    write(conn, t, row.tobytes())
+
+        def rosbags_per_message():
+            w = Writer(root / "w_rosbags", version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
             w.open()
-            conn = w.add_connection("/comag/raw", COMAG_SAMPLE, typestore=get_typestore())
-            raw, size = memoryview(M.tobytes()), M.shape[1]
+            conn = w.add_connection(TOPIC, COMAG_SAMPLE, typestore=get_typestore())
             write = w.write
-            for i, t in enumerate(log.tolist()):
-                write(conn, t, raw[i * size:(i + 1) * size])
+            for t, row in zip(log.tolist(), M):
+                write(conn, t, row.tobytes())
             w.close()
-        t_wb, _ = timed(bulk)
-        t_wm, _ = timed(per_message)
-        a = read_series(root / "w_bulk", "/comag/raw", ["rate_x"])
-        b = read_series(root / "w_msg", "/comag/raw", ["rate_x"])
-        assert np.array_equal(a.values["rate_x"], b.values["rate_x"]) and np.array_equal(a.t_ns, b.t_ns)
-        print(f"write, BagWriter.write_block               : {t_wb:7.2f} s  {n / t_wb:10.3g} msg/s")
-        print(f"write, rosbags Writer.write per message    : {t_wm:7.2f} s  {n / t_wm:10.3g} msg/s")
-        print(f"  -> write_block is {t_wm / t_wb:.1f}x faster")
+        print("write the same rows                total s       msg/s")
+        for name, fn, out in (("BagWriter.write_block", bulk, "w_bulk"),
+                              ("rosbags Writer.write per message", rosbags_per_message, "w_rosbags"),
+                              ("BagWriter.write per message", ours_per_message, "w_ours")):
+            t_w, _ = timed(fn)
+            back = read_series(root / out, TOPIC, ["rate_x"])
+            assert np.array_equal(back.values["rate_x"], ref.values["rate_x"]) and np.array_equal(back.t_ns, ref.t_ns)
+            print(f"  {name:<32} {t_w:7.2f}  {n / t_w:10.3g}")
     finally:
         shutil.rmtree(root, ignore_errors=True)
 

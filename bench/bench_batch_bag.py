@@ -1,6 +1,6 @@
 """Benchmark: the 168-h paper scenario (config/paper_168h.yaml) through the batch engine and written as a
 rosbag2 bag (``ssins run --record``): bag size and write time for mcap and sqlite3, and the NavSatFix
-serialization: the bulk encoder (bags/fixedcodec.py) against one ``typestore.serialize_cdr`` per message.
+serialization: the bulk encoder (bags/cdr.py) against one ``typestore.serialize_cdr`` per message.
 Run: .venv/bin/python bench/bench_batch_bag.py
 """
 
@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from space_stable_ins.bags import batchbag, runbag
-from space_stable_ins.bags.fixedcodec import FixedStampedEncoder
+from space_stable_ins.bags.cdr import StampedEncoder
 from space_stable_ins.bags.typestore import get_typestore
 from space_stable_ins.core import batch, scenario
 from space_stable_ins.resources import config_path
@@ -57,7 +57,7 @@ def main():
     store = get_typestore()
     stamps = np.rint(res.t * 1e9).astype(np.int64)
     fields = batchbag.result_messages(res)[runbag.TOPIC_NAV_FIX]
-    enc = FixedStampedEncoder(store, runbag.NAVSATFIX, runbag.FRAME_STABLE_ELEMENT)
+    enc = StampedEncoder(store, runbag.NAVSATFIX, runbag.FRAME_STABLE_ELEMENT)
     t0 = time.perf_counter()
     M = enc.encode(stamps, fields)
     bulk_s = time.perf_counter() - t0

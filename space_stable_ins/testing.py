@@ -162,13 +162,13 @@ class BagData:
         self.topics = {t: (i.msgtype, i.count) for t, i in info.items()}
 
     def topic(self, name, fields=None):
-        from .bags import codec
+        from .bags import cdr
         from .bags.errors import TopicNotFoundError
         from .bags.typestore import get_typestore
         if name not in self.topics:
             raise TopicNotFoundError(f"{self.path}: no topic {name}; it has {sorted(self.topics)}")
         msgtype = self.topics[name][0]
-        numeric = codec.numeric_fields(get_typestore(), msgtype)
+        numeric = cdr.numeric_fields(get_typestore(), msgtype)
         wanted = [f for f in (fields or numeric) if not f.startswith("header.stamp")]
         s = self._reader.read_series(self.path, name, wanted)
         return TopicData(name, msgtype, s.t_ns * 1e-9, s.values)

@@ -27,7 +27,7 @@ import pytest
 import yaml
 from test_recorder import SCENARIO_YAML, TOPICS, Publisher, handshake, read_mcap, read_rosbags, stamp_ns, start_recorder
 
-from space_stable_ins.bags import mcapindex, reader, repair, runbag
+from space_stable_ins.bags import mcapfile, reader, repair, runbag
 from space_stable_ins.bags.errors import BagError, BagTruncatedError
 from space_stable_ins.cli import main as ssins
 
@@ -82,11 +82,10 @@ def test_sigkill_of_the_recorder_then_repair_recovers_all_but_the_last_second(
     if storage == "mcap":
         (f,) = files
         data = f.read_bytes()
-        assert data[:8] == mcapindex.MAGIC and data[-8:] != mcapindex.MAGIC
-        scan = mcapindex.scan_mcap(f)
+        assert data[:8] == mcapfile.MAGIC and data[-8:] != mcapfile.MAGIC
+        scan = mcapfile.scan(f)
         assert not scan.complete
-        kind, first = scan.items[0]
-        assert kind == "chunk" and set(scan.channels) and scan.n_messages > 0
+        assert scan.chunks and set(scan.channels) and scan.n_messages > 0
     else:
         names = [p.name for p in files]
         assert f"{bag.name}.db3" in names and f"{bag.name}.db3-wal" in names, names
@@ -139,11 +138,11 @@ def test_sigkill_of_the_recorder_then_repair_recovers_all_but_the_last_second(
 _KILLED = """
 import os, signal, sys
 import numpy as np
-from space_stable_ins.bags.codec import StampedF64Encoder
+from space_stable_ins.bags.cdr import StampedEncoder
 from space_stable_ins.bags.typestore import get_typestore
 from space_stable_ins.bags.writer import BagWriter
 path, storage, n, flush_every, scenario = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
-enc = StampedF64Encoder(get_typestore(), "geometry_msgs/msg/Vector3Stamped", "ned")
+enc = StampedEncoder(get_typestore(), "geometry_msgs/msg/Vector3Stamped", "ned")
 stamps = (np.arange(n, dtype=np.int64) + 1) * 5_000_000
 M = enc.encode(stamps, np.column_stack([np.arange(n) * 1.0, -np.arange(n) * 0.5, np.full(n, 3.25)]))
 w = BagWriter(path, storage).open()
@@ -174,9 +173,9 @@ def test_repair_of_an_mcap_cut_at_random_offsets_recovers_the_whole_chunks_befor
     values = _killed(src, n=600, flush_every=50)
     f = next(src.glob("*.mcap"))
     data = f.read_bytes()
-    scan = mcapindex.scan_mcap(f)
-    chunk_ends = [(it[1].end, sum(len(p) for c, p in it[1].index.items() if scan.channels[c]["topic"] == "/v"))
-                  for it in scan.items if it[0] == "chunk"]
+    scan = mcapfile.scan(f)
+    chunk_ends = [(ch.end, sum(len(p) for c, p in ch.index.items() if scan.channels[c].topic == "/v"))
+                  for ch in scan.chunks]
     assert len(chunk_ends) == 12
     rng = np.random.default_rng(7)
     cuts = sorted(set(rng.integers(0, len(data), 40).tolist()) | {0, 8, 20, len(data) - 1, len(data)}
@@ -271,9 +270,8 @@ def test_repair_drops_a_damaged_chunk_and_keeps_the_others(tmp_path):
     _killed(bag, n=300, flush_every=50)
     f = next(bag.glob("*.mcap"))
     data = bytearray(f.read_bytes())
-    scan = mcapindex.scan_mcap(f)
-    chunks = [it[1] for it in scan.items if it[0] == "chunk"]
-    third = chunks[2]
+    scan = mcapfile.scan(f)
+    third = scan.chunks[2]
     data[third.end - 30] ^= 0xFF                            # inside the third chunk's messages: CRC mismatch
     f.write_bytes(bytes(data))
     rep = repair.repair(bag, discard_original=True)

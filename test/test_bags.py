@@ -11,7 +11,7 @@ from rosbags.typesys import get_typestore as rosbags_typestore
 
 from space_stable_ins.bags import (BagError, BagFormatError, BagNotFoundError, BagWriteError,
                                    MessageTypeError, TopicNotFoundError)
-from space_stable_ins.bags import codec, reader
+from space_stable_ins.bags import cdr, reader
 from space_stable_ins.bags import typestore as tsm
 from space_stable_ins.bags.writer import BagWriter
 from space_stable_ins.core import rawdata
@@ -61,18 +61,18 @@ def test_bulk_encoder_matches_rosbags_serializer():
     store = tsm.get_typestore()
     for msgtype, frame in ((tsm.COMAG_SAMPLE, "comag_polar"), (tsm.VECTOR3_STAMPED, "f"),
                            (tsm.IMU, "imu_link_1")):
-        enc = codec.StampedF64Encoder(store, msgtype, frame)
+        enc = cdr.StampedEncoder(store, msgtype, frame)
         rng = np.random.default_rng(0)
         stamps = np.array([1, 1_000_000_001, 1_700_000_000_123_456_789], np.int64)
-        vals = rng.standard_normal((3, enc.k))
+        vals = rng.standard_normal((3, len(enc.fields)))
         M = enc.encode(stamps, vals)
         for i in range(3):
             msg = store.deserialize_cdr(M[i].tobytes(), msgtype)
             assert bytes(store.serialize_cdr(msg, msgtype)) == M[i].tobytes()
-        layout = codec.build_layout(store, msgtype)
-        dec = codec.decode(M, np.full(3, M.shape[1]), layout, enc.fields + ["header.stamp.nanosec"])
+        layout = cdr.build_layout(store, msgtype)
+        dec = cdr.decode(M, np.full(3, M.shape[1]), layout, enc.fields + ["header.stamp.nanosec"])
         assert np.array_equal(np.stack([dec[f] for f in enc.fields], -1), vals)
-        assert np.array_equal(codec.stamps_ns({"header.stamp.sec": store.deserialize_cdr(
+        assert np.array_equal(cdr.stamps_ns({"header.stamp.sec": store.deserialize_cdr(
             M[2].tobytes(), msgtype).header.stamp.sec * np.ones(1, np.int64),
             "header.stamp.nanosec": dec["header.stamp.nanosec"][2:]}), stamps[2:])
 

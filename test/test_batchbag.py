@@ -13,7 +13,7 @@ from space_stable_ins import cli
 from space_stable_ins.bags import batchbag, runbag
 from space_stable_ins.bags import rawdata as rawbag
 from space_stable_ins.bags import replay as replay_bag
-from space_stable_ins.bags.fixedcodec import FixedStampedEncoder
+from space_stable_ins.bags.cdr import StampedEncoder
 from space_stable_ins.bags.typestore import get_typestore
 from space_stable_ins.core import analytic, batch, scenario
 
@@ -54,7 +54,7 @@ def test_fixed_encoder_equals_serialize_cdr(frame):
     store = get_typestore()
     T = store.types
     rng = np.random.default_rng(len(frame))
-    enc = FixedStampedEncoder(store, runbag.NAVSATFIX, frame)
+    enc = StampedEncoder(store, runbag.NAVSATFIX, frame)
     n = 5
     stamps = rng.integers(0, 10**12, n)
     vals = {"status.status": rng.integers(-2, 3, n), "status.service": rng.integers(0, 9, n),

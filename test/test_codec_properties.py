@@ -1,9 +1,9 @@
-"""Property-based tests (hypothesis) of the bulk CDR decoder and encoder (bags/codec.py).
+"""Property-based tests (hypothesis) of the bulk CDR decoder and encoder (bags/cdr.py).
 
 * random messages of the project's types (and of CameraInfo, which has every construct the
   decoder walks: strings, nested messages, fixed arrays, primitive sequences, bool), serialized
-  by rosbags in either byte order: :func:`codec.decode` gives every numeric field bit for bit;
-* :class:`codec.StampedF64Encoder`: random stamps, frame ids and float64 values (NaN, inf, -0.0
+  by rosbags in either byte order: :func:`cdr.decode` gives every numeric field bit for bit;
+* :class:`cdr.StampedEncoder`: random stamps, frame ids and float64 values (NaN, inf, -0.0
   included) encode to exactly rosbags' serialization and decode back to the same bits.
 """
 
@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from rosbags.interfaces import Nodetype
 
-from space_stable_ins.bags import codec
+from space_stable_ins.bags import cdr
 from space_stable_ins.bags.typestore import COMAG_SAMPLE, get_typestore
 
 STORE = get_typestore()
@@ -45,8 +45,8 @@ def _field(desc):
     if kind == Nodetype.NAME:
         return message(arg)
     sub, count = arg
-    if sub[0] == Nodetype.BASE and sub[1][0] in codec._DTYPES:
-        dtype = codec._DTYPES[sub[1][0]]
+    if sub[0] == Nodetype.BASE and sub[1][0] in cdr._DTYPES:
+        dtype = cdr._DTYPES[sub[1][0]]
         size = st.just(count) if kind == Nodetype.ARRAY else st.integers(0, 6)
         return size.flatmap(lambda n: st.lists(_base(sub[1][0]), min_size=n, max_size=n)).map(
             lambda v: np.array(v, dtype=dtype))
@@ -81,11 +81,11 @@ def _bits(values, dtype):
 def test_decode_gives_every_numeric_field_of_random_messages(data, msgtype, little):
     msgs = data.draw(st.lists(message(msgtype), min_size=1, max_size=5))
     raws = [bytes(STORE.serialize_cdr(m, msgtype, little_endian=little)) for m in msgs]
-    layout = codec.build_layout(STORE, msgtype)
+    layout = cdr.build_layout(STORE, msgtype)
     assert layout is not None, msgtype
-    M, lengths = codec.stack_messages(raws)
+    M, lengths = cdr.stack_messages(raws)
     fields = layout.numeric_fields()
-    out = codec.decode(M, lengths, layout, fields, what=msgtype)
+    out = cdr.decode(M, lengths, layout, fields, what=msgtype)
     for f in fields:
         dtype = np.dtype(layout.prims[f])
         expected = [_value(m, f) for m in msgs]
@@ -95,15 +95,15 @@ def test_decode_gives_every_numeric_field_of_random_messages(data, msgtype, litt
 @settings(max_examples=40, deadline=None)
 @given(data=st.data(), msgtype=st.sampled_from(ENCODED_TYPES), frame_id=_TEXT)
 def test_stamped_encoder_matches_rosbags_and_decodes_back(data, msgtype, frame_id):
-    enc = codec.StampedF64Encoder(STORE, msgtype, frame_id)
+    enc = cdr.StampedEncoder(STORE, msgtype, frame_id)
     n = data.draw(st.integers(1, 20))
     stamps = np.array(data.draw(st.lists(st.integers(0, 2**31 * 10**9 - 1), min_size=n, max_size=n)), np.int64)
-    values = np.array(data.draw(st.lists(st.lists(st.floats(), min_size=enc.k, max_size=enc.k),
-                                         min_size=n, max_size=n)), np.float64).reshape(n, enc.k)
+    values = np.array(data.draw(st.lists(st.lists(st.floats(), min_size=len(enc.fields), max_size=len(enc.fields)),
+                                         min_size=n, max_size=n)), np.float64).reshape(n, len(enc.fields))
     M = enc.encode(stamps, values)
-    layout = codec.build_layout(STORE, msgtype)
-    out = codec.decode(M, np.full(n, M.shape[1]), layout, ["header.stamp.sec", "header.stamp.nanosec"] + enc.fields)
-    assert codec.stamps_ns(out).tolist() == stamps.tolist()
+    layout = cdr.build_layout(STORE, msgtype)
+    out = cdr.decode(M, np.full(n, M.shape[1]), layout, ["header.stamp.sec", "header.stamp.nanosec"] + enc.fields)
+    assert cdr.stamps_ns(out).tolist() == stamps.tolist()
     np.testing.assert_array_equal(_bits(np.column_stack([out[f] for f in enc.fields]), "f8"), _bits(values, "f8"))
     # every row is byte for byte what rosbags serializes for the message with these values
     for i in range(n):
@@ -121,7 +121,7 @@ def _build(msgtype, flat, prefix=""):
         if kind == Nodetype.NAME:
             kwargs[name] = _build(arg, flat, path + ".")
         elif kind == Nodetype.ARRAY:
-            kwargs[name] = np.array([flat[f"{path}[{i}]"] for i in range(arg[1])], codec._DTYPES[arg[0][1][0]])
+            kwargs[name] = np.array([flat[f"{path}[{i}]"] for i in range(arg[1])], cdr._DTYPES[arg[0][1][0]])
         else:
             kwargs[name] = flat[path]
     return STORE.types[msgtype](**kwargs)

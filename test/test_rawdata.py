@@ -6,7 +6,7 @@ from space_stable_ins.bags import BagNotFoundError, MessageTypeError, TopicNotFo
 from space_stable_ins.bags import rawdata as rawbag
 from space_stable_ins.bags import replay as replay_bag
 from space_stable_ins.bags import typestore as tsm
-from space_stable_ins.bags.codec import StampedF64Encoder
+from space_stable_ins.bags.cdr import StampedEncoder
 from space_stable_ins.bags.writer import BagWriter
 from space_stable_ins.core import allan, batch, rawdata, replay, scenario
 from space_stable_ins.core import units as u
@@ -232,11 +232,11 @@ def test_resampling_and_thermal_regression(tmp_path):
 def test_bag_with_gap_and_imu_topic(tmp_path):
     """Imu raw data with a short gap (filled, reported) through the full loader."""
     store = tsm.get_typestore()
-    enc = StampedF64Encoder(store, tsm.IMU, "imu")
+    enc = StampedEncoder(store, tsm.IMU, "imu")
     n = 4000
     k = np.delete(np.arange(n), [1000, 1001, 1002])
     t = 10**18 + (k + 1) * 5_000_000
-    vals = np.zeros((len(k), enc.k))
+    vals = np.zeros((len(k), len(enc.fields)))
     w = np.random.default_rng(3).standard_normal(len(k)) * 1e-7
     vals[:, enc.fields.index("angular_velocity.z")] = w
     with BagWriter(tmp_path / "imu") as bw:

@@ -6,7 +6,7 @@ header stamp = the output time.  The scenario YAML is on ``/ssins/scenario`` (ba
 ``custom_data[SCENARIO_KEY]`` as in graph bags, ``custom_data[ENGINE_KEY]`` is ``"batch"``.  Not in
 it: what only the graph has (``/ssins/imu``, gimbal angles and commands, ``/clock``, ``/diagnostics``).
 
-Messages are serialized in bulk (:class:`FixedStampedEncoder`, :class:`codec.StampedF64Encoder`;
+Messages are serialized in bulk (:class:`cdr.StampedEncoder`;
 byte-identical to ``typestore.serialize_cdr``) and written with :meth:`BagWriter.write_block`.
 """
 
@@ -20,8 +20,7 @@ import yaml
 
 from ..core import analytic, batch, sensors, units
 from . import runbag as rb
-from .codec import StampedF64Encoder
-from .fixedcodec import FixedStampedEncoder
+from .cdr import StampedEncoder
 from .writer import BagWriter
 
 BLOCK_ROWS = 200_000           # messages encoded and written at once per topic
@@ -98,8 +97,7 @@ def write_batch_bag(path, res, storage="mcap", *, overwrite=False, progress=None
         for topic in messages:
             msgtype, frame = rb.RESULT_TOPICS[topic]
             conns[topic] = bag.add_topic(topic, msgtype, data_qos)
-            encoders[topic] = FixedStampedEncoder(store, msgtype, frame) if msgtype == rb.NAVSATFIX \
-                else StampedF64Encoder(store, msgtype, frame)
+            encoders[topic] = StampedEncoder(store, msgtype, frame)
         for i, (topic, s) in enumerate(blocks):
             e = min(n, s + BLOCK_ROWS)
             if e > s:

@@ -5,7 +5,7 @@ import yaml
 
 from ..core import rawdata, units
 from . import typestore as tsm
-from .codec import StampedF64Encoder
+from .cdr import StampedEncoder
 from .writer import BagWriter
 
 
@@ -22,7 +22,7 @@ def write_bag(path, model=None, rate=rawdata.DEFAULT_RATE_HZ, duration_h=rawdata
     """
     model = model or rawdata.RawModel()
     store = tsm.get_typestore()
-    enc = StampedF64Encoder(store, tsm.COMAG_SAMPLE, frame_id)
+    enc = StampedEncoder(store, tsm.COMAG_SAMPLE, frame_id)
     if list(enc.fields) != list(tsm.COMAG_FIELDS):
         raise RuntimeError(f"msg_defs/ComagnetometerSample.msg fields {enc.fields} changed; update COMAG_FIELDS")
     n_total = int(round(duration_h * units.HOUR * rate))

@@ -11,8 +11,8 @@ producers decode with their own types); bags without definitions are read
 with this package's type store (:func:`typestore.get_typestore`).
 
 Fast paths (plain mcap / sqlite3 rosbag2 storage) read the raw message bytes
-without one Python object per message (:mod:`mcapscan`, one SQL query) and
-decode them with :func:`codec.decode`; everything else (ROS 1 bags,
+without one Python object per message (:mod:`mcapfile`, one SQL query) and
+decode them with :func:`cdr.decode`; everything else (ROS 1 bags,
 message-compressed rosbag2) iterates ``AnyReader.messages``.  Either way the
 result is the same :class:`Series`.
 
@@ -33,7 +33,7 @@ from rosbags.rosbag2 import ReaderError as Reader2Error
 from rosbags.serde import SerdeError
 from rosbags.typesys import TypesysError
 
-from . import codec, mcapscan
+from . import cdr, mcapfile
 from .errors import BagFormatError, BagNotFoundError, BagTruncatedError, MessageTypeError, TopicNotFoundError
 from .typestore import COMAG_SAMPLE, IMU, VECTOR3_STAMPED, get_typestore
 
@@ -98,7 +98,7 @@ def _describe(exc, limit=200):
     return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
+MCAP_MAGIC = mcapfile.MAGIC
 
 
 def unclosed(p):
@@ -301,7 +301,7 @@ def _sqlite_rows(files, topic):
             raise BagFormatError(f"{f}: corrupt sqlite3 storage ({exc})") from None
     log = np.concatenate(logs) if logs else np.zeros(0, np.int64)
     lengths = np.concatenate(lens) if lens else np.zeros(0, np.int64)
-    M, lengths = codec.stack_joined(b"".join(parts), lengths)
+    M, lengths = cdr.stack_joined(b"".join(parts), lengths)
     return log, M, lengths
 
 
@@ -332,7 +332,7 @@ def read_series(path, topic, fields, *, expected_types=None, time_source="auto",
             store = get_typestore()
         if msgtype not in store.fielddefs:
             raise MessageTypeError(f"{p}: no definition for message type {msgtype}")
-        numeric = codec.numeric_fields(store, msgtype)
+        numeric = cdr.numeric_fields(store, msgtype)
         has_header = "header.stamp.sec" in numeric
         if time_source == "auto":
             time_source = "header" if has_header else "log"
@@ -344,7 +344,7 @@ def read_series(path, topic, fields, *, expected_types=None, time_source="auto",
                 raise MessageTypeError(f"{p}: topic {topic} ({msgtype}) has no numeric field {f!r}; "
                                        f"numeric fields: {', '.join(numeric)}")
         want = fields + (["header.stamp.sec", "header.stamp.nanosec"] if time_source == "header" else [])
-        layout = codec.build_layout(store, msgtype)
+        layout = cdr.build_layout(store, msgtype)
         kind, files = _storage_kind(p)
         what = f"{p}: topic {topic}"
         custom = _custom_data(reader)
@@ -353,15 +353,15 @@ def read_series(path, topic, fields, *, expected_types=None, time_source="auto",
 
             def sink(_topic, log_part, M, lengths):
                 logs.append(log_part)
-                parts.append(codec.decode(M, lengths, layout, want, what=what))
+                parts.append(cdr.decode(M, lengths, layout, want, what=what))
             for f in files:
-                mcapscan.read_mcap_topics(f, [topic], progress, sink=sink)
+                mcapfile.read_topics(f, [topic], progress, sink=sink)
             log = np.concatenate(logs) if logs else np.zeros(0, np.int64)
             vals = {w: np.concatenate([q[w] for q in parts]) if parts else
                     np.zeros(0, layout.prims[w]) for w in want}
         elif kind == "sqlite3" and layout is not None:
             log, M, lengths = _sqlite_rows(files, topic)
-            vals = codec.decode(M, lengths, layout, want, what=what)
+            vals = cdr.decode(M, lengths, layout, want, what=what)
         else:
             log, vals = _read_generic(reader, info, store, msgtype, layout, want, what, progress)
         if log.shape[0] != info.msgcount and info.msgcount:
@@ -370,7 +370,7 @@ def read_series(path, topic, fields, *, expected_types=None, time_source="auto",
         raise BagFormatError(f"{p}: cannot read topic {topic}: {_describe(exc)}") from None
     finally:
         reader.close()
-    t_ns = codec.stamps_ns(vals) if time_source == "header" else log
+    t_ns = cdr.stamps_ns(vals) if time_source == "header" else log
     values = {f: vals[f].astype(np.float64) for f in fields}
     return Series(path=str(p), topic=topic, msgtype=msgtype, t_ns=t_ns, values=values,
                   time_source=time_source, storage=kind, custom_data=custom)
@@ -388,8 +388,8 @@ def _read_generic(reader, info, store, msgtype, layout, want, what, progress):
     log = np.asarray(logs, np.int64)
     ros1 = not reader.is2
     if layout is not None:
-        M, lengths = codec.stack_messages(datas)
-        return log, codec.decode(M, lengths, layout, want, ros1=ros1, what=what)
+        M, lengths = cdr.stack_messages(datas)
+        return log, cdr.decode(M, lengths, layout, want, ros1=ros1, what=what)
     out = {w: np.empty(len(datas)) for w in want}
     for i, raw in enumerate(datas):
         msg = reader.deserialize(raw, msgtype)

@@ -5,9 +5,10 @@ reindexer it takes everything from the storage files (topics, types, QoS, counts
 duration) and writes metadata.yaml; unlike it, it also rebuilds what an unclosed MCAP file
 lacks for its readers (rosbags needs the summary and footer):
 
-* mcap (:mod:`mcapindex`): every complete chunk that checks out is kept byte for byte, a
-  truncated trailing record is dropped, the message indexes are rebuilt from the chunks and a
-  summary section and footer are appended;
+* mcap (:mod:`mcapfile`): every chunk that checks out (sizes, decompression, CRC, every inner
+  record whole) is kept as it is, a damaged chunk (also in a closed bag: bytes flipped inside
+  it) and a truncated trailing record are dropped and named, the message indexes are rebuilt
+  from the chunks and a summary section and footer are written;
 * sqlite3: a copy of the .db3 is opened read-write with its -wal / -journal (SQLite then keeps
   exactly the committed transactions), checked (``quick_check``), turned back into a
   self-contained rollback-journal file and given its ``metadata`` row.
@@ -15,11 +16,13 @@ lacks for its readers (rosbags needs the summary and footer):
 When the metadata is gone, the scenario and the run id are restored into custom_data from the
 recorded /ssins/scenario and /ssins/run messages.
 
-Never destructive: the repaired bag is built in ``<bag>.repairing`` next to the original and
-re-read with rosbags (every message; per-topic counts must equal the scan's); only then is
-the original moved aside to ``<bag>.orig`` (removed with ``discard_original``) and the
-repaired bag put in its place (or written to ``out``, the original untouched).  Problems are
-:class:`BagError` subclasses with one line naming the bag.
+Never destructive: the repaired bag is built in ``<bag>.repairing`` next to the original (with
+``out``: ``<out>.repairing`` next to ``out``, so that a full disk under the original does not
+matter) and re-read with rosbags (every message; per-topic counts must equal the scan's); only
+then is the original moved aside to ``<bag>.orig`` (removed with ``discard_original``) and the
+repaired bag put in its place (or moved to ``out``, the original untouched).  A failure (a full
+disk included) leaves no work directory behind.  Problems are :class:`BagError` subclasses with
+one line naming the bag (a failed write: the file and the errno).
 """
 
 import datetime
@@ -33,26 +36,16 @@ from pathlib import Path
 
 import yaml
 
-from . import reader, runbag
+from . import mcapfile, reader, runbag
+from . import metadata as meta
 from .errors import BagError, BagFormatError, BagNotFoundError, BagWriteError
-from .mcapindex import scan_mcap, schema_text, write_mcap
+from .metadata import BAG_VERSION, Topic, bag_metadata
 from .typestore import get_typestore
-from .writer import BAG_VERSION
+from .writer import write_failed
 
 #: topics whose messages are kept in memory to restore custom_data
 RESTORE_TOPICS = (runbag.TOPIC_SCENARIO, runbag.TOPIC_RUN)
 MARKER = ".ssins_repair_in_progress"
-
-
-@dataclass
-class Topic:
-    """One connection of the bag (a topic with one type), as metadata.yaml lists it."""
-    name: str
-    msgtype: str
-    serialization_format: str = "cdr"
-    qos: str = ""                   # offered_qos_profiles, YAML as stored in the file
-    type_hash: str = ""
-    count: int = 0
 
 
 @dataclass
@@ -71,20 +64,23 @@ class RepairReport:
     original: Path = None           # where the original now is (None: removed, or untouched at ``bag``)
     intact: bool = False            # nothing to repair; nothing written
     verified: bool = False
+    damaged_closed: bool = False    # the bag was closed, but chunks of it did not check out
 
     @property
     def total(self):
         return int(sum(self.counts.values()))
 
 
-def mcap_topics(scan):
+def mcap_topics(scan: "mcapfile.McapScan") -> list:
     """The :class:`Topic` per channel of a scan (type from the channel's schema)."""
     store = get_typestore()
     out = []
-    for cid, info in sorted(scan.channels.items()):
-        name, content = scan.schemas.get(info["schema"], ("", b""))
-        out.append(Topic(info["topic"], name, info["encoding"], info["metadata"].get("offered_qos_profiles", ""),
-                         _type_hash(store, name, schema_text(content)), scan.counts.get(cid, 0)))
+    for cid, ch in sorted(scan.channels.items()):
+        schema = scan.schemas.get(ch.schema_id)
+        name = schema.name if schema else ""
+        out.append(Topic(ch.topic, name, ch.message_encoding, meta.qos_list(ch.metadata.get("offered_qos_profiles", "")),
+                         _type_hash(store, name, mcapfile.schema_text(schema) if schema else ""),
+                         scan.counts.get(cid, 0)))
     return out
 
 
@@ -141,7 +137,8 @@ def recover_db3(src, dst):
             topics, small, ids = [], {}, set()
             for r in rows:
                 ids.add(r[0])
-                topics.append(Topic(r[1], r[2], r[3], r[4] or "", (r[5] if hashes else "") or "", counts.get(r[0], 0)))
+                topics.append(Topic(r[1], r[2], r[3], meta.qos_list(r[4] or ""), (r[5] if hashes else "") or "",
+                                    counts.get(r[0], 0)))
                 if r[1] in RESTORE_TOPICS:
                     small[r[1]] = [bytes(d) for (d,) in con.execute(
                         "SELECT data FROM messages WHERE topic_id = ? ORDER BY id LIMIT 100", (r[0],))]
@@ -185,49 +182,6 @@ def _custom_from_yaml(text):
         return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
     except (yaml.YAMLError, AttributeError, TypeError):
         return {}
-
-
-def _qos_v9(text):
-    from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
-    try:
-        return dump_qos_v9(parse_qos(text))
-    except Exception:       # noqa: BLE001 - unreadable QoS: none (readers use defaults)
-        return []
-
-
-def bag_metadata(storage, files, per_file, custom):
-    """The ``rosbag2_bagfile_information`` dict (what rosbags' Writer.close writes, version 9).
-
-    ``per_file``: ``[(topics, t_min, t_max)]`` in the order of ``files``.
-    """
-    merged = {}
-    for topics, _, _ in per_file:
-        for t in topics:
-            key = (t.name, t.msgtype)
-            if key in merged:
-                merged[key].count += t.count
-            else:
-                merged[key] = Topic(t.name, t.msgtype, t.serialization_format, t.qos, t.type_hash, t.count)
-    file_info = []
-    starts, ends = [], []
-    for f, (topics, t0, t1) in zip(files, per_file):
-        n = sum(t.count for t in topics)
-        if n:
-            starts.append(t0)
-            ends.append(t1)
-        file_info.append({"path": Path(f).name, "starting_time": {"nanoseconds_since_epoch": t0 if n else 0},
-                          "duration": {"nanoseconds": t1 - t0 if n else 0}, "message_count": n})
-    start, end = (min(starts), max(ends)) if starts else (0, 0)
-    return {"version": BAG_VERSION, "storage_identifier": storage,
-            "relative_file_paths": [Path(f).name for f in files],
-            "duration": {"nanoseconds": end - start}, "starting_time": {"nanoseconds_since_epoch": start},
-            "message_count": sum(t.count for t in merged.values()),
-            "topics_with_message_count": [
-                {"topic_metadata": {"name": t.name, "type": t.msgtype, "serialization_format": t.serialization_format,
-                                    "offered_qos_profiles": _qos_v9(t.qos), "type_description_hash": t.type_hash},
-                 "message_count": t.count} for t in merged.values()],
-            "compression_format": "", "compression_mode": "", "files": file_info,
-            "custom_data": custom or None, "ros_distro": "rosbags"}
 
 
 def _decode_strings(datas):
@@ -283,7 +237,7 @@ def _natural(p):
     return [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", p.name)]
 
 
-def locate(path):
+def locate(path) -> tuple:
     """``(bag, storage files, storage, standalone)`` for a bag directory or one of its storage files."""
     p = Path(path)
     if not p.exists():
@@ -299,19 +253,36 @@ def locate(path):
     if suffix not in (".mcap", ".db3"):
         raise BagFormatError(f"{p}: not a bag directory or an .mcap / .db3 storage file")
     parent = p.parent
-    if (parent / "metadata.yaml").exists() or p.stem == parent.name or p.stem.startswith(parent.name + "_"):
+    stems = (parent.name, meta.bag_stem(parent))
+    if (parent / "metadata.yaml").exists() or any(p.stem == s or p.stem.startswith(s + "_") for s in stems):
         return locate(parent)
     return p, [p], "mcap" if suffix == ".mcap" else "sqlite3", True
 
 
-def _intact(bag):
-    """Topics of the bag if it is closed and reads, else None."""
+def damage(files: list, storage: str) -> list:
+    """The chunks of the bag's MCAP files that do not check out (CRC, sizes, inner records), one line each."""
+    if storage != "mcap":
+        return []
+    out = []
+    for f in files:
+        try:
+            out += mcapfile.scan(f).damaged
+        except BagError as exc:
+            out.append(str(exc))
+    return out
+
+
+def _intact(bag, files, storage):
+    """``(topics, damaged)``: topics of the bag if it is closed, reads and every chunk checks out (else
+    None); ``damaged``: the chunks of a closed bag that do not."""
     if reader.unclosed(bag):
-        return None
+        return None, []
     try:
-        return reader.bag_topics(bag)
+        topics = reader.bag_topics(bag)
     except BagError:
-        return None
+        return None, []
+    bad = damage(files, storage)
+    return (None, bad) if bad else (topics, [])
 
 
 def _unique(p):
@@ -323,14 +294,19 @@ def _unique(p):
     return p.with_name(f"{p.name}-{k}")
 
 
-def _work_dir(bag):
-    tmp = bag.with_name(bag.name + ".repairing")
+def _work_dir(base):
+    """``<base>.repairing``: the repaired bag is built there (``base``: the output, or the bag itself)."""
+    tmp = base.with_name(base.name + ".repairing")
     if tmp.exists():
         if not (tmp / MARKER).exists():
             raise BagWriteError(f"{tmp} exists and is not a repair in progress; remove it first")
         shutil.rmtree(tmp)                  # a repair that was interrupted: the original is untouched
-    tmp.mkdir()
-    (tmp / MARKER).write_text("ssins bag repair works here; the original bag is untouched\n")
+    try:
+        tmp.mkdir()
+        (tmp / MARKER).write_text("ssins bag repair works here; the original bag is untouched\n")
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise write_failed(exc.filename or tmp, exc) from None
     return tmp
 
 
@@ -358,7 +334,7 @@ def _swap(bag, target, discard):
     return None
 
 
-def verify(bag, expected, progress=None):
+def verify(bag, expected: dict, progress=None) -> None:
     """Re-read the bag with rosbags (index and every message); BagFormatError unless the counts are ``expected``."""
     from rosbags.highlevel import AnyReader
     total = max(1, sum(expected.values()))
@@ -392,22 +368,22 @@ def _last_write_age(files):
     return min(ages) if ages else float("inf")
 
 
-def repair(path, *, out=None, discard_original=False, progress=None, idle_s=0.0):
+def repair(path, *, out=None, discard_original: bool = False, progress=None, idle_s: float = 0.0) -> RepairReport:
     """Repair the bag at ``path`` (see the module docstring); returns a :class:`RepairReport`.
 
-    ``out``: write the repaired bag there (a new path) and leave the original as it is.
+    ``out``: write the repaired bag there (a new path, any file system) and leave the original as it is.
     ``discard_original``: remove the original after the repaired bag verified (else it is kept as
     ``<bag>.orig``).  ``progress(label, fraction)`` while copying ("copy") and verifying ("verify").
     ``idle_s``: refuse a bag whose storage was written to less than this long ago (a recording that
     is still going on must not be moved away under its recorder).
     """
     bag, files, storage, standalone = locate(path)
-    topics = _intact(bag)
+    topics, damaged = _intact(bag, files, storage)
     if topics is not None:
         return RepairReport(bag, storage, files, {t: i.count for t, i in topics.items()},
                             {t: i.msgtype for t, i in topics.items()}, intact=True, output=bag)
     age = _last_write_age(files)
-    if age < idle_s:
+    if age < idle_s and not damaged:
         raise BagWriteError(f"{bag}: written to {max(age, 0.0):.1f} s ago: if it is still being recorded, stop "
                             "the recorder first (a live recorder flushes every second)")
     if out is not None:
@@ -416,10 +392,11 @@ def repair(path, *, out=None, discard_original=False, progress=None, idle_s=0.0)
             raise BagWriteError(f"{out} exists already; choose another output")
         if not out.parent.is_dir():
             raise BagWriteError(f"{out.parent} is not a directory")
-    tmp = _work_dir(bag)
+    tmp = _work_dir(out if out is not None else bag)
     try:
         report = _build(bag, files, storage, standalone, tmp,
                         None if progress is None else lambda f: progress("copy", f))
+        report.damaged_closed = bool(damaged)
         target = tmp / files[0].name if standalone else tmp
         if progress is not None:
             progress("copy", 1.0)
@@ -429,25 +406,48 @@ def repair(path, *, out=None, discard_original=False, progress=None, idle_s=0.0)
         report.verified = True
         (tmp / MARKER).unlink()
         if out is not None:
-            shutil.move(str(target), str(out))
+            os.rename(target, out)          # same file system: the work directory is next to ``out``
             report.output, report.original = out, bag
         else:
             report.output, report.original = bag, _swap(bag, target, discard_original)
     except BagError as exc:
         raise type(exc)(f"{bag}: repair failed, the original is untouched: {exc}") from None
+    except (OSError, sqlite3.Error) as exc:
+        failed = write_failed(getattr(exc, "filename", None) or tmp, exc)
+        raise BagWriteError(f"{bag}: repair failed, the original is untouched: {failed}") from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return report
 
 
 def _existing_custom(bag, standalone):
-    meta = None if standalone else bag / "metadata.yaml"
-    if meta is not None and meta.exists():
+    meta_file = None if standalone else bag / "metadata.yaml"
+    if meta_file is not None and meta_file.exists():
         try:
-            return _custom_from_yaml(meta.read_text(encoding="utf-8"))
+            return _custom_from_yaml(meta_file.read_text(encoding="utf-8"))
         except OSError:
             return {}
     return {}
+
+
+def write_mcap(scan: "mcapfile.McapScan", dst, metadata_text: str, progress=None) -> None:
+    """The whole chunks of ``scan.path`` (read again by the library, as they are) in a new MCAP file
+    ``dst`` with their rebuilt message indexes, the schemas and channels, the rosbag2 metadata record,
+    the summary and the footer."""
+    total = max(1, scan.end)
+    with open(scan.path, "rb") as fi, open(dst, "xb", buffering=0) as fo:
+        w = mcapfile.McapWriter(fo)
+        w.start()
+        for sid, s in sorted(scan.schemas.items()):
+            w.add_schema(s.name, s.encoding, s.data, sid=sid)
+        for cid, c in sorted(scan.channels.items()):
+            w.add_channel(c.topic, c.message_encoding, c.schema_id, c.metadata, cid=cid)
+        for entry in scan.chunks:
+            w.add_chunk(mcapfile.read_chunk(fi, entry), entry.index, entry.t0, entry.t1)
+            if progress is not None:
+                progress(min(1.0, entry.end / total))
+        w.add_metadata("rosbag2", {"serialized_metadata": metadata_text})
+        w.finish()
 
 
 def _build(bag, files, storage, standalone, tmp, progress):
@@ -455,13 +455,13 @@ def _build(bag, files, storage, standalone, tmp, progress):
     dropped, small, per_file, scans = [], {}, [], []
     if storage == "mcap":
         for f in files:
-            scan = scan_mcap(f, RESTORE_TOPICS)
+            scan = mcapfile.scan(f, RESTORE_TOPICS)
             scans.append(scan)
-            dropped += scan.dropped
+            dropped += scan.damaged
             if not custom and "rosbag2" in scan.metadata:
                 custom = _custom_from_yaml(scan.metadata["rosbag2"].get("serialized_metadata", ""))
             for cid, datas in scan.small.items():
-                small.setdefault(scan.channels[cid]["topic"], []).extend(datas)
+                small.setdefault(scan.channels[cid].topic, []).extend(datas)
             per_file.append((mcap_topics(scan), scan.t_min, scan.t_max))
     else:
         for f in files:
@@ -477,7 +477,7 @@ def _build(bag, files, storage, standalone, tmp, progress):
         "repaired": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "by": "ssins bag repair", "dropped": dropped or None, "restored": restored or None}, sort_keys=False)
     info = bag_metadata(storage, files, per_file, custom)
-    inner = yaml.safe_dump(info, sort_keys=False)
+    inner = meta.serialized(info)
     if storage == "mcap":
         total = max(1, sum(s.end for s in scans))
         done = 0
@@ -489,8 +489,7 @@ def _build(bag, files, storage, standalone, tmp, progress):
         for f in files:
             _store_db3_metadata(tmp / f.name, BAG_VERSION, inner)
     if not standalone:
-        (tmp / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False),
-                                           encoding="utf-8")
+        meta.write_yaml(tmp, info)
     counts, types = {}, {}
     for topics, _, _ in per_file:
         for t in topics:

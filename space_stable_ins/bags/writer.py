@@ -1,154 +1,71 @@
-"""The package's one rosbag2 writer (mcap or sqlite3): graph recorder, batch bags, raw-data bags, repair.
+"""The package's one rosbag2 writer (mcap or sqlite3): graph recorder, batch bags, raw-data bags.
 
-:class:`BagWriter` wraps :class:`rosbags.rosbag2.Writer` (so metadata.yaml, the schema records,
-QoS and custom data are exactly what rosbags writes) and adds
+``BagWriter("out/run")`` writes what ``ros2 bag record -o out/run`` writes: the directory
+``out/run/`` with ``run_0.mcap`` (or ``run_0.db3``) and, at close, ``metadata.yaml``
+(version 9, ``ros_distro: jazzy``); the MCAP file also holds rosbag2's metadata record, the db3
+its ``metadata`` row.  The directory may exist already if it holds no bag yet (a run folder whose
+logs were started first).
 
-* :meth:`BagWriter.write_block`: ``n`` serialized messages of equal size at once (mcap: the
-  chunk, its message index and chunk index built with numpy: 9x faster than one
-  ``Writer.write`` per message on a 7-h 200-Hz record, bench/bench_bags.py; sqlite3: one
-  ``Writer.write`` per message - an ``executemany`` measured 1.0x, SQLite's inserts bound it);
-* chunk CRCs (rosbags leaves them 0), so a damaged chunk is found by the readers that check them;
-* :meth:`BagWriter.flush`: what is written so far survives a crash of the process (mcap: the
-  open chunk is closed and the file flushed to the OS; sqlite3: the transaction is committed),
-  so a SIGKILL loses at most what came after the last flush; ``ssins bag repair`` rebuilds the
-  index.  sqlite3 storage is in WAL mode while open (rosbag2's "resilient" preset): an
-  uncommitted transaction never touches the .db3, which is consistent on its own at every
-  moment (with the default rollback journal a killed transaction that had spilled pages into
-  the .db3 leaves it corrupt without its -journal, measured); at close it goes back to a
-  rollback journal, so a closed bag is the one .db3.  No fsync: power loss is not covered.
-  No provisional metadata.yaml: its absence is what marks an unclosed bag.
+* mcap: :class:`mcapfile.McapWriter` (the ``mcap`` library's records; chunk CRCs set, so a
+  damaged chunk is found); :meth:`BagWriter.write_block` lays out ``n`` messages at once
+  (bench/bench_bags.py);
+* sqlite3: rosbag2's schema through the standard ``sqlite3`` module, in WAL mode while open
+  (rosbag2's "resilient" preset: an uncommitted transaction never touches the .db3, which is
+  consistent on its own at every moment), back to a rollback journal at close, so a closed bag
+  is the one .db3.  (rosbags' Writer names the file ``run.db3`` and offers neither a flush nor a
+  bulk insert without its internals.)
 
-Both rely on rosbags internals (its storage classes).  Should they change, the import guard
-below switches to plain ``Writer.write`` per message and flush to a warning (same files, just
-slower and not crash-safe); ``bulk=False`` forces that path (tested).
+:meth:`BagWriter.flush` makes what was written survive a crash of the process (mcap: the open
+chunk is written and the file flushed to the OS; sqlite3: the transaction is committed).  No
+fsync: power loss is not covered.  No provisional metadata.yaml: its absence marks an unclosed
+bag, which ``ssins bag repair`` restores.  Every failure to write (a full disk, a read-only file
+system ...) is one :class:`BagWriteError` naming the file and the errno; the bag is then left as
+it was flushed (repairable) and every later call raises the same error.
+
+Alignment bytes of the messages given to :meth:`BagWriter.write` are zeroed (:mod:`cdr`), so two
+identical runs give identical bags.
 """
 
+import errno as errno_mod
 import os
 import shutil
-import struct
-import zlib
-from collections import defaultdict
-from io import BytesIO
+import sqlite3
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
-from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
+from . import cdr, mcapfile
+from . import metadata as meta
 from .errors import BagWriteError
+from .metadata import BAG_VERSION, ROS_DISTRO
 from .typestore import get_typestore
 
-try:
-    from rosbags.rosbag2.storage_mcap import McapWriter, PendingChunk, write_record, write_string
-    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
-except ImportError:          # pragma: no cover - rosbags internals moved: plain Writer below
-    McapWriter = Sqlite3Writer = None
+__all__ = ["BAG_VERSION", "STORAGES", "BagWriter", "Connection", "check_new_bag_path", "is_bag_dir", "rosbags_qos"]
 
-STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
-CHUNK_BYTES = 1 << 20
-BAG_VERSION = 9             # what ROS 2 Jazzy's rosbag2 writes
+STORAGES = ("mcap", "sqlite3")
 
 
-if McapWriter is not None:
-    class _BulkMcapWriter(McapWriter):
-        """rosbags' MCAP storage writer plus a vectorised block write and chunk CRCs."""
-
-        def close_chunk(self):
-            """rosbags' close_chunk plus the chunk's CRC-32 (rosbags writes 0, "not computed"), so that
-            readers which check it (mcapscan, the mcap library) find damaged chunk data."""
-            with self.chunk.bio.getbuffer() as view:
-                crc = zlib.crc32(view)
-            start = self.bio.tell()
-            super().close_chunk()
-            end = self.bio.tell()
-            self.bio.seek(start + 9 + 24)           # opcode, length; start, end, uncompressed size
-            self.bio.write(struct.pack("<I", crc))
-            self.bio.seek(end)
-
-        def write_block(self, connection, times, M):
-            cid = connection.id
-            if any(self.chunk.msgs.values()):
-                self.close_chunk()
-            prefix = self.chunk.bio.getvalue()        # schema/channel records not yet in a chunk
-            self.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
-            n, size = M.shape
-            rec_t = np.dtype([("op", "u1"), ("len", "<u8"), ("cid", "<u2"), ("seq", "<u4"),
-                              ("log", "<u8"), ("pub", "<u8"), ("data", f"V{size}")])
-            per_chunk = max(1, CHUNK_BYTES // rec_t.itemsize)
-            data_v = np.ascontiguousarray(M).view(f"V{size}")[:, 0]
-            for s in range(0, n, per_chunk):
-                e = min(n, s + per_chunk)
-                rec = np.zeros(e - s, rec_t)
-                rec["op"] = 0x05
-                rec["len"] = 22 + size
-                rec["cid"] = cid
-                rec["log"] = times[s:e]
-                rec["pub"] = times[s:e]
-                rec["data"] = data_v[s:e]
-                body = prefix + rec.tobytes()
-                offsets = len(prefix) + np.arange(e - s, dtype=np.uint64) * rec_t.itemsize
-                prefix = b""
-                self._emit_chunk(cid, times[s:e], offsets, body)
-
-        def _emit_chunk(self, cid, times, offsets, body):
-            t0, t1 = int(times.min()), int(times.max())
-            rec = BytesIO()
-            rec.write(np.array([t0, t1, len(body)], "<u8").tobytes())
-            rec.write(np.array([zlib.crc32(body)], "<u4").tobytes())
-            compressed = self.compressor(body)
-            write_string(rec, self.compression)
-            rec.write(np.array([len(compressed)], "<u8").tobytes())
-            rec.write(compressed)
-            chunk_start = self.bio.tell()
-            write_record(self.bio, 0x06, rec)
-            chunk_end = self.bio.tell()
-            # message index of the one channel in this chunk, sorted by log time
-            order = np.argsort(times, kind="stable")
-            pairs = np.empty((len(times), 2), "<u8")
-            pairs[:, 0] = times[order]
-            pairs[:, 1] = offsets[order]
-            index_offset = self.bio.tell()
-            rec = BytesIO()
-            rec.write(np.array([cid], "<u2").tobytes())
-            rec.write(np.array([pairs.nbytes], "<u4").tobytes())
-            rec.write(pairs.tobytes())
-            write_record(self.bio, 0x07, rec)
-            # chunk index (written in the summary section by McapWriter.close)
-            rec = BytesIO()
-            rec.write(np.array([t0, t1, chunk_start, chunk_end - chunk_start], "<u8").tobytes())
-            rec.write(np.array([10], "<u4").tobytes())
-            rec.write(np.array([cid], "<u2").tobytes())
-            rec.write(np.array([index_offset], "<u8").tobytes())
-            rec.write(np.array([self.bio.tell() - chunk_end], "<u8").tobytes())
-            write_string(rec, self.compression)
-            rec.write(np.array([len(compressed), len(body)], "<u8").tobytes())
-            self.chunks.append(rec)
-            self.message_start_time = min(t0, self.message_start_time)
-            self.message_end_time = max(t1, self.message_end_time)
-            self.channel_stats[cid] += len(times)
+@dataclass(frozen=True)
+class Connection:
+    """A topic of the bag being written."""
+    id: int
+    topic: str
+    msgtype: str
 
 
-
-    class _Writer(Writer):
-        STORAGE_PLUGINS = {StoragePlugin.SQLITE3: Sqlite3Writer, StoragePlugin.MCAP: _BulkMcapWriter}
-
-
-def rosbags_qos(qos):
-    """rclpy QoSProfile (or None) -> rosbags Qos for the bag's offered_qos_profiles."""
-    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-    zero = QosTime(0, 0)
-    name = lambda v: getattr(v, "name", str(v)).upper()       # noqa: E731 - rclpy enums, no rclpy import
-    return Qos(history=QosHistory.KEEP_ALL if name(qos.history) == "KEEP_ALL" else QosHistory.KEEP_LAST,
-               depth=int(qos.depth),
-               reliability=QosReliability.RELIABLE if name(qos.reliability) == "RELIABLE"
-               else QosReliability.BEST_EFFORT,
-               durability=QosDurability.TRANSIENT_LOCAL if name(qos.durability) == "TRANSIENT_LOCAL"
-               else QosDurability.VOLATILE,
-               deadline=zero, lifespan=zero, liveliness=QosLiveliness.AUTOMATIC,
-               liveliness_lease_duration=zero, avoid_ros_namespace_conventions=False)
+def rosbags_qos(qos) -> dict:
+    """rclpy QoSProfile (or an object with history, depth, reliability, durability) -> a rosbag2 v9 QoS dict."""
+    name = lambda v: getattr(v, "name", str(v)).lower()       # noqa: E731 - rclpy enums, no rclpy import
+    zero = {"sec": 0, "nsec": 0}
+    return {"history": "keep_all" if name(qos.history) == "keep_all" else "keep_last", "depth": int(qos.depth),
+            "reliability": "reliable" if name(qos.reliability) == "reliable" else "best_effort",
+            "durability": "transient_local" if name(qos.durability) == "transient_local" else "volatile",
+            "deadline": zero, "lifespan": zero, "liveliness": "automatic", "liveliness_lease_duration": zero,
+            "avoid_ros_namespace_conventions": False}
 
 
-def check_new_bag_path(output):
+def check_new_bag_path(output) -> Path:
     """The bag directory to create for ``output``; BagWriteError naming what is wrong with it."""
     if not isinstance(output, (str, os.PathLike)) or not str(output).strip():
         raise BagWriteError("no bag path given")
@@ -165,148 +82,285 @@ def check_new_bag_path(output):
     return path
 
 
-def is_bag_dir(p):
+def holds_bag(p) -> bool:
+    """Whether directory ``p`` holds a bag (metadata.yaml or a storage file)."""
+    p = Path(p)
+    return (p / "metadata.yaml").exists() or any(p.glob("*.mcap")) or any(p.glob("*.db3"))
+
+
+def is_bag_dir(p) -> bool:
     """A rosbag2 directory (or an empty one): safe to replace."""
     p = Path(p)
-    return p.is_dir() and ((p / "metadata.yaml").exists() or any(p.glob("*.mcap")) or any(p.glob("*.db3"))
-                           or not any(p.iterdir()))
+    return p.is_dir() and (holds_bag(p) or not any(p.iterdir()))
+
+
+def write_failed(path, exc) -> BagWriteError:
+    """The one-line error of a failed write: the file, what the OS said and the errno's name."""
+    if isinstance(exc, sqlite3.Error):
+        code = getattr(exc, "sqlite_errorname", "") or type(exc).__name__
+        return BagWriteError(f"cannot write {path}: {exc} ({code})")
+    name = errno_mod.errorcode.get(getattr(exc, "errno", None) or -1, "")
+    why = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+    return BagWriteError(f"cannot write {path}: {why}" + (f" ({name}, errno {exc.errno})" if name else ""))
+
+
+class _Db3:
+    """rosbag2's sqlite3 storage (the schema rosbag2 and rosbags write)."""
+
+    SCHEMA = f"""
+    CREATE TABLE schema(schema_version INTEGER PRIMARY KEY, ros_distro TEXT NOT NULL);
+    CREATE TABLE metadata(id INTEGER PRIMARY KEY, metadata_version INTEGER NOT NULL, metadata TEXT NOT NULL);
+    CREATE TABLE topics(id INTEGER PRIMARY KEY, name TEXT NOT NULL, type TEXT NOT NULL,
+      serialization_format TEXT NOT NULL, offered_qos_profiles TEXT NOT NULL, type_description_hash TEXT NOT NULL);
+    CREATE TABLE message_definitions(id INTEGER PRIMARY KEY, topic_type TEXT NOT NULL, encoding TEXT NOT NULL,
+      encoded_message_definition TEXT NOT NULL, type_description_hash TEXT NOT NULL);
+    CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER NOT NULL, timestamp INTEGER NOT NULL,
+      data BLOB NOT NULL);
+    CREATE INDEX timestamp_idx ON messages (timestamp ASC);
+    INSERT INTO schema(schema_version, ros_distro) VALUES (4, '{ROS_DISTRO}');
+    """
+
+    def __init__(self, file):
+        self.con = sqlite3.connect(f"file:{file}?mode=rwc", uri=True)
+        self.con.execute("PRAGMA journal_mode=WAL")
+        self.con.execute("PRAGMA synchronous=NORMAL")
+        self.con.executescript(self.SCHEMA)
+        self.insert = "INSERT INTO messages (topic_id, timestamp, data) VALUES (?, ?, ?)"
+
+    def add_schema(self, msgtype, encoding, text, digest):
+        self.con.execute("INSERT INTO message_definitions (topic_type, encoding, encoded_message_definition, "
+                         "type_description_hash) VALUES (?, ?, ?, ?)", (msgtype, encoding, text, digest))
+
+    def add_topic(self, cid, topic, msgtype, qos_text, digest):
+        self.con.execute("INSERT INTO topics VALUES (?, ?, ?, ?, ?, ?)", (cid, topic, msgtype, "cdr", qos_text, digest))
+
+    def write(self, cid, t, data):
+        self.con.execute(self.insert, (cid, t, data))
+
+    def write_block(self, cid, times, M):
+        size = M.shape[1]
+        raw = M.tobytes()
+        self.con.executemany(self.insert, ((cid, t, raw[i * size:(i + 1) * size])
+                                           for i, t in enumerate(times.tolist())))
+
+    def flush(self):
+        self.con.commit()
+
+    def finish(self, metadata_text):
+        self.con.execute("INSERT INTO metadata (metadata_version, metadata) VALUES (?, ?)", (BAG_VERSION, metadata_text))
+        self.con.commit()
+        self.con.execute("PRAGMA journal_mode=DELETE")      # one self-contained .db3 (checkpoints the WAL)
+        self.con.close()
+
+    def abandon(self):
+        try:
+            self.con.close()
+        except sqlite3.Error:
+            pass
 
 
 class BagWriter:
     """A rosbag2 bag being written; a context manager (or :meth:`open` / :meth:`close`).
 
-    ``storage`` is ``"mcap"`` (default) or ``"sqlite3"``; ``compress=True``
-    (mcap only) zstd-compresses the chunks.  With ``overwrite=True`` an
-    existing bag directory at ``path`` is replaced.  If the ``with`` block
-    raises, the partial bag is removed.
+    ``storage`` is ``"mcap"`` (default) or ``"sqlite3"``; ``compress=True`` (mcap only)
+    zstd-compresses the chunks.  With ``overwrite=True`` an existing bag directory at ``path`` is
+    replaced.  If the ``with`` block raises anything but a write failure, the partial bag is removed.
     """
 
-    def __init__(self, path, storage="mcap", *, typestore=None, overwrite=False, compress=False, bulk=True):
+    def __init__(self, path, storage: str = "mcap", *, typestore=None, overwrite: bool = False,
+                 compress: bool = False) -> None:
         self.path = check_new_bag_path(path)
         if storage not in STORAGES:
             raise BagWriteError(f"unknown storage format {storage!r}; use one of {sorted(STORAGES)}")
+        if compress and storage != "mcap":
+            raise BagWriteError("compression is only supported for mcap storage")
         if self.path.exists():
-            if not overwrite:
+            if not self.path.is_dir() or (holds_bag(self.path) and not overwrite):
                 raise BagWriteError(f"{self.path} exists already; remove it or choose another output")
-            if not is_bag_dir(self.path):
-                raise BagWriteError(f"{self.path} exists and is not a rosbag2 directory; not overwriting it")
-            shutil.rmtree(self.path)
+            if holds_bag(self.path):
+                shutil.rmtree(self.path)
         self.storage = storage
+        self.compression = "zstd" if compress else ""
         self.typestore = typestore or get_typestore()
-        self.bulk = bool(bulk) and McapWriter is not None
-        self.connections = {}
-        try:
-            cls = _Writer if self.bulk else Writer
-            self._w = cls(self.path, version=BAG_VERSION, storage_plugin=STORAGES[storage])
-            if compress:
-                if storage != "mcap":
-                    raise BagWriteError("compression is only supported for mcap storage")
-                self._w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        except WriterError as exc:
-            raise BagWriteError(f"{self.path}: {exc}") from None
-        self._open = False
+        self.file = meta.storage_file(self.path, storage)
+        self.connections: dict = {}
+        self.custom: dict = {}
+        self._topics: dict = {}             # connection id -> metadata.Topic
+        self._schemas: dict = {}            # msgtype -> schema id (mcap)
+        self._zero: dict = {}               # connection id -> cdr.PaddingZeroer
+        self._counts: dict = {}
+        self._t = [2**63 - 1, 0]
+        self._fh = self._st = None
+        self.failed = None                  # the BagWriteError once a write failed
         self.closed = False
-        self.write = None           # bound rosbags write(connection, timestamp_ns, data), once open
 
-    def open(self):
+    # -- open, close -------------------------------------------------------------
+    def open(self) -> "BagWriter":
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._w.open()
-        except (WriterError, OSError) as exc:
-            raise BagWriteError(f"cannot create bag {self.path}: {exc}") from None
-        self._open = True
-        self.write = self._w.write
-        conn = self._sqlite_conn()
-        if conn is not None:
-            conn.commit()
-            conn.execute("PRAGMA journal_mode=WAL")
-            conn.execute("PRAGMA synchronous=NORMAL")
+            self.path.mkdir(parents=True, exist_ok=True)
+            if self.storage == "mcap":
+                self._fh = open(self.file, "xb", buffering=0)
+                self._st = mcapfile.McapWriter(self._fh, self.compression)
+                self._st.start()
+            else:
+                self._st = _Db3(self.file)
+        except (OSError, sqlite3.Error) as exc:
+            self._release()
+            raise BagWriteError(f"cannot create bag {self.path}: {write_failed(self.file, exc)}") from None
         return self
 
-    def _sqlite_conn(self):
-        st = getattr(self._w, "storage", None)
-        return getattr(st, "conn", None) if self.storage == "sqlite3" else None
-
-    def __enter__(self):
+    def __enter__(self) -> "BagWriter":
         return self.open()
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is None:
             self.close()
         else:
-            try:
-                self._w.close()
-            except Exception:   # noqa: BLE001 - the original error matters, not this one
-                pass
-            self._open = False
-            shutil.rmtree(self.path, ignore_errors=True)
+            self._release()
+            if not isinstance(exc, BagWriteError) or self.failed is None:
+                shutil.rmtree(self.path, ignore_errors=True)
         return False
 
-    def close(self):
-        """Close the bag (index, summary, metadata.yaml); returns the counts per topic."""
-        if self._open:
-            conn = self._sqlite_conn()
-            if conn is not None:            # back to one self-contained .db3 (checkpoints the WAL)
-                conn.commit()
-                conn.execute("PRAGMA journal_mode=DELETE")
-            self._w.close()
-            self._open = False
-            self.closed = True
+    def _release(self):
+        if isinstance(self._st, _Db3):
+            self._st.abandon()
+        if self._fh is not None:
+            try:
+                self._fh.close()
+            except OSError:
+                pass
+        self._fh = self._st = None
+
+    def _fail(self, exc):
+        self.failed = write_failed(self.file, exc)
+        self._release()
+        raise self.failed from None
+
+    def _check(self):
+        if self.failed is not None:
+            raise self.failed
+        if self._st is None:
+            raise BagWriteError(f"{self.path}: the bag is not open")
+
+    def close(self) -> dict:
+        """Close the bag (index, summary, metadata.yaml); returns the counts per topic.
+
+        A bag whose writing failed is released as it was flushed (no metadata.yaml: repairable) and
+        the write failure raised again."""
+        if self.closed:
+            return self.counts
+        if self.failed is not None:
+            raise self.failed
+        if self._st is None:
+            return self.counts
+        info = self.metadata()
+        try:
+            if self.storage == "mcap":
+                self._st.add_metadata("rosbag2", {"serialized_metadata": meta.serialized(info)})
+                self._st.finish()
+                self._fh.close()
+            else:
+                self._st.finish(meta.serialized(info))
+            self._fh = self._st = None
+            meta.write_yaml(self.path, info)
+        except (OSError, sqlite3.Error) as exc:
+            self._fail(exc)
+        self.closed = True
         return self.counts
 
-    @property
-    def counts(self):
-        return {topic: int(self._w.counts.get(conn.id, 0)) for topic, conn in self.connections.items()}
+    def metadata(self) -> dict:
+        """The metadata.yaml contents of what is written so far."""
+        topics = []
+        for cid, t in self._topics.items():
+            t.count = self._counts[cid]
+            topics.append(t)
+        n = sum(self._counts.values())
+        return meta.bag_metadata(self.storage, [self.file], [(topics, self._t[0] if n else 0, self._t[1] if n else 0)],
+                                 self.custom, self.compression)
 
-    def add_topic(self, topic, msgtype, qos=None):
+    @property
+    def counts(self) -> dict:
+        return {topic: int(self._counts[conn.id]) for topic, conn in self.connections.items()}
+
+    # -- topics, custom data -----------------------------------------------------
+    def add_topic(self, topic: str, msgtype: str, qos=None) -> Connection:
         """Register ``topic`` with ``msgtype`` (definition from the type store); returns the connection.
 
         ``qos``: the rclpy QoS it was recorded with (stored as offered_qos_profiles).
         """
+        self._check()
+        if topic in self.connections:
+            raise BagWriteError(f"{self.path}: topic {topic} added twice")
         try:
-            conn = self._w.add_connection(topic, msgtype, typestore=self.typestore,
-                                          offered_qos_profiles=[rosbags_qos(qos)] if qos is not None else ())
-        except (WriterError, KeyError) as exc:
-            raise BagWriteError(f"{self.path}: cannot add topic {topic} ({msgtype}): {exc}") from None
+            text, _ = self.typestore.generate_msgdef(msgtype, ros_version=2)
+            digest = self.typestore.hash_rihs01(msgtype)
+        except Exception as exc:    # noqa: BLE001 - KeyError, TypesysError: a type the store lacks
+            raise BagWriteError(f"{self.path}: cannot add topic {topic} ({msgtype}): unknown type ({exc})") from None
+        qos = [rosbags_qos(qos)] if qos is not None else []
+        cid = len(self.connections) + 1
+        try:
+            if self.storage == "mcap":
+                if msgtype not in self._schemas:
+                    self._schemas[msgtype] = self._st.add_schema(msgtype, "ros2msg", text.encode())
+                self._st.add_channel(topic, "cdr", self._schemas[msgtype],
+                                     {"offered_qos_profiles": meta.qos_text(qos), "topic_type_hash": digest})
+            else:
+                if msgtype not in self._schemas:
+                    self._st.add_schema(msgtype, "ros2msg", text, digest)
+                    self._schemas[msgtype] = len(self._schemas) + 1
+                self._st.add_topic(cid, topic, msgtype, meta.qos_text(qos), digest)
+        except (OSError, sqlite3.Error) as exc:
+            self._fail(exc)
+        conn = Connection(cid, topic, msgtype)
         self.connections[topic] = conn
+        self._topics[cid] = meta.Topic(topic, msgtype, "cdr", qos, digest)
+        self._counts[cid] = 0
+        self._zero[cid] = cdr.PaddingZeroer(msgtype, self.typestore).zero
         return conn
 
-    def set_custom_data(self, key, value):
-        """rosbag2 ``custom_data`` entry (string value) stored in metadata.yaml (and the mcap metadata)."""
-        self._w.set_custom_data(key, str(value))
+    def set_custom_data(self, key: str, value) -> None:
+        """rosbag2 ``custom_data`` entry (string value) stored in metadata.yaml (and in the storage file)."""
+        self.custom[str(key)] = str(value)
 
-    def flush(self):
-        """Make everything written so far durable against a crash of this process; False if not possible."""
-        st = getattr(self._w, "storage", None)
+    # -- messages --------------------------------------------------------------
+    def write(self, connection: Connection, timestamp_ns: int, data) -> None:
+        """One serialized message; its alignment bytes are zeroed."""
+        if self.failed is not None or self._st is None:
+            self._check()
+        cid = connection.id
         try:
-            if McapWriter is not None and isinstance(st, McapWriter):
-                if any(st.chunk.msgs.values()):
-                    st.close_chunk()
-                st.bio.flush()
-                return True
-            if Sqlite3Writer is not None and isinstance(st, Sqlite3Writer):
-                st.conn.commit()
-                return True
-        except AttributeError:      # pragma: no cover - rosbags internals changed
-            pass
-        return False
+            self._st.write(cid, timestamp_ns, self._zero[cid](data))
+        except (OSError, sqlite3.Error) as exc:
+            self._fail(exc)
+        self._counts[cid] += 1
+        t = self._t
+        if timestamp_ns < t[0]:
+            t[0] = timestamp_ns
+        if timestamp_ns > t[1]:
+            t[1] = timestamp_ns
 
-    def write_block(self, connection, times_ns, M):
-        """``n`` serialized messages of equal size: ``times_ns`` (n,) int64 log times, ``M`` (n, size) uint8."""
+    def write_block(self, connection: Connection, times_ns, M) -> None:
+        """``n`` serialized messages of equal size: ``times_ns`` (n,) int64 log times, ``M`` (n, size) uint8
+        (the bulk encoders of :mod:`cdr` write zero padding)."""
         times = np.asarray(times_ns, np.int64)
         M = np.asarray(M, np.uint8)
         if M.ndim != 2 or M.shape[0] != times.shape[0]:
             raise ValueError("M must be (n, size) with one row per time stamp")
+        self._check()
         if len(times) == 0:
             return
-        storage = self._w.storage
-        if self.bulk and hasattr(storage, "write_block") and self._w.compression_mode != CompressionMode.MESSAGE:
-            storage.write_block(connection, times, M)
-            self._w.counts[connection.id] += len(times)
-            self._w.min_timestamp = min(self._w.min_timestamp, int(times.min()))
-            self._w.max_timestamp = max(self._w.max_timestamp, int(times.max()))
-        else:
-            raw = M.tobytes()
-            size = M.shape[1]
-            for i, t in enumerate(times.tolist()):
-                self._w.write(connection, t, raw[i * size:(i + 1) * size])
+        try:
+            self._st.write_block(connection.id, times, M)
+        except (OSError, sqlite3.Error) as exc:
+            self._fail(exc)
+        self._counts[connection.id] += len(times)
+        self._t = [min(self._t[0], int(times.min())), max(self._t[1], int(times.max()))]
+
+    def flush(self) -> bool:
+        """Make everything written so far durable against a crash of this process."""
+        self._check()
+        try:
+            self._st.flush()
+        except (OSError, sqlite3.Error) as exc:
+            self._fail(exc)
+        return True
