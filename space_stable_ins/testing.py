@@ -228,19 +228,20 @@ def run_graph(directory, scenario="default", hours=None, pacing="lockstep", repl
     """Run the graph for a test; raises :class:`GraphTestError` (one line naming the node, then its log
     tail) when it fails.  ``replace``: {node: argv of the user's command}; ``extra_nodes``:
     {name: argv}, started and stopped with the consumers; ``params``: {node: {parameter: value}}."""
+    from .bags import runbag
     from .graph.runner import GraphError, GraphOptions, run_graph as _run
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    record = directory / ("run.mcap" if storage == "mcap" else "run.db3")
+    record = directory / "run"
     opts = GraphOptions(scenario_file=scenario_file(scenario, directory), record=str(record), hours=hours,
                         pacing=pacing, storage=storage, executables=dict(replace or {}),
                         extra_nodes=dict(extra_nodes or {}), node_params=params, quiet=quiet,
-                        log_dir=str(directory / "logs"), **options)
+                        log_dir=str(runbag.logs_dir(record)), **options)
     try:
         res = _run(opts)
     except GraphError as exc:
         raise GraphTestError(f"graph run not started: {exc}") from None
-    logs = {p.name: p for p in sorted((directory / "logs").glob("*.log"))}
+    logs = {p.name: p for p in sorted(runbag.logs_dir(record).glob("*.log"))}
     if not res.ok:
         raise GraphTestError(_failure_line(res, replace or {}, extra_nodes or {}, logs))
     run = GraphRun(result=res, bag=res.record, counts=res.bag_counts or {},

@@ -88,7 +88,7 @@ def test_sigkill_of_the_recorder_then_repair_recovers_all_but_the_last_second(
         assert scan.chunks and set(scan.channels) and scan.n_messages > 0
     else:
         names = [p.name for p in files]
-        assert f"{bag.name}.db3" in names and f"{bag.name}.db3-wal" in names, names
+        assert f"{bag.name}_0.db3" in names and f"{bag.name}_0.db3-wal" in names, names
     with pytest.raises(BagTruncatedError, match=r"not closed.*ssins bag repair"):
         reader.bag_topics(bag)
 
@@ -128,8 +128,8 @@ def test_sigkill_of_the_recorder_then_repair_recovers_all_but_the_last_second(
         assert [int(m.angular_velocity.x) for _t, m in independent["/ssins/imu"]] == got
         assert {t: len(v) for t, v in independent.items()} == {t: len(v) for t, v in msgs.items()}
     else:
-        assert [p.name for p in sorted(bag.iterdir())] == [f"{bag.name}.db3", "metadata.yaml"]
-        with sqlite3.connect(bag / f"{bag.name}.db3") as con:
+        assert [p.name for p in sorted(bag.iterdir())] == [f"{bag.name}_0.db3", "metadata.yaml"]
+        with sqlite3.connect(bag / f"{bag.name}_0.db3") as con:
             assert con.execute("PRAGMA journal_mode").fetchone() == ("delete",)
 
 
@@ -184,14 +184,14 @@ def test_repair_of_an_mcap_cut_at_random_offsets_recovers_the_whole_chunks_befor
     for cut in cuts:
         bag = tmp_path / f"cut_{cut}"
         bag.mkdir()
-        (bag / f"{bag.name}.mcap").write_bytes(data[:cut])
+        (bag / f"{bag.name}_0.mcap").write_bytes(data[:cut])
         expected = sum(n for end, n in chunk_ends if end <= cut)
         try:
             rep = repair.repair(bag, discard_original=True)
         except BagError as exc:
             assert "\n" not in str(exc)
             assert cut < scan.header_end, f"cut at {cut}: {exc}"
-            assert (bag / f"{bag.name}.mcap").read_bytes() == data[:cut]        # untouched
+            assert (bag / f"{bag.name}_0.mcap").read_bytes() == data[:cut]        # untouched
             outcomes["error"] += 1
             continue
         outcomes["recovered"] += 1
@@ -241,8 +241,8 @@ def test_repair_that_does_not_verify_leaves_the_bag_untouched(tmp_path, monkeypa
 def test_sqlite3_bag_without_metadata_is_reported_and_repaired(tmp_path):
     bag = tmp_path / "db"
     values = _killed(bag, "sqlite3", n=300, flush_every=100)
-    db3 = bag / "db.db3"
-    assert (bag / "db.db3-wal").exists()
+    db3 = bag / "db_0.db3"
+    assert (bag / "db_0.db3-wal").exists()
     for target in (bag, db3):
         with pytest.raises(BagTruncatedError, match=r"not closed .*ssins bag repair"):
             reader.read_series(target, "/v", ["vector.x"])

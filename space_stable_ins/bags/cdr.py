@@ -174,6 +174,12 @@ def field_offset(msgtype: str, path: str, frame_id_len: int) -> int:
     return fixed_layout(msgtype, frame_id_len)[0][path][0]
 
 
+@lru_cache(maxsize=256)
+def offsets(msgtype: str, paths: tuple, frame_id_len: int) -> tuple:
+    """:func:`field_offset` of several fields at once (one cached call: the nodes' per-message path)."""
+    return tuple(field_offset(msgtype, p, frame_id_len) for p in paths)
+
+
 def float64_span(msgtype: str, frame_id_len: int) -> tuple:
     """``(offset, count)`` of the float64 fields of ``msgtype``, which must follow each other
     (Imu: all 37; NavSatFix: latitude .. position_covariance[8], 12; Vector3Stamped: 3)."""

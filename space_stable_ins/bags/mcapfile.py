@@ -310,10 +310,13 @@ class McapScan:
     path: Path
     size: int
     header: Header = None
+    header_end: int = 0
     schemas: dict = field(default_factory=dict)       # id -> Schema
     channels: dict = field(default_factory=dict)      # id -> Channel
+    outside: set = field(default_factory=set)         # ("schema" | "channel", id) found outside chunks
     chunks: list = field(default_factory=list)        # [ChunkEntry], file order
     counts: dict = field(default_factory=dict)        # channel id -> messages
+    spans: dict = field(default_factory=dict)         # channel id -> (first, last) log time
     t_min: int = 2**63 - 1
     t_max: int = 0
     small: dict = field(default_factory=dict)         # channel id -> [message data] of the ``keep`` topics
@@ -364,6 +367,8 @@ def _scan_chunk(scan, rec, start, end, keep):
         pairs[:, 1] = (doff[sel] - MESSAGE_HEADER)[order]       # the record's offset, not its data's
         index[c] = pairs
         scan.counts[c] = scan.counts.get(c, 0) + len(t)
+        a, b = scan.spans.get(c, (int(pairs[0, 0]), int(pairs[-1, 0])))
+        scan.spans[c] = (min(a, int(pairs[0, 0])), max(b, int(pairs[-1, 0])))
         if scan.channels[c].topic in keep:
             scan.small.setdefault(c, []).extend(bytes(arr[o:o + n]) for o, n in zip(doff[sel], dlen[sel]))
     t0, t1 = (int(log.min()), int(log.max())) if len(log) else (rec.message_start_time, rec.message_end_time)
@@ -387,7 +392,7 @@ def scan(path, keep=()) -> McapScan:
             for rec, start, end in records(path, fh):
                 out.end = end
                 if isinstance(rec, Header):
-                    out.header = rec
+                    out.header, out.header_end = rec, end
                 elif isinstance(rec, Chunk):
                     try:
                         _scan_chunk(out, rec, start, end, keep)
@@ -395,8 +400,10 @@ def scan(path, keep=()) -> McapScan:
                         out.damaged.append(f"{path.name}: the damaged chunk at offset {start} ({exc})")
                 elif isinstance(rec, Schema):
                     out.schemas.setdefault(rec.id, rec)
+                    out.outside.add(("schema", rec.id))
                 elif isinstance(rec, Channel):
                     out.channels.setdefault(rec.id, rec)
+                    out.outside.add(("channel", rec.id))
                 elif isinstance(rec, Metadata):
                     out.metadata[rec.name] = dict(rec.metadata)
                 elif isinstance(rec, DataEnd):
@@ -470,24 +477,30 @@ class McapWriter:
             view = view[n:]
             self.pos += n
 
-    def start(self) -> None:
+    def start(self, header: "Header | None" = None) -> None:
+        """The magic and the header record (``header``: one read from another file, for repair)."""
         b = RecordBuilder()
-        Header(PROFILE, LIBRARY).write(b)
+        (header or Header(PROFILE, LIBRARY)).write(b)
         self._out(MAGIC + b.end())
 
-    def add_schema(self, name: str, encoding: str, data: bytes, sid: "int | None" = None) -> int:
-        """A schema (id: the next one, or ``sid``), written into the open chunk and repeated in the summary."""
+    def add_schema(self, name: str, encoding: str, data: bytes, sid: "int | None" = None, inline: bool = True) -> int:
+        """A schema (id: the next one, or ``sid``), written into the open chunk (unless not ``inline``:
+        repair, whose copied chunks hold it) and repeated in the summary."""
         sid = len(self.schemas) + 1 if sid is None else sid
         self.schemas[sid] = Schema(id=sid, data=data, encoding=encoding, name=name)
-        self.schemas[sid].write(self._buf)
+        if inline:
+            self.schemas[sid].write(self._buf)
         return sid
 
-    def add_channel(self, topic: str, encoding: str, schema_id: int, metadata: dict, cid: "int | None" = None) -> int:
-        """A channel (id: the next one, or ``cid``), written into the open chunk and repeated in the summary."""
+    def add_channel(self, topic: str, encoding: str, schema_id: int, metadata: dict, cid: "int | None" = None,
+                    inline: bool = True) -> int:
+        """A channel (id: the next one, or ``cid``), written into the open chunk (unless not ``inline``)
+        and repeated in the summary."""
         cid = len(self.channels) + 1 if cid is None else cid
         self.channels[cid] = Channel(id=cid, topic=topic, message_encoding=encoding, metadata=dict(metadata),
                                      schema_id=schema_id)
-        self.channels[cid].write(self._buf)
+        if inline:
+            self.channels[cid].write(self._buf)
         self.counts[cid] += 0
         return cid
 

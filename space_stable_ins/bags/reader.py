@@ -59,6 +59,7 @@ class TopicInfo:
     topic: str
     msgtype: str
     count: int
+    qos: list = field(default_factory=list)     # offered_qos_profiles (rosbags Qos), rosbag2 bags only
 
 
 @dataclass
@@ -176,7 +177,9 @@ def _open(p):
 
 def _topic_infos(p, reader):
     try:
-        return {name: TopicInfo(name, info.msgtype, info.msgcount) for name, info in reader.topics.items()}
+        return {name: TopicInfo(name, info.msgtype, info.msgcount,
+                                [q for c in info.connections for q in getattr(c.ext, "offered_qos_profiles", ())])
+                for name, info in reader.topics.items()}
     except _READ_ERRORS as exc:
         raise BagFormatError(f"{p}: cannot read the bag's topics (damaged index or metadata.yaml?): "
                              f"{_describe(exc)}") from None

@@ -437,11 +437,12 @@ def write_mcap(scan: "mcapfile.McapScan", dst, metadata_text: str, progress=None
     total = max(1, scan.end)
     with open(scan.path, "rb") as fi, open(dst, "xb", buffering=0) as fo:
         w = mcapfile.McapWriter(fo)
-        w.start()
+        w.start(scan.header)
         for sid, s in sorted(scan.schemas.items()):
-            w.add_schema(s.name, s.encoding, s.data, sid=sid)
+            w.add_schema(s.name, s.encoding, s.data, sid=sid, inline=("schema", sid) in scan.outside)
         for cid, c in sorted(scan.channels.items()):
-            w.add_channel(c.topic, c.message_encoding, c.schema_id, c.metadata, cid=cid)
+            w.add_channel(c.topic, c.message_encoding, c.schema_id, c.metadata, cid=cid,
+                          inline=("channel", cid) in scan.outside)
         for entry in scan.chunks:
             w.add_chunk(mcapfile.read_chunk(fi, entry), entry.index, entry.t0, entry.t1)
             if progress is not None:

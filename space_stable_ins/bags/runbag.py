@@ -2,12 +2,18 @@
 
 Graph and batch bags have the same topics (README topic contract), so every command reads
 both the same way.  Errors are :class:`BagError` subclasses naming the bag.
+
+One run is one folder: the rosbag2 bag directory also holds the run's sidecars (docs/bags.md):
+``counts.json`` (the recorder's counts), ``summary.json`` (the run's summary), ``logs/`` (the
+nodes' logs).  rosbags, mcap_ros2 and ``ros2 bag`` read only what metadata.yaml lists.
 """
 
-from dataclasses import dataclass
+import datetime
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from ..core import units
 from ..topics import (FRAME_ERROR, FRAME_NED, FRAME_STABLE_ELEMENT, NAVSATFIX, TOPIC_DIAGNOSTICS,  # noqa: F401
@@ -27,6 +33,12 @@ RUN_ID_KEY = "ssins.run_id"
 FOREIGN_KEY = "ssins.foreign"
 #: custom_data key set by ``ssins bag repair`` (YAML: when, what was dropped, what was restored)
 REPAIR_KEY = "ssins.repair"
+#: custom_data key of messages in the bag that may not be the run's own (set by the recorder; YAML
+#: mapping: ``topics`` [names], ``first_ns`` and ``last_ns`` (int, bag time of the affected span),
+#: ``reason`` (str, optional)); read with :func:`tainted`
+TAINTED_KEY = "ssins.tainted"
+#: stamps at or after 2000-01-01 are wall-clock (epoch) times; a run's sim time starts near 0
+WALL_CLOCK_NS = 946_684_800 * 1_000_000_000
 
 #: custom_data key of the engine that made the bag ("batch"; graph bags have none, they have /ssins/imu)
 ENGINE_KEY = "ssins.engine"
@@ -49,10 +61,39 @@ LATCHED_QOS = {"history": "KEEP_LAST", "depth": 1, "reliability": "RELIABLE", "d
 VECTOR_FIELDS = ("vector.x", "vector.y", "vector.z")
 
 
-def counts_path(bag):
-    """``<bag>.counts.json``, next to the bag directory (the recorder's per-topic counts)."""
-    p = Path(bag)
-    return p.with_name(p.name + ".counts.json")
+def counts_path(bag) -> Path:
+    """``<bag>/counts.json``: the recorder's per-topic counts, refused messages and foreign sources."""
+    return Path(bag) / "counts.json"
+
+
+def summary_path(bag) -> Path:
+    """``<bag>/summary.json``: the run's summary (graph runs)."""
+    return Path(bag) / "summary.json"
+
+
+def logs_dir(bag) -> Path:
+    """``<bag>/logs/``: the nodes' logs (graph runs)."""
+    return Path(bag) / "logs"
+
+
+def tainted(bag) -> "dict | None":
+    """The bag's :data:`TAINTED_KEY` entry (``{"topics": [...], "first_ns": int, "last_ns": int, ...}``),
+    or None when the bag is not marked; a malformed entry is returned as ``{"raw": text}``."""
+    _, custom = reader.bag_info(bag)
+    return parse_tainted(custom.get(TAINTED_KEY))
+
+
+def parse_tainted(text) -> "dict | None":
+    if not text:
+        return None
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return {"raw": str(text)}
+    if not isinstance(value, dict):
+        return {"raw": str(text)}
+    value["topics"] = [str(t) for t in value.get("topics") or []]
+    return value
 
 
 def metadata_counts(path):
@@ -72,32 +113,81 @@ def topic_counts(path):
 
 @dataclass
 class BagSummary:
-    """What ``ssins bag info`` shows: topics ({topic: TopicInfo}), time span (ns), the run's scenario and id."""
+    """What ``ssins bag info`` shows (what ``ros2 bag info`` shows, and the run's marks)."""
     path: str
-    topics: dict
+    topics: dict                    # {topic: reader.TopicInfo}
     first_ns: int
     last_ns: int
+    storage: str = ""
+    files: list = field(default_factory=list)
+    size_bytes: int = 0
     scenario_name: str = None
     scenario_problem: str = None    # why the stored scenario is not usable (None: fine or absent)
     run_id: str = None
-    custom_keys: list = None
+    custom: dict = field(default_factory=dict)
+    damaged: list = field(default_factory=list)     # chunks that do not check out (verifying read)
+    spans: dict = field(default_factory=dict)       # {topic: (first, last) bag time ns}
 
     @property
-    def duration_s(self):
+    def duration_s(self) -> float:
         return 0.0 if self.first_ns is None else (self.last_ns - self.first_ns) * 1e-9
 
     @property
-    def total(self):
+    def total(self) -> int:
         return int(sum(i.count for i in self.topics.values()))
 
+    @property
+    def repair(self) -> "dict | None":
+        text = self.custom.get(REPAIR_KEY)
+        if not text:
+            return None
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            value = None
+        return value if isinstance(value, dict) else {"raw": text}
 
-def summary(path):
-    """:class:`BagSummary` of a bag (a truncated one raises BagTruncatedError, naming ``ssins bag repair``)."""
+    @property
+    def partial(self) -> bool:
+        """Repaired from an interrupted (truncated) recording, or with chunks dropped."""
+        rep = self.repair
+        return bool(rep and rep.get("dropped"))
+
+    @property
+    def tainted(self) -> "dict | None":
+        return parse_tainted(self.custom.get(TAINTED_KEY))
+
+    def time_bases(self) -> dict:
+        """``{"wall clock": [topics], "sim time": [topics]}`` when the topics' stamps use both, else {}."""
+        wall = sorted(t for t, (a, _) in self.spans.items() if a >= WALL_CLOCK_NS)
+        sim = sorted(t for t, (a, _) in self.spans.items() if a < WALL_CLOCK_NS)
+        return {"wall clock": wall, "sim time": sim} if wall and sim else {}
+
+
+def summary(path, verify: bool = True) -> BagSummary:
+    """:class:`BagSummary` of a bag (a truncated one raises BagTruncatedError, naming ``ssins bag repair``).
+
+    ``verify``: read every chunk of an MCAP bag (CRCs, every record whole; ``damaged`` lists what
+    does not check out) and take each topic's time span from it."""
     from ..core import scenario as scenario_mod
+    from . import mcapfile
+    from .repair import locate
     topics, custom = reader.bag_info(path)
     first, last = reader.bag_times(path)
-    out = BagSummary(str(path), topics, first, last, run_id=custom.get(RUN_ID_KEY) or None,
-                     custom_keys=sorted(custom))
+    _bag, files, storage, _alone = locate(path) if Path(path).suffix != ".bag" else (path, [Path(path)], "ros1", True)
+    out = BagSummary(str(path), topics, first, last, storage=storage, files=[Path(f) for f in files],
+                     size_bytes=sum(Path(f).stat().st_size for f in files), run_id=custom.get(RUN_ID_KEY) or None,
+                     custom=custom)
+    if storage == "mcap" and verify:
+        for f in files:
+            scan = mcapfile.scan(f)
+            out.damaged += scan.damaged
+            for cid, (a, b) in scan.spans.items():
+                topic = scan.channels[cid].topic
+                a0, b0 = out.spans.get(topic, (a, b))
+                out.spans[topic] = (min(a, a0), max(b, b0))
+    elif storage == "sqlite3":
+        out.spans = _db3_spans(files)
     try:
         text = scenario_text(path)
     except BagError as exc:
@@ -108,6 +198,34 @@ def summary(path):
     except scenario_mod.ScenarioError as exc:
         out.scenario_problem = f"the stored scenario does not load: {exc}"
     return out
+
+
+def _db3_spans(files):
+    import sqlite3
+    spans = {}
+    for f in files:
+        try:
+            con = sqlite3.connect(f"file:{f}?mode=ro", uri=True)
+            try:
+                rows = con.execute("SELECT topics.name, MIN(timestamp), MAX(timestamp) FROM messages JOIN topics "
+                                   "ON messages.topic_id = topics.id GROUP BY topics.name").fetchall()
+            finally:
+                con.close()
+        except sqlite3.DatabaseError:
+            continue
+        for name, a, b in rows:
+            a0, b0 = spans.get(name, (a, b))
+            spans[name] = (min(a, a0), max(b, b0))
+    return spans
+
+
+def format_time(ns: int) -> str:
+    """Bag time as ``ros2 bag info`` shows it: seconds, plus the UTC date for wall-clock stamps."""
+    s = f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d} s"
+    if ns >= WALL_CLOCK_NS:
+        when = datetime.datetime.fromtimestamp(ns // 1_000_000_000, datetime.timezone.utc)
+        s += f" ({when:%Y-%m-%d %H:%M:%S} UTC)"
+    return s
 
 
 def scenario_text(path):

@@ -1,6 +1,8 @@
 """``ssins bag``: look at, repair and play rosbag2 bags.
 
-* ``ssins bag info BAG``: topics, types, counts, time span, the stored scenario's name and run id;
+* ``ssins bag info BAG``: what ``ros2 bag info`` shows (storage, size, start, end, duration, per topic
+  type, count and QoS), a verifying read of every MCAP chunk (CRCs), the run's marks (repaired,
+  partial, tainted, mixed time bases) and every ssins.* custom_data entry;
 * ``ssins bag repair BAG [--out NEW] [--discard-original]``: rebuild the index of a bag whose
   recording was interrupted (:mod:`space_stable_ins.bags.repair`);
 * ``ssins bag play BAG [--topics ...] [--rate R | --lockstep]``: the ``bag_play`` node, in this process.
@@ -17,8 +19,11 @@ def add_parser(subparsers):
     p = subparsers.add_parser("bag", help="rosbag2 bags: info, repair an interrupted recording, play")
     sub = p.add_subparsers(dest="bag_command", required=True)
 
-    i = sub.add_parser("info", help="topics, types, counts, duration, the stored scenario and run id")
+    i = sub.add_parser("info", help="storage, size, time span, topics (type, count, QoS), damaged chunks, the run's "
+                       "marks (repaired, partial, tainted) and ssins custom data",
+                       description="Exit status 2 when a chunk is damaged (`ssins bag repair` drops it).")
     i.add_argument("bag", help="rosbag2 directory, .mcap, .db3 or ROS 1 .bag")
+    i.add_argument("--quick", action="store_true", help="no verifying read of the chunks (CRCs): index only")
     i.set_defaults(func=run_info)
 
     r = sub.add_parser("repair", help="rebuild metadata.yaml and the MCAP summary of a bag whose recording was "
@@ -56,24 +61,89 @@ def add_parser(subparsers):
     return p
 
 
-def run_info(args):
+#: custom_data keys shown on their own lines by ``ssins bag info`` (the rest of ssins.* is printed as it is)
+_SHOWN = ("ssins.scenario", "ssins.run_id", "ssins.repair", "ssins.tainted")
+
+
+def _qos(profiles) -> str:
+    """rosbags Qos list -> "reliable keep_last(5000) volatile" ('-' when none is stored)."""
+    out = []
+    for q in profiles:
+        hist = q.history.name.lower()
+        out.append(f"{q.reliability.name.lower()} {hist}" + (f"({q.depth})" if hist == "keep_last" else "")
+                   + f" {q.durability.name.lower()}")
+    return "; ".join(dict.fromkeys(out)) or "-"
+
+
+def _indented(text, pad="    ") -> list:
+    """A custom_data value readably: YAML mappings and lists one entry a line, else the text."""
+    import yaml
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        value = None
+    if isinstance(value, (dict, list)):
+        text = yaml.safe_dump(value, sort_keys=False, default_flow_style=False, width=100)
+    return [pad + line for line in str(text).rstrip().splitlines()]
+
+
+def info_lines(s) -> list:
+    """The lines ``ssins bag info`` prints for a :class:`runbag.BagSummary`."""
     from ..bags import runbag
-    s = runbag.summary(args.bag)
-    print(f"{s.path}: {len(s.topics)} topics, {s.total} messages"
-          + (f", {s.duration_s:.3f} s (bag time {s.first_ns * 1e-9:.3f} .. {s.last_ns * 1e-9:.3f} s)"
-             if s.first_ns is not None else ""))
+    lines = [f"Files:             {', '.join(f.name for f in s.files)}",
+             f"Bag size:          {s.size_bytes / 2**20:.1f} MiB ({s.size_bytes} bytes)",
+             f"Storage id:        {s.storage}",
+             f"Duration:          {s.duration_s:.9f} s",
+             f"Start:             {runbag.format_time(s.first_ns) if s.first_ns is not None else '-'}",
+             f"End:               {runbag.format_time(s.last_ns) if s.last_ns is not None else '-'}",
+             f"Messages:          {s.total}",
+             "Topic information:"]
     width = max((len(t) for t in s.topics), default=0)
     twidth = max((len(i.msgtype or "") for i in s.topics.values()), default=0)
     for name, info in sorted(s.topics.items()):
-        print(f"  {name:<{width}}  {info.msgtype or '(several types)':<{twidth}}  {info.count:>10}")
+        lines.append(f"  {name:<{width}}  {info.msgtype or '(several types)':<{twidth}}  {info.count:>10}  "
+                     f"QoS: {_qos(info.qos)}")
+    if s.damaged:
+        lines += [f"DAMAGED: {d}" for d in s.damaged]
+        lines.append(f"  `ssins bag repair {s.path}` keeps the rest and drops these")
+    bases = s.time_bases()
+    if bases:
+        lines.append(f"MIXED TIME BASES: wall-clock stamps on {', '.join(bases['wall clock'])}; sim time on "
+                     f"{', '.join(bases['sim time'])} (the bag's duration mixes both)")
+    rep = s.repair
+    if rep:
+        lines.append(f"repaired: {rep.get('repaired', '?')} by {rep.get('by', '?')}"
+                     + (" (partial: data was dropped)" if s.partial else ""))
+        lines += [f"  dropped: {d}" for d in rep.get("dropped") or []]
+        lines += [f"  restored: {d}" for d in rep.get("restored") or []]
+    taint = s.tainted
+    if taint:
+        span = ""
+        if "first_ns" in taint and "last_ns" in taint:
+            span = f", bag time {int(taint['first_ns']) * 1e-9:.6f} .. {int(taint['last_ns']) * 1e-9:.6f} s"
+        lines.append(f"TAINTED: messages that may not be the run's own on {', '.join(taint['topics']) or '?'}"
+                     f"{span}" + (f" ({taint['reason']})" if taint.get("reason") else "")
+                     + (f" {taint['raw']!r}" if "raw" in taint else ""))
     if s.scenario_name is not None:
-        print(f"scenario: {s.scenario_name}")
+        lines.append(f"scenario: {s.scenario_name}")
     elif s.scenario_problem:
-        print(f"scenario: not usable ({s.scenario_problem})")
+        lines.append(f"scenario: not usable ({s.scenario_problem})")
     else:
-        print("scenario: none stored")
-    print(f"run id: {s.run_id or 'none stored'}")
-    return 0
+        lines.append("scenario: none stored")
+    lines.append(f"run id: {s.run_id or 'none stored'}")
+    for key in sorted(s.custom):
+        if key.startswith("ssins.") and key not in _SHOWN:
+            lines.append(f"{key}:")
+            lines += _indented(s.custom[key])
+    return lines
+
+
+def run_info(args):
+    from ..bags import runbag
+    s = runbag.summary(args.bag, verify=not args.quick)
+    print(f"{s.path}:")
+    print("\n".join(info_lines(s)))
+    return 2 if s.damaged else 0
 
 
 def run_repair(args):
@@ -86,8 +156,11 @@ def run_repair(args):
     rep = repair.repair(args.bag, out=args.out, discard_original=args.discard_original,
                         progress=None if args.quiet else progress, idle_s=0.0 if args.force else IDLE_S)
     if rep.intact:
-        print(f"{rep.bag}: closed and readable, nothing to repair ({sum(rep.counts.values())} messages)")
+        print(f"{rep.bag}: closed, readable and every chunk checks out: nothing to repair "
+              f"({sum(rep.counts.values())} messages)")
         return 0
+    if rep.damaged_closed:
+        print(f"{rep.bag}: closed, but chunks of it are damaged: dropping them")
     print(f"repaired {rep.bag} ({rep.storage}, {len(rep.files)} file{'s' if len(rep.files) != 1 else ''}): "
           f"{rep.total} messages recovered -> {rep.output}")
     width = max((len(t) for t in rep.counts), default=0)

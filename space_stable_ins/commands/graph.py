@@ -32,8 +32,8 @@ def add_parser(subparsers):
     p.add_argument("--imu-rate", type=float, default=None, help="IMU rate override (Hz)")
     p.add_argument("--nav-rate", type=float, default=None, help="navigation rate override (Hz)")
     p.add_argument("--plot", default=None, help="PNG of latitude/longitude error vs time (read from the bag)")
-    p.add_argument("--summary", default=None, help="summary JSON (default <record>.summary.json)")
-    p.add_argument("--log-dir", default=None, help="node logs (default <record>.logs/)")
+    p.add_argument("--summary", default=None, help="summary JSON (default <record>/summary.json)")
+    p.add_argument("--log-dir", default=None, help="node logs (default <record>/logs/)")
     p.add_argument("--force", action="store_true", help="replace an existing bag at --record")
     p.add_argument("--dds-profile", default="auto",
                    help="Fast DDS XML for the nodes: auto (FASTRTPS_DEFAULT_PROFILES_FILE if set, else tuned), "

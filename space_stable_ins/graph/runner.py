@@ -23,7 +23,7 @@ from pathlib import Path
 
 from ..bags import runbag
 from ..bags.errors import BagError
-from ..bags.writer import check_new_bag_path, is_bag_dir
+from ..bags.writer import check_new_bag_path, holds_bag, is_bag_dir
 from ..core import platform
 from ..core import scenario as scenario_mod
 from ..core import units
@@ -224,10 +224,10 @@ def prepare(opts):
         shutil.rmtree(record)
     record.parent.mkdir(parents=True, exist_ok=True)
     runbag.counts_path(record).unlink(missing_ok=True)
-    summary = Path(opts.summary) if opts.summary else record.with_name(record.name + ".summary.json")
+    summary = Path(opts.summary) if opts.summary else runbag.summary_path(record)
     summary.parent.mkdir(parents=True, exist_ok=True)
     summary.unlink(missing_ok=True)
-    log_dir = Path(opts.log_dir) if opts.log_dir else record.with_name(record.name + ".logs")
+    log_dir = Path(opts.log_dir) if opts.log_dir else runbag.logs_dir(record)
     log_dir.mkdir(parents=True, exist_ok=True)
     scenario_file = opts.scenario_file
     if scenario_file is None:                    # the played bag's scenario, for the nodes
@@ -607,7 +607,7 @@ def _run(opts, scn, scenario_file, record, summary_path, log_dir, domain, say, i
     if not stopped_cleanly(rec):
         res.bag_error = f"bag_recorder ended with {describe_exit(rec.returncode)}"
         res.failure = res.failure or res.bag_error
-    if res.interrupted and not record.exists():
+    if res.interrupted and not (record.is_dir() and holds_bag(record)):
         res.bag_error = "none recorded: the run was interrupted before bag_recorder opened the bag"
     else:
         _read_back(opts, res)

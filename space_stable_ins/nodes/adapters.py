@@ -9,6 +9,11 @@ import struct
 
 import numpy as np
 
+from ..bags import cdr
+
+IMU = "sensor_msgs/msg/Imu"
+VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
+
 
 def stamp_to_sec(stamp):
     return stamp.sec + stamp.nanosec * 1e-9
@@ -49,39 +54,39 @@ def on_grid(ns, dt, tol_ns=1000):
 
 def cdr_stamp_ns(data):
     """The leading builtin_interfaces/Time of serialized (CDR) ``data``, in ns (header.stamp, Clock.clock)."""
-    sec, nsec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
+    sec, nsec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, cdr.STAMP_AT)
     return sec * 1_000_000_000 + nsec
 
 
 def cdr_frame_id(data):
     """The header.frame_id bytes (no NUL) of a serialized message that starts with a std_msgs/Header."""
-    n = int.from_bytes(data[12:16], "little" if data[1] == 1 else "big")
-    return bytes(data[16:16 + max(n - 1, 0)])
+    n = cdr.frame_id_bytes(data)
+    at = cdr.FRAME_ID_AT + 4
+    return bytes(data[at:at + max(n - 1, 0)])
 
 
-def _body(data):
-    """(struct byte-order prefix, header.frame_id length n, offset of the first 8-byte field after it)."""
-    end = "<" if data[1] == 1 else ">"
-    n = struct.unpack_from(end + "I", data, 12)[0]
-    return end, n, 4 + ((12 + n + 7) & ~7)
+_IMU_VECTORS = ("angular_velocity.x", "linear_acceleration.x")
+_VECTOR = ("vector.x",)
+_FRAME_AT = cdr.FRAME_ID_AT + 4
 
 
 def imu_from_cdr(data):
     """(stamp ns, frame_id, angular_velocity, linear_acceleration) of a serialized sensor_msgs/Imu, read
     in place (~1 us instead of ~30 us to deserialize); struct.error / ValueError if it is too short."""
-    end, n, pos = _body(data)
-    sec, nsec = struct.unpack_from(end + "iI", data, 4)
-    w = struct.unpack_from(end + "3d", data, pos + 104)     # after orientation (4 d) and its covariance (9 d)
-    f = struct.unpack_from(end + "3d", data, pos + 200)     # after angular_velocity and its covariance
-    return sec * 1_000_000_000 + nsec, bytes(data[16:15 + n]).decode("utf-8", "replace"), w, f
+    end = "<" if data[1] == 1 else ">"
+    sec, nsec, n = struct.unpack_from(end + "iII", data, cdr.STAMP_AT)
+    at_w, at_f = cdr.offsets(IMU, _IMU_VECTORS, n)
+    return (sec * 1_000_000_000 + nsec, bytes(data[_FRAME_AT:_FRAME_AT - 1 + n]).decode("utf-8", "replace"),
+            struct.unpack_from(end + "3d", data, at_w), struct.unpack_from(end + "3d", data, at_f))
 
 
 def vector3_from_cdr(data):
     """(stamp ns, frame_id, vector) of a serialized geometry_msgs/Vector3Stamped."""
-    end, n, pos = _body(data)
-    sec, nsec = struct.unpack_from(end + "iI", data, 4)
-    return sec * 1_000_000_000 + nsec, bytes(data[16:15 + n]).decode("utf-8", "replace"), \
-        struct.unpack_from(end + "3d", data, pos)
+    end = "<" if data[1] == 1 else ">"
+    sec, nsec, n = struct.unpack_from(end + "iII", data, cdr.STAMP_AT)
+    (at,) = cdr.offsets(VECTOR3_STAMPED, _VECTOR, n)
+    return (sec * 1_000_000_000 + nsec, bytes(data[_FRAME_AT:_FRAME_AT - 1 + n]).decode("utf-8", "replace"),
+            struct.unpack_from(end + "3d", data, at))
 
 
 class CdrWriter:
@@ -90,17 +95,20 @@ class CdrWriter:
 
     ``template``: the message with everything that stays (frame_id, covariances); ``vectors``:
     names of its Vector3 fields to fill, in :meth:`encode` order (Imu: angular_velocity,
-    linear_acceleration; Vector3Stamped: vector)."""
-
-    _OFFSETS = {"angular_velocity": 104, "linear_acceleration": 200, "vector": 0}
+    linear_acceleration; Vector3Stamped: vector).  The template's alignment bytes are zeroed (rclpy
+    leaves them as its buffer had them), so two runs publish the same bytes."""
 
     def __init__(self, template, vectors):
         from rclpy.serialization import serialize_message
+        t = type(template)
+        msgtype = f"{t.__module__.split('.')[0]}/msg/{t.__name__}"
         self._buf = bytearray(serialize_message(template))
         if self._buf[1] != 1:
             raise ValueError("expected little-endian CDR")
-        _, _, pos = _body(self._buf)
-        self._at = [pos + self._OFFSETS[v] for v in vectors]
+        n = cdr.frame_id_bytes(self._buf)
+        for a, b in cdr.padding(msgtype, n):
+            self._buf[a:b] = bytes(b - a)
+        self._at = list(cdr.offsets(msgtype, tuple(f"{v}.x" for v in vectors), n))
 
     def encode(self, stamp_ns_, *vectors):
         buf = self._buf

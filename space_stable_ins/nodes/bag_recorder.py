@@ -19,6 +19,7 @@ import yaml
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from ..bags import cdr
 from ..bags.errors import BagError
 from ..bags.runbag import FOREIGN_KEY, REJECTED_KEY, RUN_ID_KEY, SCENARIO_KEY, counts_path
 from ..bags.typestore import leading_stamp
@@ -41,8 +42,8 @@ DEFAULT_WAIT_FOR = [x for x in DEFAULT_TOPICS
                     if x not in (t.TOPIC_SCENARIO, t.TOPIC_REPLAY_GYRO, t.TOPIC_RUN) + t.PLATFORM_TOPICS]
 #: taken even when not recorded: the acks follow the IMU stream, the checks and the final ack the scenario
 FLOW_TOPICS = (t.TOPIC_IMU, t.TOPIC_SCENARIO)
-#: numeric payload of the checked types: (float64 offset rule, count) after the header
-_PAYLOAD = {t.IMU: ("rest", None), t.VECTOR3_STAMPED: ("rest", None), t.NAVSATFIX: ("fix", 12)}
+#: the checked types: their float64 fields follow each other (offsets from bags/cdr.py)
+_PAYLOAD = (t.IMU, t.VECTOR3_STAMPED, t.NAVSATFIX)
 
 
 def message_class(msgtype):
@@ -54,20 +55,10 @@ def message_class(msgtype):
 
 def finite_payload(msgtype, data):
     """Whether the float64 fields of a serialized Imu / Vector3Stamped / NavSatFix are all finite."""
-    rule = _PAYLOAD.get(msgtype)
-    if rule is None:
+    if msgtype not in _PAYLOAD:
         return True
     try:
-        n = int.from_bytes(data[12:16], "little" if data[1] == 1 else "big")
-        pos = 16 + n                                    # after header.frame_id
-        count = None
-        if rule[0] == "fix":                            # NavSatStatus: int8, uint16
-            pos = pos + 1
-            pos = 4 + ((pos - 4 + 1) & ~1) + 2
-            count = rule[1]
-        pos = 4 + ((pos - 4 + 7) & ~7)                  # 8-byte alignment relative to the CDR body
-        if count is None:
-            count = (len(data) - pos) // 8
+        pos, count = cdr.float64_span(msgtype, cdr.frame_id_bytes(data))
         v = np.frombuffer(data, "<f8" if data[1] == 1 else ">f8", count=count, offset=pos)
     except (ValueError, IndexError):
         return False
@@ -397,7 +388,11 @@ class BagRecorder(Node):
     def close(self):
         if self.rejected:
             self.bag.set_custom_data(REJECTED_KEY, yaml.safe_dump(self.rejected))
-        counts = self.bag.close()
+        try:
+            counts = self.bag.close()
+        except BagError as exc:         # a write failed before: the bag stays as flushed (ssins bag repair)
+            self.write_error = self.write_error or str(exc)
+            counts = self.bag.counts
         out = {"bag": str(self.bag.path), "storage": self.bag.storage, "counts": counts,
                "total": int(sum(counts.values())), "rejected": self.rejected,
                "foreign": list(self.roster.foreign), "run_id": self.roster.run_id}
