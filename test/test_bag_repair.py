@@ -296,7 +296,8 @@ def test_bag_commands(tmp_path, capsys):
     assert "restored custom_data: ssins.scenario" in out and "original kept at" in out
     assert ssins(["bag", "info", str(bag)]) == 0
     out = capsys.readouterr().out
-    assert "2 topics, 101 messages" in out and "scenario: recorder_test" in out and "run id: none stored" in out
+    assert re.search(r"Messages: +101\n", out) and "scenario: recorder_test" in out and "run id: none stored" in out
+    assert "(partial: data was dropped)" in out and "dropped: cmd_0.mcap: the truncated rest of the file" in out
     assert ssins(["bag", "repair", str(bag)]) == 0
     assert "nothing to repair" in capsys.readouterr().out
     assert ssins(["bag", "repair", str(tmp_path / "nope")]) == 2

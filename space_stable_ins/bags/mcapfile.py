@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 from mcap.data_stream import ReadDataStream, RecordBuilder
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
 from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message, MessageIndex, Metadata,
                           MetadataIndex, Schema, Statistics, SummaryOffset)
@@ -190,11 +190,13 @@ class Truncated(Exception):
     """The MCAP file holds no whole record from ``offset`` on."""
 
     def __init__(self, offset, size, cause):
-        super().__init__(f"no whole MCAP record at offset {offset} of {size} bytes ({_describe(cause)})")
-        self.offset, self.size = offset, size
+        self.offset, self.size, self.why = offset, size, _describe(cause)
+        super().__init__(f"no whole MCAP record at offset {offset} of {size} bytes ({self.why})")
 
 
 def _describe(exc):
+    if isinstance(exc, EndOfFile):
+        return "the file ends inside the record"
     text = " ".join(str(a) for a in exc.args) if exc.args else ""
     return text[:120] or type(exc).__name__
 
@@ -415,8 +417,8 @@ def scan(path, keep=()) -> McapScan:
                 fh.seek(max(0, size - 8))
                 out.summary = fh.read(8) == MAGIC
     except Truncated as exc:
-        out.damaged.append(f"{path.name}: the rest of the file from offset {exc.offset} "
-                           f"({exc.size - exc.offset} bytes): {str(exc).split('(', 1)[-1].rstrip(')')}")
+        out.damaged.append(f"{path.name}: the truncated rest of the file from offset {exc.offset} "
+                           f"({exc.size - exc.offset} bytes: {exc.why})")
     if out.header is None:
         raise BagFormatError(f"{path}: no MCAP header record after the magic bytes")
     for what, n in skipped.items():
