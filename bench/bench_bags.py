@@ -91,7 +91,7 @@ def main():
         layout = cdr.build_layout(get_typestore(), COMAG_SAMPLE)
         read_series(bag, TOPIC, FIELDS)                      # numba compile, page cache warm
         t_all, ref = timed(lambda: read_series(bag, TOPIC, FIELDS))
-        print(f"read 2 fields                   walk s   decode s    total s       msg/s")
+        print("read 2 fields                   walk s   decode s    total s       msg/s")
         for name, walk in (("rosbags raw + codec", walk_rosbags), ("mcap reader + codec", walk_mcap),
                            ("our scan + codec", walk_scan)):
             t_walk, (M, lengths) = timed(lambda w=walk: w(bag))

@@ -167,7 +167,8 @@ def test_a_full_disk_is_one_error_and_the_flushed_part_repairs_elsewhere(tmp_pat
     # repair on the full disk: one line naming the errno, no work directory left behind
     assert ssins(["bag", "repair", str(bag), "--quiet", "--force"]) == 2
     err_line = capsys.readouterr().err.strip()
-    assert err_line.count("\n") == 0 and "Traceback" not in err_line and re.search(r"errno 28|ENOSPC", err_line), err_line
+    assert err_line.count("\n") == 0 and "Traceback" not in err_line, err_line
+    assert "ENOSPC" in err_line and "repair failed, the original is untouched" in err_line, err_line
     assert sorted(p.name for p in small_disk.iterdir()) == ["run"]
     # with --out on another file system: the flushed part is back
     out = tmp_path / "fixed"

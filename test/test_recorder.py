@@ -295,6 +295,7 @@ def test_sqlite3_storage(ros_context, ssins_node, spin_until, tmp_path):
 @pytest.mark.parametrize("case", ["missing", "exists", "under_a_file", "dotdot", "storage", "ack_every"])
 def test_bad_output_and_parameters_exit_2_with_a_clear_message(ssins_node, tmp_path, case):
     (tmp_path / "exists").mkdir()
+    (tmp_path / "exists" / "metadata.yaml").write_text("")     # a bag (a folder of sidecars only is fine)
     (tmp_path / "afile").write_text("not a directory")
     params = {"missing": {}, "exists": {"output": str(tmp_path / "exists")},
               "under_a_file": {"output": str(tmp_path / "afile" / "bag")},

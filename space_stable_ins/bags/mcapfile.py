@@ -32,7 +32,7 @@ import numpy as np
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
-from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message, MessageIndex, Metadata,
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message, Metadata,
                           MetadataIndex, Schema, Statistics, SummaryOffset)
 from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 from numba import njit
@@ -426,12 +426,6 @@ def scan(path, keep=()) -> McapScan:
     return out
 
 
-def verify(path) -> list:
-    """The damaged parts of the MCAP file ``path`` (one line each; [] when every chunk checks out)."""
-    s = scan(path)
-    return s.damaged + ([] if s.complete else [f"{Path(path).name}: no data-end record (not closed)"])
-
-
 def read_chunk(fh, entry: ChunkEntry) -> Chunk:
     """The Chunk record of ``entry`` read again from the open file."""
     fh.seek(entry.start + 9)
@@ -622,7 +616,8 @@ class McapWriter:
         group(Opcode.CHANNEL, self.channels.values())
         n = int(sum(self.counts.values()))
         group(Opcode.STATISTICS, [Statistics(
-            attachment_count=0, channel_count=len(self.channels), channel_message_counts=dict(sorted(self.counts.items())),
+            attachment_count=0, channel_count=len(self.channels),
+            channel_message_counts=dict(sorted(self.counts.items())),
             chunk_count=len(self._chunk_indexes), message_count=n, message_start_time=self.t_min if n else 0,
             message_end_time=self.t_max if n else 0, metadata_count=len(meta_index), schema_count=len(self.schemas))])
         group(Opcode.CHUNK_INDEX, self._chunk_indexes)

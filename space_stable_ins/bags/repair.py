@@ -78,7 +78,8 @@ def mcap_topics(scan: "mcapfile.McapScan") -> list:
     for cid, ch in sorted(scan.channels.items()):
         schema = scan.schemas.get(ch.schema_id)
         name = schema.name if schema else ""
-        out.append(Topic(ch.topic, name, ch.message_encoding, meta.qos_list(ch.metadata.get("offered_qos_profiles", "")),
+        qos = meta.qos_list(ch.metadata.get("offered_qos_profiles", ""))
+        out.append(Topic(ch.topic, name, ch.message_encoding, qos,
                          _type_hash(store, name, mcapfile.schema_text(schema) if schema else ""),
                          scan.counts.get(cid, 0)))
     return out
@@ -392,7 +393,11 @@ def repair(path, *, out=None, discard_original: bool = False, progress=None, idl
             raise BagWriteError(f"{out} exists already; choose another output")
         if not out.parent.is_dir():
             raise BagWriteError(f"{out.parent} is not a directory")
-    tmp = _work_dir(out if out is not None else bag)
+    untouched = f"{bag}: repair failed, the original is untouched"
+    try:
+        tmp = _work_dir(out if out is not None else bag)
+    except BagError as exc:
+        raise type(exc)(f"{untouched}: {exc}") from None
     try:
         report = _build(bag, files, storage, standalone, tmp,
                         None if progress is None else lambda f: progress("copy", f))
@@ -411,10 +416,9 @@ def repair(path, *, out=None, discard_original: bool = False, progress=None, idl
         else:
             report.output, report.original = bag, _swap(bag, target, discard_original)
     except BagError as exc:
-        raise type(exc)(f"{bag}: repair failed, the original is untouched: {exc}") from None
+        raise type(exc)(f"{untouched}: {exc}") from None
     except (OSError, sqlite3.Error) as exc:
-        failed = write_failed(getattr(exc, "filename", None) or tmp, exc)
-        raise BagWriteError(f"{bag}: repair failed, the original is untouched: {failed}") from None
+        raise BagWriteError(f"{untouched}: {write_failed(getattr(exc, 'filename', None) or tmp, exc)}") from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return report

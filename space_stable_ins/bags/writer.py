@@ -147,7 +147,8 @@ class _Db3:
         self.con.commit()
 
     def finish(self, metadata_text):
-        self.con.execute("INSERT INTO metadata (metadata_version, metadata) VALUES (?, ?)", (BAG_VERSION, metadata_text))
+        self.con.execute("INSERT INTO metadata (metadata_version, metadata) VALUES (?, ?)",
+                         (BAG_VERSION, metadata_text))
         self.con.commit()
         self.con.execute("PRAGMA journal_mode=DELETE")      # one self-contained .db3 (checkpoints the WAL)
         self.con.close()
