@@ -168,7 +168,7 @@ def test_killed_node_is_reported_and_the_bag_still_closes(scenario_file, tmp_pat
     assert codes["bag_recorder"] == 130                                # closed its bag on SIGINT
     bag = tmp_path / "run.mcap"
     counts = runbag.topic_counts(bag)
-    recorded = json.loads((tmp_path / "run.mcap.counts.json").read_text())["counts"]
+    recorded = json.loads(runbag.counts_path(bag).read_text())["counts"]
     assert counts == recorded                                          # nothing recorded was lost
     assert 0 < counts["/ssins/imu"] < 3600
     mc = mcap_messages(bag)

@@ -24,6 +24,7 @@ import rclpy
 import yaml
 
 from space_stable_ins import cli
+from space_stable_ins.bags import runbag
 from space_stable_ins.core import batch, scenario
 from space_stable_ins.nodes import contract as tc
 from space_stable_ins.resources import config_path
@@ -142,11 +143,11 @@ def test_foreign_messages_during_a_run_fail_it_and_stay_out_of_the_bag(ssins_gra
         ssins_graph(SHORT, hours=0.05, hook=hook)
     node.destroy_node()
     run_dir = tmp_path / "graph1"
-    report = json.loads((run_dir / "run.mcap.counts.json").read_text())
+    report = json.loads(runbag.counts_path(run_dir / "run").read_text())
     refused = report["rejected"]["/ssins/imu"]
     assert refused.get("non-finite value (NaN/inf)", 0) >= 5 and refused.get("stamp not on the sample grid", 0) >= 10
     assert refused.get("duplicate stamp", 0) + refused.get("out-of-order stamp", 0) >= 5, refused
-    summary = json.loads((run_dir / "run.mcap.summary.json").read_text())["graph"]
+    summary = json.loads(runbag.summary_path(run_dir / "run").read_text())["graph"]
     assert summary["status"].startswith("FAILED") and any("intruder" in f for f in summary["foreign"]), summary
     from space_stable_ins.testing import BagData
     bag = BagData(run_dir / "run.mcap")
@@ -203,7 +204,7 @@ def test_bad_command_input_is_one_line_and_exit_2(tmp_path, capsys, argv, needle
     rc = cli.main([a.replace("{tmp}", str(tmp_path)) for a in argv])
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and len(err.strip().splitlines()) == 1, err
-    assert not any(tmp_path.glob("*.logs")), "nothing may start before the options are checked"
+    assert not any(tmp_path.glob("*/logs")), "nothing may start before the options are checked"
 
 
 @pytest.mark.parametrize("args, needle, code", [
