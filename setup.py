@@ -29,6 +29,7 @@ setup(
         'pyyaml',
         'rosbags',
         'apsw',
+        'mcap',
         'matplotlib',
         'dask',
         'distributed',

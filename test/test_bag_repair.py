@@ -283,8 +283,9 @@ def test_bag_commands(tmp_path, capsys):
     bag = tmp_path / "cmd"
     _killed(bag, n=120, flush_every=50)         # the last 20 were never flushed
     assert ssins(["bag", "info", str(bag)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "not closed" in err and f"ssins bag repair {bag}" in err
+    out, err = capsys.readouterr()
+    assert err.strip().count("\n") == 0 and "not closed" in err and f"ssins bag repair {bag}" in err
+    assert "PARTIAL: not closed" in out and re.search(r"/v +geometry_msgs/msg/Vector3Stamped +100 ", out), out
     storage = next(bag.glob("*.mcap"))
     os.utime(storage)                                                   # just written: a live recording?
     assert ssins(["bag", "repair", str(bag), "--quiet"]) == 2

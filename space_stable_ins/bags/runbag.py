@@ -200,6 +200,40 @@ def summary(path, verify: bool = True) -> BagSummary:
     return out
 
 
+def unclosed_summary(path) -> "BagSummary | None":
+    """:class:`BagSummary` of an unclosed MCAP bag from what its file holds (its whole chunks), or
+    None (not mcap, or nothing readable): what ``ssins bag info`` shows of an interrupted recording."""
+    from rosbags.rosbag2.metadata import parse_qos
+
+    from . import mcapfile
+    from .repair import locate
+    try:
+        _bag, files, storage, _alone = locate(path)
+        if storage != "mcap":
+            return None
+        scans = [mcapfile.scan(f) for f in files]
+    except BagError:
+        return None
+    topics, spans, damaged = {}, {}, []
+    for s in scans:
+        damaged += s.damaged
+        for cid, ch in s.channels.items():
+            schema = s.schemas.get(ch.schema_id)
+            try:
+                qos = parse_qos(ch.metadata.get("offered_qos_profiles", ""))
+            except Exception:   # noqa: BLE001 - unreadable QoS text: none shown
+                qos = []
+            old = topics.get(ch.topic)
+            topics[ch.topic] = reader.TopicInfo(ch.topic, schema.name if schema else "",
+                                                s.counts.get(cid, 0) + (old.count if old else 0), qos)
+            if cid in s.spans:
+                spans[ch.topic] = s.spans[cid]
+    n = sum(s.n_messages for s in scans)
+    return BagSummary(str(path), topics, min(s.t_min for s in scans) if n else None,
+                      max(s.t_max for s in scans) if n else None, storage="mcap", files=list(files),
+                      size_bytes=sum(Path(f).stat().st_size for f in files), damaged=damaged, spans=spans)
+
+
 def _db3_spans(files):
     import sqlite3
     spans = {}

@@ -140,7 +140,16 @@ def info_lines(s) -> list:
 
 def run_info(args):
     from ..bags import runbag
-    s = runbag.summary(args.bag, verify=not args.quick)
+    from ..bags.errors import BagTruncatedError
+    try:
+        s = runbag.summary(args.bag, verify=not args.quick)
+    except BagTruncatedError:
+        partial = runbag.unclosed_summary(args.bag)
+        if partial is not None:         # what the interrupted recording holds, then the one error line
+            print(f"{partial.path}: PARTIAL: not closed; what its whole chunks hold:")
+            print("\n".join(info_lines(partial)))
+            sys.stdout.flush()
+        raise
     print(f"{s.path}:")
     print("\n".join(info_lines(s)))
     return 2 if s.damaged else 0
