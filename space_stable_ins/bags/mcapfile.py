@@ -34,6 +34,7 @@ from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
 from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message, Metadata,
                           MetadataIndex, Schema, Statistics, SummaryOffset)
+from mcap.reader import SeekingReader
 from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 from numba import njit
 
@@ -154,9 +155,16 @@ def _chunk_length(chunk):
 
 
 def records(path, fh=None):
-    """``(record, start, end)`` of the top-level records of the MCAP file ``path`` (chunks not
-    opened), by the library's StreamReader, up to the footer.  Raises BagFormatError when the file
-    is no MCAP; a damaged or truncated record ends the iteration with :class:`Truncated`."""
+    """``(record, start, end)`` of the top-level records of the MCAP file ``path`` (chunks not opened).
+
+    A closed file is read through its summary by the library's ``SeekingReader`` (header, schemas,
+    channels, then each chunk by its chunk index with a ``StreamReader`` at its offset, then the
+    metadata, then a ``DataEnd``): the message indexes between the chunks are never parsed (one
+    Python tuple per message).  Schemas and channels from the summary come with ``start`` -1; a
+    chunk that cannot be read where its index says comes as a :class:`Damaged` instead of a record.
+    A file without a readable summary (an unclosed recording) is walked record by record by the
+    ``StreamReader`` up to the footer; a truncated or damaged record there ends the iteration with
+    :class:`Truncated`.  Raises BagFormatError when the file is no MCAP."""
     path = Path(path)
     own = fh is None
     fh = open(path, "rb") if own else fh
@@ -164,26 +172,74 @@ def records(path, fh=None):
         size = os.fstat(fh.fileno()).st_size
         if size < 8 or fh.read(8) != MAGIC:
             raise BagFormatError(f"{path}: not an MCAP file (bad magic bytes)")
-        reader = StreamReader(fh, skip_magic=True, emit_chunks=True, record_size_limit=size)
-        start = 8
-        it = reader.records
-        while True:
-            try:
-                rec = next(it)
-            except StopIteration:
-                return
-            except READ_ERRORS as exc:
-                raise Truncated(start, size, exc) from None
-            end = fh.tell()
-            if isinstance(rec, Chunk) and end - start < 9 + _chunk_length(rec):
-                raise Truncated(start, size, ValueError("the chunk's length field is damaged"))
-            yield rec, start, end
-            start = end
-            if isinstance(rec, Footer):
-                return
+        indexed = _summary(fh, size)
+        yield from (_indexed(fh, size, *indexed) if indexed else _linear(fh, size))
     finally:
         if own:
             fh.close()
+
+
+def _summary(fh, size):
+    """``(header, summary, metadata)`` by the library's seeking reader; None without a usable summary."""
+    try:
+        fh.seek(0)
+        r = SeekingReader(fh, record_size_limit=size)
+        header, summary = r.get_header(), r.get_summary()
+        if summary is None or summary.statistics is None:
+            return None
+        if summary.statistics.message_count and not summary.chunk_indexes:
+            return None                                 # messages outside chunks: walk the file
+        if any(c.chunk_start_offset + c.chunk_length > size for c in summary.chunk_indexes):
+            return None
+        metadata = list(r.iter_metadata())
+    except READ_ERRORS:
+        return None
+    return header, summary, metadata
+
+
+def _read_one(fh, offset, size):
+    fh.seek(offset)
+    return next(StreamReader(fh, skip_magic=True, emit_chunks=True, record_size_limit=size).records)
+
+
+def _indexed(fh, size, header, summary, metadata):
+    yield header, 8, 8
+    for rec in list(summary.schemas.values()) + list(summary.channels.values()):
+        yield rec, -1, -1
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        start, end = ci.chunk_start_offset, ci.chunk_start_offset + ci.chunk_length
+        try:
+            rec = _read_one(fh, start, size)
+        except READ_ERRORS as exc:
+            rec = Damaged(f"unreadable record ({_describe(exc)})")
+        if not isinstance(rec, (Chunk, Damaged)):
+            rec = Damaged(f"a {type(rec).__name__} record where the chunk index points")
+        elif isinstance(rec, Chunk) and fh.tell() != end:
+            rec = Damaged("its length is not the one in the chunk index")
+        yield rec, start, end
+    for rec in metadata:
+        yield rec, -1, -1
+    yield DataEnd(data_section_crc=0), -1, -1
+
+
+def _linear(fh, size):
+    fh.seek(8)
+    it = StreamReader(fh, skip_magic=True, emit_chunks=True, record_size_limit=size).records
+    start = 8
+    while True:
+        try:
+            rec = next(it)
+        except StopIteration:
+            return
+        except READ_ERRORS as exc:
+            raise Truncated(start, size, exc) from None
+        end = fh.tell()
+        if isinstance(rec, Chunk) and end - start < 9 + _chunk_length(rec):
+            raise Truncated(start, size, ValueError("the chunk's length field is damaged"))
+        yield rec, start, end
+        start = end
+        if isinstance(rec, Footer):
+            return
 
 
 class Truncated(Exception):
@@ -263,6 +319,8 @@ def read_topics(path, topics, progress=None, sink=None) -> dict:
     size = max(1, path.stat().st_size)
     try:
         for rec, start, end in records(path):
+            if isinstance(rec, Damaged):
+                raise BagFormatError(f"{path}: the chunk at offset {start}: {rec}")
             if isinstance(rec, Chunk):
                 try:
                     arr = chunk_data(rec)
@@ -392,9 +450,11 @@ def scan(path, keep=()) -> McapScan:
     try:
         with open(path, "rb") as fh:
             for rec, start, end in records(path, fh):
-                out.end = end
+                out.end = max(out.end, end)
                 if isinstance(rec, Header):
                     out.header, out.header_end = rec, end
+                elif isinstance(rec, Damaged):
+                    out.damaged.append(f"{path.name}: the damaged chunk at offset {start} ({rec})")
                 elif isinstance(rec, Chunk):
                     try:
                         _scan_chunk(out, rec, start, end, keep)
@@ -402,10 +462,12 @@ def scan(path, keep=()) -> McapScan:
                         out.damaged.append(f"{path.name}: the damaged chunk at offset {start} ({exc})")
                 elif isinstance(rec, Schema):
                     out.schemas.setdefault(rec.id, rec)
-                    out.outside.add(("schema", rec.id))
+                    if start >= 0:                  # in the data section, not (only) in the summary
+                        out.outside.add(("schema", rec.id))
                 elif isinstance(rec, Channel):
                     out.channels.setdefault(rec.id, rec)
-                    out.outside.add(("channel", rec.id))
+                    if start >= 0:
+                        out.outside.add(("channel", rec.id))
                 elif isinstance(rec, Metadata):
                     out.metadata[rec.name] = dict(rec.metadata)
                 elif isinstance(rec, DataEnd):
