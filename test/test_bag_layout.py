@@ -24,7 +24,7 @@ import yaml
 from space_stable_ins.bags import cdr, runbag
 from space_stable_ins.bags.errors import BagWriteError
 from space_stable_ins.bags.typestore import get_typestore
-from space_stable_ins.bags.writer import BagWriter
+from space_stable_ins.bags.writer import BagWriter, is_bag_dir
 from space_stable_ins.cli import main as ssins
 from space_stable_ins.commands.bag import info_lines
 
@@ -57,7 +57,10 @@ def test_a_run_is_one_rosbag2_folder_that_every_reader_reads(tmp_path, storage):
     from rosbags.highlevel import AnyReader
     bag = tmp_path / "out" / "run"
     runbag.logs_dir(bag).mkdir(parents=True)                # a launcher starts the logs first
+    assert is_bag_dir(bag)                                  # sidecars only: --force may replace it
     _bag(bag, storage, n=50)
+    with pytest.raises(BagWriteError, match="exists already"):
+        BagWriter(bag, storage)
     runbag.counts_path(bag).write_text('{"counts": {"/v": 50}}\n')
     runbag.summary_path(bag).write_text("{}\n")
     (runbag.logs_dir(bag) / "bag_recorder.log").write_text("ok\n")

@@ -180,6 +180,7 @@ def offsets(msgtype: str, paths: tuple, frame_id_len: int) -> tuple:
     return tuple(field_offset(msgtype, p, frame_id_len) for p in paths)
 
 
+@lru_cache(maxsize=256)
 def float64_span(msgtype: str, frame_id_len: int) -> tuple:
     """``(offset, count)`` of the float64 fields of ``msgtype``, which must follow each other
     (Imu: all 37; NavSatFix: latitude .. position_covariance[8], 12; Vector3Stamped: 3)."""

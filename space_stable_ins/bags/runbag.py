@@ -61,19 +61,23 @@ LATCHED_QOS = {"history": "KEEP_LAST", "depth": 1, "reliability": "RELIABLE", "d
 VECTOR_FIELDS = ("vector.x", "vector.y", "vector.z")
 
 
+#: what a run folder holds beside the bag (the launcher's and the recorder's files)
+SIDECARS = ("counts.json", "summary.json", "logs")
+
+
 def counts_path(bag) -> Path:
     """``<bag>/counts.json``: the recorder's per-topic counts, refused messages and foreign sources."""
-    return Path(bag) / "counts.json"
+    return Path(bag) / SIDECARS[0]
 
 
 def summary_path(bag) -> Path:
     """``<bag>/summary.json``: the run's summary (graph runs)."""
-    return Path(bag) / "summary.json"
+    return Path(bag) / SIDECARS[1]
 
 
 def logs_dir(bag) -> Path:
     """``<bag>/logs/``: the nodes' logs (graph runs)."""
-    return Path(bag) / "logs"
+    return Path(bag) / SIDECARS[2]
 
 
 def tainted(bag) -> "dict | None":

@@ -89,9 +89,10 @@ def holds_bag(p) -> bool:
 
 
 def is_bag_dir(p) -> bool:
-    """A rosbag2 directory (or an empty one): safe to replace."""
+    """A rosbag2 directory, or one holding nothing but a run's sidecars (or nothing): safe to replace."""
+    from .runbag import SIDECARS
     p = Path(p)
-    return p.is_dir() and (holds_bag(p) or not any(p.iterdir()))
+    return p.is_dir() and (holds_bag(p) or all(q.name in SIDECARS for q in p.iterdir()))
 
 
 def write_failed(path, exc) -> BagWriteError:

@@ -342,7 +342,12 @@ class BagRecorder(Node):
         now = time.monotonic()
         if now - self._last_flush >= self.flush_s - self.poll_s:
             self._last_flush = now
-            if not self.bag.flush() and not getattr(self, "_flush_warned", False):
+            try:
+                flushed = self.bag.flush()
+            except BagError as exc:     # a full disk, say (one line naming the file and the errno)
+                self.write_error = f"flushing the bag failed: {exc}"
+                raise rt.Stopped() from None
+            if not flushed and not getattr(self, "_flush_warned", False):
                 self._flush_warned = True
                 self.get_logger().warning("this rosbags version gives no flush: the bag is not crash-safe")
 
