@@ -41,7 +41,7 @@ from .errors import BagWriteError
 from .metadata import BAG_VERSION, ROS_DISTRO
 from .typestore import get_typestore
 
-__all__ = ["BAG_VERSION", "STORAGES", "BagWriter", "Connection", "check_new_bag_path", "is_bag_dir", "rosbags_qos"]
+__all__ = ["BAG_VERSION", "STORAGES", "BagWriter", "Connection", "check_new_bag_path", "is_bag_dir", "qos_dict"]
 
 STORAGES = ("mcap", "sqlite3")
 
@@ -54,8 +54,9 @@ class Connection:
     msgtype: str
 
 
-def rosbags_qos(qos) -> dict:
-    """rclpy QoSProfile (or an object with history, depth, reliability, durability) -> a rosbag2 v9 QoS dict."""
+def qos_dict(qos) -> dict:
+    """rclpy QoSProfile (or an object with history, depth, reliability, durability) -> a rosbag2 v9 QoS dict
+    (offered_qos_profiles)."""
     name = lambda v: getattr(v, "name", str(v)).lower()       # noqa: E731 - rclpy enums, no rclpy import
     zero = {"sec": 0, "nsec": 0}
     return {"history": "keep_all" if name(qos.history) == "keep_all" else "keep_last", "depth": int(qos.depth),
@@ -298,7 +299,7 @@ class BagWriter:
             digest = self.typestore.hash_rihs01(msgtype)
         except Exception as exc:    # noqa: BLE001 - KeyError, TypesysError: a type the store lacks
             raise BagWriteError(f"{self.path}: cannot add topic {topic} ({msgtype}): unknown type ({exc})") from None
-        qos = [rosbags_qos(qos)] if qos is not None else []
+        qos = [qos_dict(qos)] if qos is not None else []
         cid = len(self.connections) + 1
         try:
             if self.storage == "mcap":
