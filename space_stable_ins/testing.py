@@ -74,13 +74,13 @@ class BagData:
         self.topics = {t: (i.msgtype, i.count) for t, i in info.items()}
 
     def topic(self, name, fields=None):
-        from .bags import codec
+        from .bags import cdr
         from .bags.errors import TopicNotFoundError
         from .bags.typestore import get_typestore
         if name not in self.topics:
             raise TopicNotFoundError(f"{self.path}: no topic {name}; it has {sorted(self.topics)}")
         msgtype = self.topics[name][0]
-        numeric = codec.numeric_fields(get_typestore(), msgtype)
+        numeric = cdr.numeric_fields(get_typestore(), msgtype)
         wanted = [f for f in (fields or numeric) if not f.startswith("header.stamp")]
         s = self._reader.read_series(self.path, name, wanted)
         return TopicData(name, msgtype, s.t_ns * 1e-9, s.values)
@@ -140,19 +140,20 @@ def run_graph(directory, scenario="default", hours=None, pacing="lockstep", repl
     """Run the graph for a test; raises :class:`GraphTestError` (one line naming the node, then its log
     tail) when it fails.  ``replace``: {node: argv of the user's command}; ``extra_nodes``:
     {name: argv}, started and stopped with the consumers; ``params``: {node: {parameter: value}}."""
+    from .bags import runbag
     from .graph.runner import GraphError, GraphOptions, run_graph as _run
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    record = directory / ("run.mcap" if storage == "mcap" else "run.db3")
+    record = directory / "run"
     opts = GraphOptions(scenario_file=scenario_file(scenario, directory), record=str(record), hours=hours,
                         pacing=pacing, storage=storage, executables=dict(replace or {}),
                         extra_nodes=dict(extra_nodes or {}), node_params=params, quiet=quiet,
-                        log_dir=str(directory / "logs"), **options)
+                        log_dir=str(runbag.logs_dir(record)), **options)
     try:
         res = _run(opts)
     except GraphError as exc:
         raise GraphTestError(f"graph run not started: {exc}") from None
-    logs = {p.name: p for p in sorted((directory / "logs").glob("*.log"))}
+    logs = {p.name: p for p in sorted(runbag.logs_dir(record).glob("*.log"))}
     if not res.ok:
         raise GraphTestError(_failure_line(res, replace or {}, extra_nodes or {}, logs))
     if res.incomplete and not allow_incomplete:

@@ -27,7 +27,7 @@ import pytest
 import yaml
 from test_recorder import SCENARIO_YAML, TOPICS, Publisher, handshake, read_mcap, read_rosbags, stamp_ns, start_recorder
 
-from space_stable_ins.bags import mcapindex, reader, repair, runbag
+from space_stable_ins.bags import mcapfile, reader, repair, runbag
 from space_stable_ins.bags.errors import BagError, BagTruncatedError
 from space_stable_ins.cli import main as ssins
 
@@ -82,14 +82,13 @@ def test_sigkill_of_the_recorder_then_repair_recovers_all_but_the_last_second(
     if storage == "mcap":
         (f,) = files
         data = f.read_bytes()
-        assert data[:8] == mcapindex.MAGIC and data[-8:] != mcapindex.MAGIC
-        scan = mcapindex.scan_mcap(f)
+        assert data[:8] == mcapfile.MAGIC and data[-8:] != mcapfile.MAGIC
+        scan = mcapfile.scan(f)
         assert not scan.complete
-        kind, first = scan.items[0]
-        assert kind == "chunk" and set(scan.channels) and scan.n_messages > 0
+        assert scan.chunks and set(scan.channels) and scan.n_messages > 0
     else:
         names = [p.name for p in files]
-        assert f"{bag.name}.db3" in names and f"{bag.name}.db3-wal" in names, names
+        assert f"{bag.name}_0.db3" in names and f"{bag.name}_0.db3-wal" in names, names
     with pytest.raises(BagTruncatedError, match=r"not closed.*ssins bag repair"):
         reader.bag_topics(bag)
 
@@ -129,8 +128,8 @@ def test_sigkill_of_the_recorder_then_repair_recovers_all_but_the_last_second(
         assert [int(m.angular_velocity.x) for _t, m in independent["/ssins/imu"]] == got
         assert {t: len(v) for t, v in independent.items()} == {t: len(v) for t, v in msgs.items()}
     else:
-        assert [p.name for p in sorted(bag.iterdir())] == [f"{bag.name}.db3", "metadata.yaml"]
-        with sqlite3.connect(bag / f"{bag.name}.db3") as con:
+        assert [p.name for p in sorted(bag.iterdir())] == [f"{bag.name}_0.db3", "metadata.yaml"]
+        with sqlite3.connect(bag / f"{bag.name}_0.db3") as con:
             assert con.execute("PRAGMA journal_mode").fetchone() == ("delete",)
 
 
@@ -139,11 +138,11 @@ def test_sigkill_of_the_recorder_then_repair_recovers_all_but_the_last_second(
 _KILLED = """
 import os, signal, sys
 import numpy as np
-from space_stable_ins.bags.codec import StampedF64Encoder
+from space_stable_ins.bags.cdr import StampedEncoder
 from space_stable_ins.bags.typestore import get_typestore
 from space_stable_ins.bags.writer import BagWriter
 path, storage, n, flush_every, scenario = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
-enc = StampedF64Encoder(get_typestore(), "geometry_msgs/msg/Vector3Stamped", "ned")
+enc = StampedEncoder(get_typestore(), "geometry_msgs/msg/Vector3Stamped", "ned")
 stamps = (np.arange(n, dtype=np.int64) + 1) * 5_000_000
 M = enc.encode(stamps, np.column_stack([np.arange(n) * 1.0, -np.arange(n) * 0.5, np.full(n, 3.25)]))
 w = BagWriter(path, storage).open()
@@ -174,9 +173,9 @@ def test_repair_of_an_mcap_cut_at_random_offsets_recovers_the_whole_chunks_befor
     values = _killed(src, n=600, flush_every=50)
     f = next(src.glob("*.mcap"))
     data = f.read_bytes()
-    scan = mcapindex.scan_mcap(f)
-    chunk_ends = [(it[1].end, sum(len(p) for c, p in it[1].index.items() if scan.channels[c]["topic"] == "/v"))
-                  for it in scan.items if it[0] == "chunk"]
+    scan = mcapfile.scan(f)
+    chunk_ends = [(ch.end, sum(len(p) for c, p in ch.index.items() if scan.channels[c].topic == "/v"))
+                  for ch in scan.chunks]
     assert len(chunk_ends) == 12
     rng = np.random.default_rng(7)
     cuts = sorted(set(rng.integers(0, len(data), 40).tolist()) | {0, 8, 20, len(data) - 1, len(data)}
@@ -185,14 +184,14 @@ def test_repair_of_an_mcap_cut_at_random_offsets_recovers_the_whole_chunks_befor
     for cut in cuts:
         bag = tmp_path / f"cut_{cut}"
         bag.mkdir()
-        (bag / f"{bag.name}.mcap").write_bytes(data[:cut])
+        (bag / f"{bag.name}_0.mcap").write_bytes(data[:cut])
         expected = sum(n for end, n in chunk_ends if end <= cut)
         try:
             rep = repair.repair(bag, discard_original=True)
         except BagError as exc:
             assert "\n" not in str(exc)
             assert cut < scan.header_end, f"cut at {cut}: {exc}"
-            assert (bag / f"{bag.name}.mcap").read_bytes() == data[:cut]        # untouched
+            assert (bag / f"{bag.name}_0.mcap").read_bytes() == data[:cut]        # untouched
             outcomes["error"] += 1
             continue
         outcomes["recovered"] += 1
@@ -242,8 +241,8 @@ def test_repair_that_does_not_verify_leaves_the_bag_untouched(tmp_path, monkeypa
 def test_sqlite3_bag_without_metadata_is_reported_and_repaired(tmp_path):
     bag = tmp_path / "db"
     values = _killed(bag, "sqlite3", n=300, flush_every=100)
-    db3 = bag / "db.db3"
-    assert (bag / "db.db3-wal").exists()
+    db3 = bag / "db_0.db3"
+    assert (bag / "db_0.db3-wal").exists()
     for target in (bag, db3):
         with pytest.raises(BagTruncatedError, match=r"not closed .*ssins bag repair"):
             reader.read_series(target, "/v", ["vector.x"])
@@ -271,9 +270,8 @@ def test_repair_drops_a_damaged_chunk_and_keeps_the_others(tmp_path):
     _killed(bag, n=300, flush_every=50)
     f = next(bag.glob("*.mcap"))
     data = bytearray(f.read_bytes())
-    scan = mcapindex.scan_mcap(f)
-    chunks = [it[1] for it in scan.items if it[0] == "chunk"]
-    third = chunks[2]
+    scan = mcapfile.scan(f)
+    third = scan.chunks[2]
     data[third.end - 30] ^= 0xFF                            # inside the third chunk's messages: CRC mismatch
     f.write_bytes(bytes(data))
     rep = repair.repair(bag, discard_original=True)
@@ -285,8 +283,9 @@ def test_bag_commands(tmp_path, capsys):
     bag = tmp_path / "cmd"
     _killed(bag, n=120, flush_every=50)         # the last 20 were never flushed
     assert ssins(["bag", "info", str(bag)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "not closed" in err and f"ssins bag repair {bag}" in err
+    out, err = capsys.readouterr()
+    assert err.strip().count("\n") == 0 and "not closed" in err and f"ssins bag repair {bag}" in err
+    assert "PARTIAL: not closed" in out and re.search(r"/v +geometry_msgs/msg/Vector3Stamped +100 ", out), out
     storage = next(bag.glob("*.mcap"))
     os.utime(storage)                                                   # just written: a live recording?
     assert ssins(["bag", "repair", str(bag), "--quiet"]) == 2
@@ -298,7 +297,8 @@ def test_bag_commands(tmp_path, capsys):
     assert "restored custom_data: ssins.scenario" in out and "original kept at" in out
     assert ssins(["bag", "info", str(bag)]) == 0
     out = capsys.readouterr().out
-    assert "2 topics, 101 messages" in out and "scenario: recorder_test" in out and "run id: none stored" in out
+    assert re.search(r"Messages: +101\n", out) and "scenario: recorder_test" in out and "run id: none stored" in out
+    assert "(partial: data was dropped)" in out and "dropped: cmd_0.mcap: the truncated rest of the file" in out
     assert ssins(["bag", "repair", str(bag)]) == 0
     assert "nothing to repair" in capsys.readouterr().out
     assert ssins(["bag", "repair", str(tmp_path / "nope")]) == 2

@@ -133,10 +133,10 @@ def prepare(opts):
         shutil.rmtree(record)
     record.parent.mkdir(parents=True, exist_ok=True)
     runbag.counts_path(record).unlink(missing_ok=True)
-    summary = Path(opts.summary) if opts.summary else record.with_name(record.name + ".summary.json")
+    summary = Path(opts.summary) if opts.summary else runbag.summary_path(record)
     summary.parent.mkdir(parents=True, exist_ok=True)
     summary.unlink(missing_ok=True)
-    log_dir = Path(opts.log_dir) if opts.log_dir else record.with_name(record.name + ".logs")
+    log_dir = Path(opts.log_dir) if opts.log_dir else runbag.logs_dir(record)
     log_dir.mkdir(parents=True, exist_ok=True)
     scenario_file = opts.scenario_file
     if scenario_file is None:                    # the played bag's scenario, for the nodes

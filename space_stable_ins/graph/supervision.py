@@ -5,6 +5,7 @@
 import signal
 import time
 
+from ..bags.writer import holds_bag
 from ..core import units
 from ..nodes import contract as t
 from ..nodes.process import EXIT_INCOMPLETE
@@ -198,7 +199,7 @@ class RunSupervision:
             why = rec.last_error()
             res.bag_error = f"bag_recorder ended with {describe_exit(rec.returncode)}" + (f": {why}" if why else "")
             res.failure = res.failure or res.bag_error
-        if res.interrupted and not res.record.exists():
+        if res.interrupted and not (res.record.is_dir() and holds_bag(res.record)):
             res.bag_error = "none recorded: the run was interrupted before bag_recorder opened the bag"
         elif rec is not None:
             read_back(self.opts, res)
