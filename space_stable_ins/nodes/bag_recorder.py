@@ -383,7 +383,7 @@ class BagRecorder(Node):
                 flushed = self.bag.flush()
             except BagError as exc:     # a full disk, say (one line naming the file and the errno)
                 self.write_error = f"flushing the bag failed: {exc}"
-                raise rt.Stopped() from None
+                raise Stopped() from None
             if not flushed and not getattr(self, "_flush_warned", False):
                 self._flush_warned = True
                 self.get_logger().warning("this rosbags version gives no flush: the bag is not crash-safe")
