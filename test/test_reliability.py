@@ -287,7 +287,7 @@ def test_a_foreign_copy_of_the_stream_never_takes_the_run_s_place_in_the_bag(ssi
     with pytest.raises(GraphTestError, match=r"foreign"):
         ssins_graph(SHORT, hours=0.02, hook=hook)
     node.destroy_node()
-    bag = tmp_path / "graph2" / "run.mcap"
+    bag = tmp_path / "graph2" / "run"
     ours = {ns: bytes(d) for _t, ns, d in reader.iter_raw(clean.bag, {tc.TOPIC_IMU})}
     got = [(ns, bytes(d)) for _t, ns, d in reader.iter_raw(bag, {tc.TOPIC_IMU})]
     assert len(got) > 2 * SHORT["imu_rate_hz"], len(got)            # it recorded past the intrusion's start
@@ -295,4 +295,5 @@ def test_a_foreign_copy_of_the_stream_never_takes_the_run_s_place_in_the_bag(ssi
     assert different == [], f"{len(different)} IMU messages not the run's own, first at {different[:3]}"
     _, custom = reader.bag_info(bag)
     tainted = yaml.safe_load(custom[TAINTED_KEY])
+    assert runbag.tainted(bag)["topics"] == [tc.TOPIC_IMU]
     assert tainted["topics"] == [tc.TOPIC_IMU] and tainted["refused"][tc.TOPIC_IMU] > 0, tainted
