@@ -83,6 +83,10 @@ def load_run(path, label=None):
         notes.append("no scenario stored")
     except yaml.YAMLError:
         notes.append("stored scenario is not valid YAML")
+    taint = runbag.parse_tainted(custom.get(runbag.TAINTED_KEY))
+    if taint:
+        notes.append(f"TAINTED: foreign messages were seen on {', '.join(taint['topics']) or '?'} while it was recorded"
+                     + (f" ({taint['reason']})" if taint.get("reason") else ""))
     engine = custom.get(runbag.ENGINE_KEY) or \
         ("graph" if runbag.TOPIC_IMU in topics or runbag.RUN_ID_KEY in custom else "bag")
     t = series["t"]

@@ -5,6 +5,7 @@
 import signal
 import time
 
+from ..bags import runbag
 from ..bags.writer import holds_bag
 from ..core import units
 from ..nodes import contract as t
@@ -203,6 +204,10 @@ class RunSupervision:
             res.bag_error = "none recorded: the run was interrupted before bag_recorder opened the bag"
         elif rec is not None:
             read_back(self.opts, res)
+        taint = runbag.tainted(self.opts.play) if self.opts.play else None
+        if taint:           # its foreign messages were refused when it was recorded: say so
+            res.warnings.append(f"the played bag {self.opts.play} is tainted: foreign messages were seen on "
+                                f"{', '.join(taint['topics'])} while it was recorded")
         for name, code in res.exit_codes.items():
             if code == EXIT_INCOMPLETE and not any(x.startswith(f"{name}") for x in res.incomplete):
                 res.incomplete.append(f"{name}: ended with exit status {EXIT_INCOMPLETE} (input samples missing)")
