@@ -1,6 +1,7 @@
 """``ssins study bandwidth``: comagnetometer bandwidth and measurement mode vs platform and navigation (Sect. 3.2)."""
 
 import json
+import time
 from pathlib import Path
 
 from .. import cli
@@ -19,11 +20,18 @@ def add_parser(sub):
     q.add_argument("--bandwidths", default="1,3,10,30,100,300,1000", help="comma-separated, Hz")
     q.add_argument("--modes", default="rate,angle", help="comma-separated: rate, angle")
     q.add_argument("--hours", type=float, default=168.0, help="navigation duration (h)")
-    q.add_argument("--method", choices=("full", "window"), default="full",
-                   help="full: the servo on for the whole duration (default; minutes per row); window: the servo "
-                        "on for --window-s, extended as a drift + random walk (fast, approximate)")
+    q.add_argument("--method", choices=("window", "full"), default="window",
+                   help="window (default, minutes for the whole table): the servo on for --window-s, extended as "
+                        "a drift + random walk; full: the servo on for the whole duration (slow: about 20 min of "
+                        "CPU per row for 168 h; the estimate is printed first)")
     q.add_argument("--window-s", type=float, default=3600.0, help="servo-on window of --method window (s)")
-    q.add_argument("--json", metavar="FILE", help="write the rows as JSON")
+    q.add_argument("--computation-delay", type=int, default=1, metavar="SAMPLES",
+                   help="samples between the measurement a command is computed from and the sample it is applied "
+                        "at, besides the zero-order hold (default 1: a digital servo reads at one tick and writes "
+                        "at the next)")
+    q.add_argument("--workers", type=int, default=2, help="rows run in parallel (threads; default 2)")
+    q.add_argument("--json", metavar="FILE", help="write the study as JSON (kind 'bandwidth', for ssins report); "
+                                                  "its plots go next to it unless --plots is given")
     q.add_argument("--plots", metavar="DIR", help="write bode.png, isolation.png, error_growth.png into DIR")
     q.set_defaults(func=run_bandwidth)
 
@@ -47,21 +55,42 @@ def run_bandwidth(args):
     for name in ("window_s", "hours"):
         if not getattr(args, name) > 0:
             raise cli.CommandError(f"--{name.replace('_', '-')}: must be > 0, got {getattr(args, name)!r}")
+    if args.computation_delay < 0:
+        raise cli.CommandError(f"--computation-delay: must be >= 0 samples, got {args.computation_delay}")
+    if args.workers < 1:
+        raise cli.CommandError(f"--workers: must be >= 1, got {args.workers}")
     scn = scenario.load(args.scenario or config_path("platform_sea_state.yaml"))
     options = bandwidth.StudyOptions(bandwidths=_floats(args.bandwidths, "bandwidths"), modes=modes,
-                                     window_s=args.window_s, hours=args.hours, full=args.method == "full")
+                                     window_s=args.window_s, hours=args.hours, full=args.method == "full",
+                                     computation_delay_samples=args.computation_delay, workers=args.workers)
+    n_rows = len(modes) * len(options.bandwidths)
+    est = bandwidth.estimate_seconds(scn, options)
+    print(f"study bandwidth: {n_rows} rows, method {args.method}, {args.workers} worker(s): estimated "
+          f"{_duration(est)} on an idle 2-core machine (the progress line shows the time left as measured)",
+          flush=True)
     bar = Progress("study bandwidth")
 
     def progress(label, fraction):
-        bar.label = f"study bandwidth ({label})"
+        elapsed = time.perf_counter() - bar.t0
+        left = f", about {_duration(elapsed * (1 - fraction) / fraction)} left" if 0.02 < fraction < 1 else ""
+        bar.label = f"study bandwidth ({label}{left})"
         bar(fraction)
 
     result = bandwidth.run_bandwidth_study(scn, options, progress)
     print(bandwidth.format_table(result))
-    if args.json:
-        Path(args.json).write_text(json.dumps(result.as_dict(), indent=1))
-        print(f"wrote {args.json}")
-    if args.plots:
+    print(f"study bandwidth: {_duration(result.seconds)} wall (estimate {_duration(est)})")
+    doc = result.as_dict()
+    plot_dir = args.plots or (str(Path(args.json).parent) if args.json else None)
+    if plot_dir:
         from ..report.platform_plots import write_study_plots
-        for path in write_study_plots(result, args.plots):
+        doc["plots"] = write_study_plots(result, plot_dir)
+        for path in doc["plots"]:
             print(f"wrote {path}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(doc, indent=1))
+        print(f"wrote {args.json}")
+
+
+def _duration(seconds):
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"

@@ -33,11 +33,12 @@ margins.
 
 import math
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import numpy as np
 from numba import njit
 from scipy.optimize import brentq
-from scipy.signal import freqz
+from scipy.signal import cont2discrete, freqz
 
 from .comagnetometer import MODE_ANGLE
 
@@ -210,12 +211,7 @@ class AxisLoop:
             plant = plant * dt / one_q                    # -> theta
         b, a = self.sensor.discrete_tf(dt)
         sens = freqz(b, a, worN=theta)[1]                 # scipy.signal: the Eq. (2) read-out, sampled
-        integ = dt / one_q
-        if self.angle:
-            deriv = (1.0 - self.a) * one_q / (dt * (1.0 - self.a * q))
-            ctrl = J * (self.kp + self.kd * deriv + self.ki * integ)
-        else:
-            ctrl = J * (self.kp * integ + self.kd + self.ki * integ * integ)
+        ctrl = controller_response(self, q, one_q)
         h = ctrl * sens * plant * q ** self.d
         return h[0] if scalar else h
 
@@ -235,15 +231,7 @@ class AxisLoop:
             s0, s1 = (self.Ad[0, 0] * s0 + self.Ad[0, 1] * s1 + self.Bd[0] * s_in,
                       self.Ad[1, 0] * s0 + self.Ad[1, 1] * s1 + self.Bd[1] * s_in)
             y = s0
-        if self.angle:
-            w_hat = self.a * w_hat + (1.0 - self.a) * (y - y_prev) / dt
-            y_prev = y
-            th_hat = y
-        else:
-            th_hat = th_hat + y * dt
-            w_hat = y
-        integ = integ + th_hat * dt
-        tau = -J * (self.kp * th_hat + self.kd * w_hat + self.ki * integ)
+        th_hat, integ, w_hat, y_prev, tau = controller_update(self, y, th_hat, integ, w_hat, y_prev)
         return np.concatenate([[w, th, s0, s1, th_hat, integ, w_hat, y_prev], buf[1:], [tau]])
 
     def closed_loop_matrix(self):
@@ -260,25 +248,164 @@ class AxisLoop:
         return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
+class SampledLoop:
+    """The loop of one stable-element axis as a digital servo runs it on the real (continuous) platform.
+
+    The continuous plant J dw/dt = u - c w (dtheta/dt = w) and the Eq. (2)
+    sensor driven by w (rate mode) or theta (angle mode) are discretised
+    exactly with a zero-order hold on the torque (scipy.signal.cont2discrete):
+    x_k+1 = Ad x_k + Bd u_k, sensor output sampled y_k = C x_k.  The controller
+    (:func:`controller_step`) turns y_k into tau_k; the torque held over
+    sample k is u_k = tau_(k - delay): ``delay`` is the *computation* delay in
+    samples.  0 means the command is out at the instant of the sample it was
+    computed from, which no processor achieves; 1 (the usual digital servo:
+    read at tick k, compute, write at tick k + 1) is the default of the
+    bandwidth study.  The hold itself is in the model, not in ``delay``: this
+    loop with delay d corresponds to :class:`AxisLoop` (the simulation's
+    semi-implicit integration, sensor input held at its end-of-step value)
+    with ``delay_samples`` = 1 + d, less the half sample of phase lead that
+    that integration has.
+    """
+
+    def __init__(self, inertia, viscous, sensor, design, dt, delay_samples):
+        self.J, self.c, self.sensor, self.design = float(inertia), float(viscous), sensor, design
+        self.dt, self.d = float(dt), int(delay_samples)
+        if self.d < 0 or self.d != delay_samples:
+            raise ValueError(f"computation delay must be a whole number >= 0 of samples, got {delay_samples!r}")
+        self.angle = sensor.mode_code == MODE_ANGLE
+        self.kp, self.kd, self.ki = design.gains()
+        self.a = design.filter_coefficient(dt)
+        self.Ad, self.Bd, self.C = _sampled_plant(self.J, self.c, sensor, self.dt)
+
+    def continuous(self):
+        """(A, B, C) of plant + sensor (see :func:`plant_and_sensor`)."""
+        return plant_and_sensor(self.J, self.c, self.sensor)
+
+    def response(self, f):
+        """L(exp(j 2 pi f dt)) for frequencies f (Hz): controller x sampled plant and sensor x z^-delay."""
+        scalar = np.ndim(f) == 0
+        theta = 2.0 * np.pi * np.atleast_1d(np.asarray(f, float)) * self.dt
+        q = np.exp(-1j * theta)
+        one_q = -np.expm1(-1j * theta)                   # 1 - q, accurate near q = 1
+        n = len(self.Bd)
+        # C (z I - Ad)^-1 Bd with z I - Ad = (z - 1) I + (I - Ad): exact near the integrator's z = 1
+        M = np.expm1(1j * theta)[:, None, None] * np.eye(n) + (np.eye(n) - self.Ad)
+        plant = np.linalg.solve(M, np.broadcast_to(self.Bd.astype(complex), (len(theta), n))[..., None])[..., 0]
+        h = controller_response(self, q, one_q) * (plant @ self.C) * q ** self.d
+        return h[0] if scalar else h
+
+    def closed_loop_matrix(self):
+        """One-sample map of the closed loop's state [x (plant, sensor), th_hat, int, w_hat, y_prev, delay
+        buffer (delay)]."""
+        n = len(self.Bd)
+        size = n + 4 + self.d
+        cols = []
+        for e in np.eye(size):
+            x, (th_hat, integ, w_hat, y_prev), buf = e[:n], e[n:n + 4], e[n + 4:]
+            th_hat, integ, w_hat, y_prev, tau = controller_update(self, self.C @ x, th_hat, integ, w_hat, y_prev)
+            u = buf[0] if self.d else tau
+            cols.append(np.concatenate([self.Ad @ x + self.Bd * u, [th_hat, integ, w_hat, y_prev], buf[1:],
+                                        [tau] if self.d else []]))
+        return np.column_stack(cols)
+
+    def max_pole_radius(self):
+        """Largest |eigenvalue| of the closed loop (in rate mode y_prev, unused, is left out)."""
+        A = self.closed_loop_matrix()
+        if not self.angle:
+            i = len(self.Bd) + 3
+            A = np.delete(np.delete(A, i, 0), i, 1)
+        return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+
+def plant_and_sensor(inertia, viscous, sensor):
+    """Continuous (A, B, C) of one axis's plant + Eq. (2) sensor: input the torque u, output the sensor's;
+    state [w, (theta,) x_s] (theta only in angle mode: in rate mode the loop never sees it)."""
+    J, c = float(inertia), float(viscous)
+    angle = sensor.mode_code == MODE_ANGLE
+    n_p = 2 if angle else 1
+    n = n_p + (0 if sensor.ideal else 2)
+    A, B, C = np.zeros((n, n)), np.zeros((n, 1)), np.zeros((1, n))
+    A[0, 0], B[0, 0] = -c / J, 1.0 / J
+    if angle:
+        A[1, 0] = 1.0
+    s_in = n_p - 1                                       # w or theta drives the sensor
+    if sensor.ideal:
+        C[0, s_in] = 1.0
+    else:
+        w = sensor.omega_n
+        A[n_p, n_p + 1] = 1.0
+        A[n_p + 1, n_p], A[n_p + 1, n_p + 1], A[n_p + 1, s_in] = -w * w, -2.0 * sensor.zeta * w, w * w
+        C[0, n_p] = 1.0
+    return A, B, C
+
+
+@lru_cache(maxsize=256)
+def _sampled_plant(inertia, viscous, sensor, dt):
+    """Zero-order-hold discretisation of :func:`plant_and_sensor` (cached: a loop design varies only the
+    controller): (Ad, Bd (n,), C (n,))."""
+    A, B, C = plant_and_sensor(inertia, viscous, sensor)
+    Ad, Bd, Cd, _, _ = cont2discrete((A, B, C, np.zeros((1, 1))), dt, method="zoh")
+    return Ad, Bd[:, 0], Cd[0]
+
+
+def controller_update(loop, y, th_hat, integ, w_hat, y_prev):
+    """One sample of :func:`controller_step` (one axis, linear): (th_hat, int, w_hat, y_prev, tau)."""
+    dt = loop.dt
+    if loop.angle:
+        w_hat = loop.a * w_hat + (1.0 - loop.a) * (y - y_prev) / dt
+        y_prev = y
+        th_hat = y
+    else:
+        th_hat = th_hat + y * dt
+        w_hat = y
+    integ = integ + th_hat * dt
+    return th_hat, integ, w_hat, y_prev, -loop.J * (loop.kp * th_hat + loop.kd * w_hat + loop.ki * integ)
+
+
 @dataclass(frozen=True)
 class LoopMargins:
-    """Stability margins of the discrete platform loop (one axis, the worst of three)."""
+    """Stability margins of the discrete platform loop (one axis, the worst of three).
+
+    Gain margins are read at the -180 deg (mod 360) phase crossings: the upper
+    one is the smallest gain increase that brings a crossing with |L| < 1 to
+    |L| = 1, the lower one (negative dB) the smallest decrease that brings a
+    crossing with |L| > 1 down to it: a loop with integrators in it (rate mode:
+    three) is only conditionally stable, and too little gain destabilises it
+    as well.  The delay margin is the extra pure delay that uses up the phase
+    margin at the gain crossover(s): min PM_i / (360 f_i)."""
 
     phase_margin_deg: float
-    gain_margin_db: float          # upper gain margin at the first -180 deg crossing above crossover
-    crossover_hz: float            # gain crossover |L| = 1
-    phase_crossover_hz: float
+    gain_margin_db: float          # upper gain margin (dB > 0; inf: no crossing with |L| < 1)
+    crossover_hz: float            # gain crossover |L| = 1 (the one with the smallest phase margin)
+    phase_crossover_hz: float      # where the upper gain margin is read
     stable: bool                   # closed-loop poles inside the unit circle
     max_pole_radius: float
     delay_s: float
     axis: int = 0
+    lower_gain_margin_db: float = -math.inf    # dB < 0; -inf: no crossing with |L| > 1
+    lower_phase_crossover_hz: float = math.nan
+    delay_margin_s: float = math.nan
+    delay_kind: str = "command"    # AxisLoop: command delay (hold included); SampledLoop: computation delay
 
     def describe(self):
-        g = self.gain_margin_db
+        g, lo = self.gain_margin_db, self.lower_gain_margin_db
         gm = f"{g:.1f} dB at {self.phase_crossover_hz:.3g} Hz" if math.isfinite(g) else ("inf" if g > 0 else "n/a")
+        if math.isfinite(lo):
+            gm += f" (lower {lo:.1f} dB at {self.lower_phase_crossover_hz:.3g} Hz)"
+        dm = f"{1e3 * self.delay_margin_s:.3g} ms" if math.isfinite(self.delay_margin_s) else "inf"
         return (f"phase margin {self.phase_margin_deg:.1f} deg at {self.crossover_hz:.3g} Hz, gain margin {gm}, "
-                f"closed loop {'stable' if self.stable else 'UNSTABLE'} (max pole radius "
-                f"{self.max_pole_radius:.4f}), command delay {1e3 * self.delay_s:.3g} ms")
+                f"delay margin {dm}, closed loop {'stable' if self.stable else 'UNSTABLE'} (max pole radius "
+                f"{self.max_pole_radius:.4f}), {self.delay_kind} delay {1e3 * self.delay_s:.3g} ms")
+
+
+def controller_response(loop, q, one_q):
+    """The controller of :func:`controller_step` (times J: loop.J) as a function of q = z^-1, one_q = 1 - q."""
+    dt, J = loop.dt, loop.J
+    integ = dt / one_q
+    if loop.angle:
+        deriv = (1.0 - loop.a) * one_q / (dt * (1.0 - loop.a * q))
+        return J * (loop.kp + loop.kd * deriv + loop.ki * integ)
+    return J * (loop.kp * integ + loop.kd + loop.ki * integ * integ)
 
 
 def unwrapped_phase(h):
@@ -292,11 +419,15 @@ def frequency_grid(design, dt, n):
     return np.geomspace(min(1e-4, 1e-3 * design.loop_hz), 0.5 / dt * (1 - 1e-9), n)
 
 
-def margins(inertia, viscous, sensor, design, dt, delay_samples, n=6000):
-    """Margins of :class:`AxisLoop` per axis (``inertia`` scalar or (3,)); the worst axis is returned."""
-    worst = None
+def margins(inertia, viscous, sensor, design, dt, delay_samples, n=6000, model=AxisLoop):
+    """Margins of ``model`` (:class:`AxisLoop`, delay = command delay >= 1; :class:`SampledLoop`, delay =
+    computation delay >= 0) per axis (``inertia`` scalar or (3,)); the worst axis is returned."""
+    worst, seen = None, set()
     for axis, J in enumerate(np.atleast_1d(np.asarray(inertia, float))):
-        m = _margins_axis(AxisLoop(J, viscous, sensor, design, dt, delay_samples), n, axis)
+        if J in seen:                                  # same inertia, same loop
+            continue
+        seen.add(J)
+        m = _margins_axis(model(J, viscous, sensor, design, dt, delay_samples), n, axis)
         if worst is None or (m.stable, m.phase_margin_deg) < (worst.stable, worst.phase_margin_deg):
             worst = m
     return worst
@@ -315,49 +446,48 @@ def _margins_axis(loop, n, axis):
         return math.log(abs(loop.response(x)))
 
     lm = np.log(np.abs(h))
-    pm, f_gc = math.inf, math.nan
+    pm, f_gc, dm = math.inf, math.nan, math.inf
     for i in np.nonzero(np.diff(np.sign(lm)) != 0)[0]:
         x = brentq(log_mag, f[i], f[i + 1], xtol=1e-12 * f[i])
         p = 180.0 + phase_at(x, i)
+        dm = min(dm, max(p, 0.0) / (360.0 * x))
         if p < pm:
             pm, f_gc = p, x
-    gm, f_pc = math.inf, math.nan
-    if math.isfinite(f_gc):
-        # the -180 deg (mod 360) crossing next above the gain crossover; with a negative phase margin the
-        # one next below it (there |L| > 1: a negative gain margin)
-        shifted = (ph + 180.0) / 360.0
-        crossings = np.nonzero(np.floor(shifted[:-1]) != np.floor(shifted[1:]))[0]
-        above = [i for i in crossings if f[i + 1] > f_gc]
-        below = [i for i in crossings if f[i] < f_gc]
-        pick = (below[-1] if below else None) if pm < 0 else (above[0] if above else None)
-        if pick is not None:
-            i = pick
-            target = 360.0 * max(np.floor(shifted[i]), np.floor(shifted[i + 1])) - 180.0
-            x = brentq(lambda v: phase_at(v, i) - target, f[i], f[i + 1], xtol=1e-12 * f[i])
-            gm, f_pc = -20.0 * math.log10(abs(loop.response(x))), x
-        elif pm < 0:
-            gm = math.nan                                      # unstable, no crossing to measure it at
-        else:
-            nyq = 0.5 / loop.dt
-            h_nyq = loop.response(nyq)
-            if h_nyq.real < 0 and abs(h_nyq.imag) <= 1e-9 * abs(h_nyq):
-                gm, f_pc = -20.0 * math.log10(abs(h_nyq)), nyq        # L is real and negative at Nyquist
+    # every -180 deg (mod 360) crossing: |L| < 1 limits the gain from above, |L| > 1 from below
+    upper, lower = [], []
+    shifted = (ph + 180.0) / 360.0
+    for i in np.nonzero(np.floor(shifted[:-1]) != np.floor(shifted[1:]))[0]:
+        target = 360.0 * max(np.floor(shifted[i]), np.floor(shifted[i + 1])) - 180.0
+        x = brentq(lambda v, i=i, target=target: phase_at(v, i) - target, f[i], f[i + 1], xtol=1e-12 * f[i])
+        g = -20.0 * math.log10(abs(loop.response(x)))
+        (upper if g > 0 else lower).append((g, x))
+    nyq = 0.5 / loop.dt
+    h_nyq = loop.response(nyq)
+    if h_nyq.real < 0 and abs(h_nyq.imag) <= 1e-9 * abs(h_nyq):           # L real and negative at Nyquist
+        g = -20.0 * math.log10(abs(h_nyq))
+        (upper if g > 0 else lower).append((g, nyq))
+    gm, f_pc = min(upper) if upper else (math.inf, math.nan)
+    gm_lo, f_pc_lo = max(lower) if lower else (-math.inf, math.nan)
     radius = loop.max_pole_radius()
     return LoopMargins(phase_margin_deg=float(pm), gain_margin_db=float(gm), crossover_hz=float(f_gc),
                        phase_crossover_hz=float(f_pc), stable=bool(radius < 1.0 - 1e-12),
-                       max_pole_radius=radius, delay_s=loop.d * loop.dt, axis=axis)
+                       max_pole_radius=radius, delay_s=loop.d * loop.dt, axis=axis,
+                       lower_gain_margin_db=float(gm_lo), lower_phase_crossover_hz=float(f_pc_lo),
+                       delay_margin_s=float(dm if math.isfinite(f_gc) else math.inf),
+                       delay_kind="computation" if isinstance(loop, SampledLoop) else "command")
 
 
 def design_loop_hz(inertia, viscous, sensor, design, dt, delay_samples, min_phase_margin_deg=45.0,
-                   min_gain_margin_db=10.0, f_min=0.01):
+                   min_gain_margin_db=10.0, f_min=0.01, model=AxisLoop, min_lower_gain_margin_db=None):
     """Highest ``loop_hz`` (same zeta, integral ratio, filter rule) with the given margins; None if none.
 
-    A log-spaced scan from ``f_min`` to a quarter of the sample rate, refined by
-    bisection between the last acceptable and the first unacceptable value."""
+    ``min_lower_gain_margin_db`` (dB > 0, None: not asked): the gain must also be allowed to fall by that
+    much.  A log-spaced scan from ``f_min`` to a quarter of the sample rate, refined by bisection between
+    the last acceptable and the first unacceptable value."""
     def ok(fl):
-        m = margins(inertia, viscous, sensor, replace(design, loop_hz=fl), dt, delay_samples, n=2500)
-        return m.stable and m.phase_margin_deg >= min_phase_margin_deg and m.gain_margin_db >= min_gain_margin_db
-
+        m = margins(inertia, viscous, sensor, replace(design, loop_hz=fl), dt, delay_samples, n=2500, model=model)
+        return (m.stable and m.phase_margin_deg >= min_phase_margin_deg and m.gain_margin_db >= min_gain_margin_db
+                and (min_lower_gain_margin_db is None or m.lower_gain_margin_db <= -min_lower_gain_margin_db))
     grid = np.geomspace(f_min, 0.25 / dt, 60)
     good = None
     for i, fl in enumerate(grid):

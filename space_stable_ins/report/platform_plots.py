@@ -12,8 +12,8 @@ import numpy as np
 from ..core import servo, units
 
 
-def plot_bode(path, loops, reference=None):
-    """|L| and phase of each designed loop; ``reference``: (label, AxisLoop) drawn dashed."""
+def plot_bode(path, loops, reference=None, computation_delay_samples=1):
+    """|L| and phase of each designed loop; ``reference``: (label, SampledLoop) drawn dashed."""
     fig, (am, ap) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
     items = list(loops) + ([reference] if reference else [])
     for i, (label, loop) in enumerate(items):
@@ -30,14 +30,19 @@ def plot_bode(path, loops, reference=None):
     am.set_ylabel("|L|")
     ap.set_ylabel("phase of L [deg]")
     ap.set_xlabel("frequency [Hz]")
-    am.set_title("open loop of one stable-element axis (discrete, with command delay)")
+    am.set_title("open loop L of one stable-element axis (zero-order hold + "
+                 f"{computation_delay_samples} sample(s) of computation delay)")
     am.legend(fontsize=6, ncol=2)
     for ax in (am, ap):
         ax.grid(True, which="both", alpha=0.3)
+    return _save(fig, path)
+
+
+def _save(fig, path):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    return path
+    return str(path)
 
 
 def _phase(loop, f):
@@ -70,10 +75,7 @@ def plot_isolation(path, rows):
     ax.set_title("platform isolation error under the sea state (dotted: diverged / no design)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_error_growth(path, rows, hours):
@@ -102,10 +104,7 @@ def plot_error_growth(path, rows, hours):
         ax.grid(True, which="both", alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=6, ncol=2)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def write_study_plots(result, out_dir):
@@ -115,11 +114,10 @@ def write_study_plots(result, out_dir):
     ref = None
     if any(bw == 10.0 for bw, _ in result.reference_rows) and result.loops:
         from ..core import platform
-        base = result.scenario.platform
-        cfg = platform.replace_servo(platform.replace_sensor(base, bandwidth_hz=10.0, mode="rate"),
-                                     loop_hz=result.reference_loop_hz)
+        cfg = platform.replace_sensor(result.reference_config, bandwidth_hz=10.0)
         ref = (f"10 Hz sensor with the {result.options.reference_hz:g}-Hz loop ({result.reference_loop_hz:.3g} Hz)",
-               servo.AxisLoop(cfg.plant.inertia[0], cfg.plant.viscous_friction, cfg.sensor, cfg.servo, cfg.dt,
-                              cfg.command_delay_samples))
-    return [plot_bode(out / "bode.png", result.loops, ref), plot_isolation(out / "isolation.png", result.rows),
+               servo.SampledLoop(cfg.plant.inertia[0], cfg.plant.viscous_friction, cfg.sensor, cfg.servo, cfg.dt,
+                                 result.options.computation_delay_samples))
+    d = result.options.computation_delay_samples
+    return [plot_bode(out / "bode.png", result.loops, ref, d), plot_isolation(out / "isolation.png", result.rows),
             plot_error_growth(out / "error_growth.png", result.rows, result.options.hours)]

@@ -142,10 +142,8 @@ def _van_loan(A, Q, dt):
     return Phi, Phi @ E[:n, n:]
 
 
-def propagate(scn, t, draw="normal"):
-    """1-sigma latitude / east envelopes (nmile) of the linear model at the uniform times ``t`` (s)."""
-    t = np.asarray(t, float)
-    t0 = time.perf_counter()
+def _state_covariances(scn, t, draw):
+    """(Phi, generator of the state covariance P after each step) at the uniform times ``t`` (s)."""
     dt = float(t[0])
     if not np.allclose(np.diff(t), dt, rtol=1e-9, atol=1e-6):
         raise ValueError("covariance.propagate needs uniform times dt, 2 dt, ...")
@@ -157,22 +155,55 @@ def propagate(scn, t, draw="normal"):
         Phi, q = _van_loan(A, Qk, dt)
         Qd.append(q)
     Qd = np.array(Qd)
+
+    def steps(P=P):
+        w = earth.OMEGA_IE
+        for k in range(len(t)):
+            th = w * (k + 0.5) * dt
+            Q = np.tensordot([f(th) for f in _TRIG], Qd, axes=1)
+            P = Phi @ P @ Phi.T + Q
+            yield P
+
+    return Phi, steps()
+
+
+def _lat_east(scn):
+    """H: e-frame position error (m) -> (latitude, east) error (m) at the start point."""
     traj = scn.trajectory
-    C_en = earth.C_en(traj.L0, traj.lam0)
-    H = C_en[:2]
-    out = np.empty((len(t), 2, 2))
-    w = earth.OMEGA_IE
-    for k in range(len(t)):
-        th = w * (k + 0.5) * dt
-        Q = np.tensordot([f(th) for f in _TRIG], Qd, axes=1)
-        P = Phi @ P @ Phi.T + Q
-        out[k] = H @ P[R_, R_] @ H.T
+    return earth.C_en(traj.L0, traj.lam0)[:2]
+
+
+def propagate(scn, t, draw="normal"):
+    """1-sigma latitude / east envelopes (nmile) of the linear model at the uniform times ``t`` (s)."""
+    t = np.asarray(t, float)
+    t0 = time.perf_counter()
+    _, steps = _state_covariances(scn, t, draw)
+    H = _lat_east(scn)
+    out = np.array([H @ P[R_, R_] @ H.T for P in steps])
     lat_var = np.maximum(out[:, 0, 0], 0.0)
     lon_var = np.maximum(out[:, 1, 1], 0.0)
     return {"t_s": t, "lat_sigma": units.to_nmile(np.sqrt(lat_var)), "lon_sigma": units.to_nmile(np.sqrt(lon_var)),
             "radial_rms": units.to_nmile(np.sqrt(lat_var + lon_var)),
             "lat_lon_corr": out[:, 0, 1] / np.sqrt(np.maximum(lat_var * lon_var, 1e-300)),
             "seconds": time.perf_counter() - t0}
+
+
+def joint_epoch_covariance(scn, t, epochs, draw="normal"):
+    """Joint covariance (nmile^2, 2K x 2K; order latitude, east per epoch) of the errors at ``t[epochs]``
+    (K ascending indices into the uniform times ``t``): Cov(x_j, x_i) = Phi^(j - i) P_i for i <= j, since
+    the process noise after t_i is independent of x(t_i)."""
+    epochs = list(epochs)
+    Phi, steps = _state_covariances(scn, np.asarray(t, float), draw)
+    kept = [P for k, P in zip(range(epochs[-1] + 1), steps) if k in epochs]
+    H = np.zeros((2, N_STATES))
+    H[:, R_] = units.to_nmile(_lat_east(scn))
+    out = np.zeros((2 * len(epochs), 2 * len(epochs)))
+    for i, (ki, Pi) in enumerate(zip(epochs, kept)):
+        for j in range(i, len(epochs)):
+            block = H @ np.linalg.matrix_power(Phi, epochs[j] - ki) @ Pi @ H.T
+            out[2 * j:2 * j + 2, 2 * i:2 * i + 2] = block
+            out[2 * i:2 * i + 2, 2 * j:2 * j + 2] = block.T
+    return out
 
 
 def compare(mc_result, cov, skip_h=1.0):
