@@ -9,13 +9,13 @@ from space_stable_ins.studies import covariance, montecarlo
 
 
 def test_covariance_agrees_with_montecarlo_within_its_sampling_error():
-    """Full random model, 200 runs x 12 h (1-Hz navigation): 1-sigma envelopes agree within 3 sampling errors."""
+    """Full random model, 200 runs x 12 h (1-Hz navigation): the agreement verdict (studies/agreement.py)."""
     scn = scenario.load(config_path("full_random.yaml")).with_changes(duration_h=12.0, nav_rate_hz=1.0,
                                                                        output_interval_s=600.0)
-    res, (t, _, _) = montecarlo.run_montecarlo(scn, 200, executor="inprocess")
+    res, (t, lat, lon) = montecarlo.run_montecarlo(scn, 200, executor="inprocess")
     cov = covariance.propagate(scn, t)
-    c = covariance.compare(res, cov)
-    assert c["agree_within_3se"], c
+    c = covariance.compare(res, cov, lat, lon)
+    assert c["agreement"]["agree"], c
     assert c["lat_max_abs_mean_in_se"] < 4 and c["lon_max_abs_mean_in_se"] < 4, c
 
 

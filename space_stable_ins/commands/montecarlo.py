@@ -55,14 +55,20 @@ def run(args):
     if args.covariance:
         run_scn = scn if args.hours is None else scn.with_changes(duration_h=args.hours)
         cov = covariance.propagate(run_scn, t, draw=args.draw)
-        res["covariance"] = covariance.compare(res, cov)
+        # the verdict's null is a zero-mean Gaussian: only the normal draw is one
+        normal = args.draw == "normal"
+        res["covariance"] = covariance.compare(res, cov, lat if normal else None, lon if normal else None)
         print(covariance.format_comparison(res["covariance"]))
+        if not normal:
+            print(f"no agreement verdict: with --draw {args.draw} the errors are not the zero-mean Gaussian the "
+                  "covariance describes (use --draw normal)")
     out = Path(args.out)
     png = plots.percentile_bands(out / f"{scn.name}_montecarlo.png", t, montecarlo.statistics(lat, lon),
                                  f"{scn.name}: {args.runs} runs, {args.draw} draw", covariance=cov)
     res["plots"] = [png]
     print(f"wrote {png}")
     if args.json:
+        res["errors"] = scn.raw.get("errors") or {}          # the input error model, for the report
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(res, default=float))
         print(f"wrote {args.json}")

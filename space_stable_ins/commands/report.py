@@ -5,9 +5,9 @@ from ..cli import CommandError
 
 def add_parser(sub):
     p = sub.add_parser("report", help="self-contained HTML report of a run, a comparison or a study",
-                       description="RUN_OR_STUDY: a study JSON (ssins budget/montecarlo/attribute --json, "
-                                   "ssins compare --json: any JSON with 'kind', 'rows', 'plots') or the output "
-                                   "directory of ssins run.")
+                       description="RUN_OR_STUDY: a study JSON (ssins budget / montecarlo / covariance / attribute / "
+                                   "study bandwidth --json, ssins compare --json: any JSON with 'kind', 'rows', "
+                                   "'plots') or the output directory of ssins run.")
     p.add_argument("source", metavar="RUN_OR_STUDY")
     p.add_argument("--out", help="HTML file (default: next to the input, .html / report.html)")
     p.set_defaults(func=run)
@@ -16,7 +16,7 @@ def add_parser(sub):
 def run(args):
     from ..report.html import ReportError, write_report
     try:
-        out, doc = write_report(args.source, args.out)
+        out, page = write_report(args.source, args.out)
     except ReportError as exc:
         raise CommandError(str(exc)) from None
-    print(f"wrote {out} ({len(doc['tables'])} tables, {len(doc['images'])} images, self-contained)")
+    print(f"wrote {out} ({len(page.tables)} tables, {len(page.images)} images, self-contained)")

@@ -1,6 +1,7 @@
 """``ssins study bandwidth``: comagnetometer bandwidth and measurement mode vs platform and navigation (Sect. 3.2)."""
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -83,9 +84,11 @@ def run_bandwidth(args):
     plot_dir = args.plots or (str(Path(args.json).parent) if args.json else None)
     if plot_dir:
         from ..report.platform_plots import write_study_plots
-        doc["plots"] = write_study_plots(result, plot_dir)
-        for path in doc["plots"]:
+        written = write_study_plots(result, plot_dir)
+        for path in written:
             print(f"wrote {path}")
+        # relative to the JSON's directory, where ssins report looks first
+        doc["plots"] = [os.path.relpath(p, Path(args.json).parent) if args.json else p for p in written]
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(doc, indent=1))

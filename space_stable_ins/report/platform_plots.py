@@ -13,28 +13,41 @@ from ..core import servo, units
 
 
 def plot_bode(path, loops, reference=None, computation_delay_samples=1):
-    """|L| and phase of each designed loop; ``reference``: (label, SampledLoop) drawn dashed."""
-    fig, (am, ap) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
-    items = list(loops) + ([reference] if reference else [])
-    for i, (label, loop) in enumerate(items):
-        f = servo.frequency_grid(loop.design, loop.dt, 3000)
-        f = f[f >= 1e-2]
-        h = loop.response(f)
-        style = "--" if reference is not None and i == len(items) - 1 else "-"
-        line, = am.loglog(f, np.abs(h), style, lw=1, label=label)
-        ap.semilogx(f, _phase(loop, f), style, lw=1, color=line.get_color())
-    am.axhline(1.0, color="k", lw=0.6)
-    ap.axhline(-180.0, color="k", lw=0.6)
-    am.set_ylim(1e-3, 1e4)
-    ap.set_ylim(-540, 0)
-    am.set_ylabel("|L|")
-    ap.set_ylabel("phase of L [deg]")
-    ap.set_xlabel("frequency [Hz]")
-    am.set_title("open loop L of one stable-element axis (zero-order hold + "
-                 f"{computation_delay_samples} sample(s) of computation delay)")
-    am.legend(fontsize=6, ncol=2)
-    for ax in (am, ap):
-        ax.grid(True, which="both", alpha=0.3)
+    """|L| and phase of each designed loop, rate mode left, angle mode right, coloured by the sensor's
+    bandwidth; a dot at each gain crossover; ``reference``: (label, SampledLoop) drawn dashed (rate mode)."""
+    fig, axes = plt.subplots(2, 2, figsize=(13, 7.5), sharex=True, sharey="row")
+    groups = {"rate": [], "angle": []}
+    for label, loop in loops:
+        groups["angle" if loop.angle else "rate"].append((label, loop))
+    for col, (mode, items) in enumerate(groups.items()):
+        am, ap = axes[0, col], axes[1, col]
+        colors = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(items), 1)))
+        extra = [(reference, "k")] if reference is not None and mode == "rate" else []
+        for (label, loop), color in list(zip(items, colors)) + extra:
+            f = servo.frequency_grid(loop.design, loop.dt, 3000)
+            f = f[f >= 1e-2]
+            h = loop.response(f)
+            style = "--" if (label, loop) == reference else "-"
+            am.loglog(f, np.abs(h), style, lw=1.1, color=color, label=label.replace(f"{mode} ", ""))
+            ph = _phase(loop, f)
+            ap.semilogx(f, ph, style, lw=1.1, color=color)
+            i = np.nonzero(np.diff(np.sign(np.log(np.abs(h)))) != 0)[0]
+            if len(i) and style == "-":
+                am.plot(f[i[0]], 1.0, "o", color=color, ms=4)
+                ap.plot(f[i[0]], ph[i[0]], "o", color=color, ms=4)
+        am.axhline(1.0, color="k", lw=0.6)
+        ap.axhline(-180.0, color="k", lw=0.6)
+        am.set_ylim(1e-3, 1e4)
+        ap.set_ylim(-540, 0)
+        am.set_title(f"{mode} mode")
+        ap.set_xlabel("frequency [Hz]")
+        am.legend(fontsize=7, loc="lower left", title="sensor bandwidth (loop)", title_fontsize=7)
+        for ax in (am, ap):
+            ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].set_ylabel("|L| (open-loop gain)")
+    axes[1, 0].set_ylabel("phase of L [deg]")
+    fig.suptitle("open loop L of one stable-element axis: zero-order hold + "
+                 f"{computation_delay_samples} sample(s) of computation delay (dots: gain crossover)", fontsize=11)
     return _save(fig, path)
 
 
@@ -80,23 +93,27 @@ def plot_isolation(path, rows):
 
 def plot_error_growth(path, rows, hours):
     """Attitude knowledge error from the read-out noise vs time (window), extended as D sqrt(t); navigation."""
-    fig, (ak, an) = plt.subplots(2, 1, figsize=(8, 8))
+    fig, (ak, an) = plt.subplots(2, 1, figsize=(10, 8))
+    bws = sorted({r.bandwidth_hz for r in rows})
+    colors = dict(zip(bws, plt.cm.viridis(np.linspace(0.0, 0.9, max(len(bws), 1)))))
     for r in rows:
         k = r.series.get("knowledge")
         if not k:
             continue
         t, x, D = k
         keep = t > 0
-        line, = ak.loglog(t[keep] / units.HOUR, x[keep] / units.ARCSEC, lw=1, label=f"{r.mode} {r.bandwidth_hz:g} Hz")
+        color, style = colors[r.bandwidth_hz], "-" if r.mode == "rate" else "--"
+        label = f"{r.mode} {r.bandwidth_hz:g} Hz"
+        ak.loglog(t[keep] / units.HOUR, x[keep] / units.ARCSEC, style, lw=1, color=color, label=label)
         if math.isfinite(D) and D > 0:
             tt = np.geomspace(t[keep][0], hours * units.HOUR, 50)
-            ak.loglog(tt / units.HOUR, D * np.sqrt(tt) / units.ARCSEC, ":", color=line.get_color(), lw=1)
+            ak.loglog(tt / units.HOUR, D * np.sqrt(tt) / units.ARCSEC, ":", color=color, lw=1)
         nav = r.series.get("nav")
         if nav:
-            an.plot(nav[0] / units.HOUR, nav[1], lw=1, color=line.get_color(), label=f"{r.mode} {r.bandwidth_hz:g} Hz")
+            an.plot(nav[0] / units.HOUR, nav[1], style, lw=1, color=color, label=label)
     ak.set_xlabel("time [h]")
     ak.set_ylabel("|knowledge error| from read-out noise [arcsec]")
-    ak.set_title("platform attitude error accumulation (dotted: D sqrt(t))")
+    ak.set_title("platform attitude error accumulation (solid: rate mode, dashed: angle mode, dotted: D sqrt(t))")
     an.set_xlabel("time [h]")
     an.set_ylabel("radial position error [nmile]")
     an.set_title("navigation error from the platform's effective drift and random walk")

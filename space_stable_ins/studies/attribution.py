@@ -141,6 +141,7 @@ def attribute(scn, method="sim", full=None, progress=None):
                  "max_radial_nmi": float(np.max(np.hypot(*residual))),
                  "final_lat_nmi": float(residual[0, -1]), "final_lon_nmi": float(residual[1, -1])})
     result = {"kind": "attribution", "scenario": scn.name, "method": method, "full_from": full_from,
+              "errors": scn.raw.get("errors") or {}, "seed": scn.seed,
               "hours": float(t[-1] / units.HOUR), "max_radial_full_nmi": float(np.max(radial_full)),
               "final_radial_full_nmi": float(radial_full[-1]),
               "residual_max_radial_nmi": float(np.max(np.hypot(*residual))),

@@ -140,6 +140,8 @@ class StudyResult:
         o = self.options
         return {"kind": "bandwidth", "scenario": self.scenario.name, "method": "full" if o.full else "window",
                 "computation_delay_samples": o.computation_delay_samples, "design_targets": o.targets(),
+                "design": {"phase_margin_deg": o.phase_margin_deg, "gain_margin_db": o.gain_margin_db,
+                           "lower_gain_margin_db": o.lower_gain_margin_db},
                 "seconds": _json_number(self.seconds), "rows": [r.as_dict() for r in self.rows],
                 "conditions": describe_conditions(self.scenario, o),
                 "reference_loop": {"designed_for_hz": o.reference_hz, "loop_hz": _json_number(self.reference_loop_hz),

@@ -206,8 +206,10 @@ def joint_epoch_covariance(scn, t, epochs, draw="normal"):
     return out
 
 
-def compare(mc_result, cov, skip_h=1.0):
-    """Monte Carlo 1-sigma vs covariance 1-sigma, in units of the Monte Carlo's sampling error of a sigma."""
+def compare(mc_result, cov, lat=None, lon=None, skip_h=1.0):
+    """Monte Carlo 1-sigma vs covariance 1-sigma over time, in units of the sampling error of a sigma
+    (diagnostics: their maximum over ~1,000 correlated times is no test), and, given the runs' errors
+    ``lat``, ``lon`` (N, n) nmile, the verdict of studies.agreement (known false-alarm rate)."""
     n = mc_result["runs"]
     se = 1.0 / np.sqrt(2.0 * max(n - 1, 1))          # relative standard error of a sample std (normal)
     t = np.asarray(mc_result["t_s"])
@@ -224,16 +226,21 @@ def compare(mc_result, cov, skip_h=1.0):
         out[f"{key}_final_ratio"] = float(ratio[-1])
         mean = np.asarray(mc_result["stats"][f"{key}_mean"])[keep]
         out[f"{key}_max_abs_mean_in_se"] = float(np.max(np.abs(mean) / (cv / np.sqrt(n))))
-    out["agree_within_3se"] = bool(max(out["lat_max_abs_dev_in_se"], out["lon_max_abs_dev_in_se"]) <= 3.0)
+    if lat is not None:
+        from . import agreement
+        out["agreement"] = agreement.check(t, lat, lon, cov)
     return out
 
 
 def format_comparison(c):
-    return (f"covariance ({c['covariance_seconds']:.2f} s) vs Monte Carlo ({c['runs']} runs, sampling error of a "
+    text = (f"covariance ({c['covariance_seconds']:.2f} s) vs Monte Carlo ({c['runs']} runs, sampling error of a "
             f"sigma {100 * c['relative_sampling_error_of_sigma']:.1f} %): sigma ratio MC/cov latitude "
-            f"{c['lat_ratio_min']:.3f}..{c['lat_ratio_max']:.3f} (max |dev| {c['lat_max_abs_dev_in_se']:.2f} SE), "
-            f"east {c['lon_ratio_min']:.3f}..{c['lon_ratio_max']:.3f} (max |dev| {c['lon_max_abs_dev_in_se']:.2f} SE)"
-            f" -> {'agree' if c['agree_within_3se'] else 'DISAGREE'} within 3 SE")
+            f"{c['lat_ratio_min']:.3f}..{c['lat_ratio_max']:.3f}, east "
+            f"{c['lon_ratio_min']:.3f}..{c['lon_ratio_max']:.3f} over time")
+    if "agreement" in c:
+        from . import agreement
+        text += "\n" + agreement.format_verdict(c["agreement"])
+    return text
 
 
 def run_covariance(scn, hours=None, step_s=None, draw="normal"):
@@ -250,6 +257,7 @@ def run_covariance(scn, hours=None, step_s=None, draw="normal"):
              "lon_sigma_nmi": float(cov["lon_sigma"][min(i, len(t) - 1)]),
              "radial_rms_nmi": float(cov["radial_rms"][min(i, len(t) - 1)])} for i in marks]
     return {"kind": "covariance", "scenario": scn.name, "hours": scn.duration / units.HOUR, "draw": draw,
+            "errors": scn.raw.get("errors") or {},
             "seconds": cov["seconds"], "t_s": t.tolist(),
             "lat_sigma": cov["lat_sigma"].tolist(), "lon_sigma": cov["lon_sigma"].tolist(),
             "radial_rms": cov["radial_rms"].tolist(), "rows": rows, "plots": []}, cov
