@@ -33,6 +33,7 @@ class Chromium:
             os.dup2(a, 3)                         # (via fds >= 10: the pipes may themselves be 3 or 4)
             os.dup2(b, 4)
 
+        os.makedirs(profile_dir, exist_ok=True)
         self._log = open(os.path.join(profile_dir, "chromium.log"), "wb")
         self.proc = subprocess.Popen(
             [EXECUTABLE, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--hide-scrollbars",

@@ -4,7 +4,8 @@ Every table column has a label and a unit; a column without a unit is
 unitless by design (a name, a yes/no, a count, a ratio) and says so in its
 header cell (class ``unitless``); only the generic page of an unknown study
 kind can have a column whose unit is not known (class ``unit-unknown``).
-Figures are embedded as base64 PNG data URIs with a caption that says what they show.  The layout fits a 1,400-px window.
+Figures are embedded as base64 PNG data URIs with a caption that says what
+they show.  The layout fits a 1,400-px window.
 """
 
 import base64
@@ -35,7 +36,8 @@ class Column:
         if self.unit is None:
             return f'<th class="unit-unknown">{html.escape(self.label)}</th>'
         unit = f" [{html.escape(self.unit)}]" if self.unit else ""
-        cls = "" if self.unit else ' class="unitless"'
+        classes = " ".join(c for c, on in (("unitless", not self.unit), ("text", self.text)) if on)
+        cls = f' class="{classes}"' if classes else ""
         return f"<th{cls}>{html.escape(self.label)}{unit}</th>"
 
     def cell(self, value):
@@ -110,7 +112,7 @@ h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.6em}
 table{border-collapse:collapse;margin:0.4em 0 0.4em 0;font-size:13px;max-width:100%}
 th,td{border:1px solid #bbb;padding:2px 6px;text-align:right;vertical-align:top}
 th{background:#eee;font-weight:600}td:first-child,th:first-child{text-align:left}
-td{white-space:nowrap}td.text{white-space:normal;text-align:left;min-width:12em}
+td{white-space:nowrap}td.text{white-space:normal;min-width:12em}td.text,th.text{text-align:left}
 table.inputs td,table.inputs th{text-align:left}
 .caption{color:#444;font-size:13px;margin:0 0 1.2em 0;max-width:1100px}
 figure{margin:1em 0}img{max-width:100%;height:auto;display:block}

@@ -85,6 +85,10 @@ def _figures(doc, images, captions, default):
     return out
 
 
+def _days(days):
+    return f"{days:g} day" + ("" if days == 1 else "s")
+
+
 def _sym(name):
     t = terms.TERMS.get(name)
     return t.symbol if t else name
@@ -99,10 +103,10 @@ def _unit(u):
 def budget(doc, src, images):
     target, days, lat = doc.get("target_nmi"), doc.get("days"), doc.get("latitude_deg")
     rows = [dict(r, symbol=f"{_sym(r['term'])} [{_unit(r['unit'])}]") for r in doc.get("rows", [])]
-    page = Page("budget", f"Requirement allocation: {target:g} nmile in {days:g} days at {lat:g}° N", src,
+    page = Page("budget", f"Requirement allocation: {target:g} nmile in {_days(days)} at {lat:g}° N", src,
                 lead=(f"What must each error term meet so that the max radial error stays within {target:g} nmile "
-                      f"over {days:g} days? Limits per term alone, and shared between all terms."))
-    page.inputs = [("target", f"{target:g} nmile max radial error"), ("mission", f"{days:g} days ({doc['hours']:g} h)"),
+                      f"over {_days(days)}? Limits per term alone, and shared between all terms."))
+    page.inputs = [("target", f"{target:g} nmile max radial error"), ("mission", f"{_days(days)} ({doc['hours']:g} h)"),
                    ("latitude", f"{lat:g}°"), ("vehicle", "at rest on the surface, no horizontal damping"),
                    ("limits checked by simulation", "yes, batch engine at " f"{doc.get('nav_rate_hz', 10):g} Hz"
                     if doc.get("checked_by_simulation") else "no (Eq. 12/14 only)"),
@@ -149,7 +153,7 @@ def budget(doc, src, images):
                     "share the target. 'Holds': the paper's value is within that limit or share.")))
     page.sections.append(Section("Limits against latitude", figures=_figures(doc, images, [(
         "budget_latitude.png", f"Single-term limits (Eq. 12/14) from the equator to 85° for {target:g} nmile in "
-        f"{days:g} days, one panel per unit; dotted lines: the paper's values. A term whose curve lies below its "
+        f"{_days(days)}, one panel per unit; dotted lines: the paper's values. A term whose curve lies below its "
         "dotted line cannot meet the target alone at that latitude.")], "Figure of the budget study.")))
     return page
 
@@ -158,7 +162,7 @@ def budget(doc, src, images):
 
 def physics(doc, src, images):
     p = doc.get("params") or {}
-    page = Page("physics", f"Comagnetometer physics requirements: {doc['target_nmi']:g} nmile in {doc['days']:g} days "
+    page = Page("physics", f"Comagnetometer physics requirements: {doc['target_nmi']:g} nmile in {_days(doc['days'])} "
                 f"at {doc['latitude_deg']:g}° N", src,
                 lead="How stable must the cell's field, light shifts and pump power be for the navigation target "
                      "(Eq. 3/4 carried down from the requirement allocation)?")
@@ -405,6 +409,17 @@ def _design_text(doc):
             f"+{t['gain_margin_db']:g} dB up and ≤ −{t['lower_gain_margin_db']:g} dB down")
 
 
+def _g(v, fmt=".3g"):
+    return format_value(v, fmt=fmt)
+
+
+def _nav_text(r, lead):
+    parts = [f"{_g(r[k])} nmile {when}" for k, when in (("max_radial_nmi_24h", "in 24 h"),
+                                                          ("max_radial_nmi_168h", "in 7 days"))
+             if r.get(k) is not None]
+    return lead + " and ".join(parts) if parts else ""
+
+
 def short_status(status):
     """'ok', 'no design', or 'diverged at 0.321 s: <what>' (the bandwidth study's status in a table cell)."""
     if status.startswith("diverged:") and " at t = " in status:
@@ -446,19 +461,21 @@ def bandwidth(doc, src, images):
     if r10:
         page.verdicts.append((None, (
             f"10 Hz can stabilise the platform in this sea: the rate-mode loop designed for it is "
-            f"{r10['loop_hz']:.3g} Hz with {r10['phase_margin_deg']:.0f}° phase margin, +{r10['gain_margin_db']:.1f} / "
-            f"{r10['lower_gain_margin_db']:.1f} dB gain margins and {r10['delay_margin_ms']:.3g} ms delay margin — but "
-            f"only loosely: the stable element wanders {r10['isolation_rms_arcsec']:,.0f}″ rms, and the platform "
-            f"alone costs {format_value(r10['max_radial_nmi_24h'], fmt='.3g')} nmile in 24 h, "
-            f"{format_value(r10['max_radial_nmi_168h'], fmt='.3g')} nmile in 7 days.")))
+            f"{_g(r10['loop_hz'])} Hz with {_g(r10['phase_margin_deg'], '.0f')}° phase margin, "
+            f"+{_g(r10['gain_margin_db'], '.1f')} / {_g(r10['lower_gain_margin_db'], '.1f')} dB gain margins and "
+            f"{_g(r10['delay_margin_ms'])} ms delay margin — but only loosely: the stable element wanders "
+            f"{_g(r10['isolation_rms_arcsec'], ',.0f')}″ rms" + _nav_text(r10, ", and the platform alone costs ")
+            + ".")))
     if r10 and r100:
+        def ratio(k):
+            return r10[k] / r100[k] if r10.get(k) and r100.get(k) else None
+
         page.verdicts.append((None, (
-            f"100 Hz allows a {r100['loop_hz']:.3g}-Hz loop ({r100['loop_hz'] / r10['loop_hz']:.1f}× faster): "
-            f"isolation {r100['isolation_rms_arcsec']:.3g}″ rms "
-            f"({r10['isolation_rms_arcsec'] / r100['isolation_rms_arcsec']:.0f}× better), drift {r100['drift_deg_h']:.2g} °/h, "
-            f"{format_value(r100['max_radial_nmi_168h'], fmt='.3g')} nmile in 7 days; in rate mode that is the "
-            f"read-out noise's random walk ({r100['random_walk_deg_sqrt_h']:.2g} °/√h) integrated into the attitude, "
-            "whatever the bandwidth.")))
+            f"100 Hz allows a {_g(r100['loop_hz'])}-Hz loop ({_g(r100['loop_hz'] / r10['loop_hz'], '.1f')}× "
+            f"faster): isolation {_g(r100['isolation_rms_arcsec'])}″ rms ({_g(ratio('isolation_rms_arcsec'), '.0f')}× "
+            f"better), platform drift {_g(r100['drift_deg_h'], '.2g')} °/h" + _nav_text(r100, ", ")
+            + f"; in rate mode the read-out noise's random walk ({_g(r100['random_walk_deg_sqrt_h'], '.2g')} °/√h) "
+              "is integrated into the attitude whatever the bandwidth.")))
     ref = doc.get("reference_loop") or {}
     ref10 = next((r for r in ref.get("rows", []) if r.get("bandwidth_hz") == 10.0), None)
     if ref10 is not None:

@@ -41,7 +41,10 @@ def plot_bode(path, loops, reference=None, computation_delay_samples=1):
         ap.set_ylim(-540, 0)
         am.set_title(f"{mode} mode")
         ap.set_xlabel("frequency [Hz]")
-        am.legend(fontsize=7, loc="lower left", title="sensor bandwidth (loop)", title_fontsize=7)
+        if items:
+            am.legend(fontsize=7, loc="lower left", title="sensor bandwidth (loop)", title_fontsize=7)
+        else:
+            am.text(0.5, 0.5, f"no {mode}-mode rows", transform=am.transAxes, ha="center")
         for ax in (am, ap):
             ax.grid(True, which="both", alpha=0.3)
     axes[0, 0].set_ylabel("|L| (open-loop gain)")

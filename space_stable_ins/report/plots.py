@@ -26,17 +26,19 @@ def budget_vs_latitude(path, sweep, target_nmi, days, units_by_term, paper=None)
     groups = {}
     for name, unit in units_by_term.items():
         groups.setdefault(unit, []).append(name)
-    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.8))
+    from ..studies.terms import TERMS
+    fig, axes = plt.subplots(1, len(groups), figsize=(3.3 * len(groups), 3.6))
     axes = np.atleast_1d(axes)
+    shown = {"deg/h": "°/h", "arcsec": "″", "ug": "µg"}
     for ax, (unit, names) in zip(axes, groups.items()):
         for n in names:
             y = np.asarray(sweep[n], float)
             y[~np.isfinite(y)] = np.nan
-            line, = ax.semilogy(lats, y, marker=".", label=n)
+            line, = ax.semilogy(lats, y, marker=".", label=TERMS[n].symbol if n in TERMS else n)
             if paper and paper.get(n) is not None:
                 ax.axhline(paper[n], color=line.get_color(), ls=":", lw=0.8)
-        ax.set_xlabel("latitude [deg]")
-        ax.set_ylabel(f"largest value alone [{unit}]")
+        ax.set_xlabel("latitude [°]")
+        ax.set_ylabel(f"largest value alone [{shown.get(unit, unit)}]")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
     fig.suptitle(f"Single-term limits for {target_nmi:g} nmile in {days:g} days (Eq. 12/14; dotted: paper)",
@@ -62,7 +64,7 @@ def percentile_bands(path, t, stats, title, covariance=None):
         a2.plot(h, stats[f"{key}_mean"], lw=0.8, alpha=0.6, label=f"MC mean {lab}")
         if covariance is not None:
             a2.plot(h, covariance[f"{key}_sigma"], ":", lw=1.3, label=f"covariance 1-sigma {lab}")
-    a2.set_ylabel("[nmile]")
+    a2.set_ylabel("latitude / east error [nmile]")
     a2.set_xlabel("time [h]")
     a2.legend(fontsize=7, loc="upper left", ncol=2)
     for ax in (a1, a2):
@@ -77,7 +79,7 @@ def covariance_envelope(path, t, cov, title):
     ax.plot(h, cov["lon_sigma"], label="1-sigma east")
     ax.plot(h, cov["radial_rms"], "--", label="radial RMS")
     ax.set_xlabel("time [h]")
-    ax.set_ylabel("[nmile]")
+    ax.set_ylabel("1σ error [nmile]")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
