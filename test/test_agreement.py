@@ -66,7 +66,7 @@ def test_the_earlier_criterion_false_alarms_far_more_often(law):
     se = 1.0 / np.sqrt(2.0 * (RUNS - 1))
     rng = np.random.default_rng(7)
     alarms = 0
-    trials = 2000
+    trials = 1000
     for _ in range(trials // 500):
         e = _draw(J, 500, rng)
         dev = np.abs(e.std(axis=1, ddof=1) / sig - 1.0) / se

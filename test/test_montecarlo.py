@@ -118,6 +118,10 @@ def test_cli_montecarlo(tmp_path):
     assert doc["kind"] == "montecarlo" and doc["runs"] == 4 and doc["executor"] == "in-process"
     assert len(doc["stats"]["radial_p95"]) == len(doc["t_s"]) == 30
     assert "covariance" in doc and Path(doc["plots"][0]).stat().st_size > 10000
+    ag = doc["covariance"]["agreement"]                        # the verdict, with its false-alarm bound
+    assert ag["alpha"] == 0.01 and ag["epochs"] == 4 and ag["verdict"] in proc.stdout
+    assert doc["errors"]["gyro"]["arw_deg_sqrt_h"] == 1e-5      # the input error model, for the report
+    assert "agree_within_3se" not in doc["covariance"]
     for bad in (["--runs", "0"], ["--runs", "2", "--hours", "-1"]):
         proc = subprocess.run([SSINS, "montecarlo", "--scenario", str(config_path("full_random.yaml"))] + bad,
                               capture_output=True, text=True, timeout=60)

@@ -3,20 +3,24 @@
 Null hypothesis: the N runs are independent draws of a zero-mean Gaussian
 (latitude, east) error whose 2 x 2 covariance at time t is the covariance
 analysis' P(t).  At K epochs spread evenly from ``skip_s`` to the end
-(default 4: with 12 h, at 5.25, 7.5, 9.75 and 12 h), the statistic
+(default 4: with 12 h and skip_s 1 h, at 3.75, 6.5, 9.25 and 12 h), the
+statistic
 
     T_j = sum_i e_i(t_j)^T P(t_j)^-1 e_i(t_j)
 
 is chi-square with 2N degrees of freedom under the null (N r with a rank-r
 P), whatever the correlation in time.  Each epoch is tested two-sided at
 alpha / K; by Bonferroni's inequality the chance of any false alarm is then
-<= alpha (default 1 %) for any correlation between the epochs: the earlier
-criterion, the largest of ~1,400 correlated sigma deviations against 3
-standard errors, false-alarmed in a fifth to a half of the null runs.
+<= alpha (default 1 %) for any correlation between the epochs.  Measured
+(test_agreement.py, 20,000 null trials of 200 runs drawn from the exact joint
+law of full_random's errors at the epochs): 0.66 %; a sigma 15 % off is found
+in 97 % of the trials.  The earlier criterion, the largest of the sigma
+deviations over all output times against 3 standard errors, false-alarms in
+7 % of null trials on 48 and 10 % on 144 of a 12-h run's 720 times (more on
+longer runs): the maximum over many correlated times is no 3-sigma test.
 T_j tests the second moment about zero, so a wrong sigma, a wrong latitude /
 east correlation and a mean (bias) all move it; sqrt(T_j / 2N), the RMS of
-the normalised errors (1 under the null), says by how much.  With N = 200
-a 15 % error in sigma is found with a probability of about 0.85 per epoch.
+the normalised errors (1 under the null), says by how much.
 """
 
 import math
@@ -52,9 +56,11 @@ def statistics(errors, P):
     error channel) is used on its range, with that rank's degrees of freedom."""
     vals, vecs = np.linalg.eigh(P)
     keep = vals > 1e-12 * np.max(vals, axis=-1, keepdims=True)
-    inv_sqrt = np.where(keep, 1.0 / np.sqrt(np.where(keep, vals, 1.0)), 0.0)
-    z = np.einsum("...nkj,kji->...nki", errors, vecs) * inv_sqrt       # whitened along P's eigenvectors
-    return np.sum(z * z, axis=(-3, -1)), errors.shape[-3] * keep.sum(-1)
+    inv = np.where(keep, 1.0 / np.where(keep, vals, 1.0), 0.0)
+    W = np.einsum("kai,ki,kbi->kab", vecs, inv, vecs)                  # P^-1 on P's range
+    a, b = errors[..., 0], errors[..., 1]                              # (..., N, K)
+    T = W[:, 0, 0] * np.sum(a * a, -2) + 2.0 * W[:, 0, 1] * np.sum(a * b, -2) + W[:, 1, 1] * np.sum(b * b, -2)
+    return T, errors.shape[-3] * keep.sum(-1)
 
 
 def p_values(T, dof):
