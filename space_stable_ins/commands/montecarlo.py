@@ -1,5 +1,6 @@
 """``ssins montecarlo``: Monte Carlo of a scenario (in-process or on Dask), statistics over time and PNGs."""
 
+import argparse
 import json
 from pathlib import Path
 
@@ -30,7 +31,7 @@ def add_parser(sub):
     p.set_defaults(func=run)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> None:
     from ..report import plots
     from ..studies import covariance, montecarlo
     if args.runs < 1:

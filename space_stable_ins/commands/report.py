@@ -1,5 +1,7 @@
 """``ssins report RUN_OR_STUDY``: one self-contained HTML page (tables, embedded PNGs; nothing fetched)."""
 
+import argparse
+
 from ..cli import CommandError
 
 
@@ -13,7 +15,7 @@ def add_parser(sub):
     p.set_defaults(func=run)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> None:
     from ..report.html import ReportError, write_report
     try:
         out, page = write_report(args.source, args.out)

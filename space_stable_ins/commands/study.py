@@ -1,5 +1,6 @@
 """``ssins study bandwidth``: comagnetometer bandwidth and measurement mode vs platform and navigation (Sect. 3.2)."""
 
+import argparse
 import json
 import os
 import time
@@ -47,7 +48,7 @@ def _floats(text, what):
     return vals
 
 
-def run_bandwidth(args):
+def run_bandwidth(args: argparse.Namespace) -> None:
     from ..studies import bandwidth
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
     bad = [m for m in modes if m not in ("rate", "angle")]
@@ -95,5 +96,5 @@ def run_bandwidth(args):
         print(f"wrote {args.json}")
 
 
-def _duration(seconds):
+def _duration(seconds: float) -> str:
     return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"

@@ -28,7 +28,11 @@ nominal geometry (inner gimbal angle 0, gimbal axes orthogonal);
 :func:`margins` gives gain/phase margins from its frequency response
 (scipy.signal.freqz for the sensor block) and closed-loop stability from its poles;
 :func:`design_loop_hz` picks the highest loop frequency that keeps the target
-margins.
+margins.  :class:`SampledLoop` is the same loop as a digital servo runs it on
+the continuous platform: plant and sensor discretised exactly (zero-order hold,
+scipy.signal.cont2discrete) and a computation delay in samples; the bandwidth
+study designs with it.  :class:`LoopMargins` has the upper and the lower gain
+margin (a loop with integrators is conditionally stable) and the delay margin.
 """
 
 import math
@@ -40,7 +44,7 @@ from numba import njit
 from scipy.optimize import brentq
 from scipy.signal import cont2discrete, freqz
 
-from .comagnetometer import MODE_ANGLE
+from .comagnetometer import MODE_ANGLE, Comagnetometer
 
 
 @dataclass
@@ -267,7 +271,8 @@ class SampledLoop:
     that integration has.
     """
 
-    def __init__(self, inertia, viscous, sensor, design, dt, delay_samples):
+    def __init__(self, inertia: float, viscous: float, sensor: Comagnetometer, design: ServoDesign, dt: float,
+                 delay_samples: int):
         self.J, self.c, self.sensor, self.design = float(inertia), float(viscous), sensor, design
         self.dt, self.d = float(dt), int(delay_samples)
         if self.d < 0 or self.d != delay_samples:
@@ -277,11 +282,11 @@ class SampledLoop:
         self.a = design.filter_coefficient(dt)
         self.Ad, self.Bd, self.C = _sampled_plant(self.J, self.c, sensor, self.dt)
 
-    def continuous(self):
+    def continuous(self) -> tuple:
         """(A, B, C) of plant + sensor (see :func:`plant_and_sensor`)."""
         return plant_and_sensor(self.J, self.c, self.sensor)
 
-    def response(self, f):
+    def response(self, f: np.ndarray | float) -> np.ndarray | complex:
         """L(exp(j 2 pi f dt)) for frequencies f (Hz): controller x sampled plant and sensor x z^-delay."""
         scalar = np.ndim(f) == 0
         theta = 2.0 * np.pi * np.atleast_1d(np.asarray(f, float)) * self.dt
@@ -294,7 +299,7 @@ class SampledLoop:
         h = controller_response(self, q, one_q) * (plant @ self.C) * q ** self.d
         return h[0] if scalar else h
 
-    def closed_loop_matrix(self):
+    def closed_loop_matrix(self) -> np.ndarray:
         """One-sample map of the closed loop's state [x (plant, sensor), th_hat, int, w_hat, y_prev, delay
         buffer (delay)]."""
         n = len(self.Bd)
@@ -308,7 +313,7 @@ class SampledLoop:
                                         [tau] if self.d else []]))
         return np.column_stack(cols)
 
-    def max_pole_radius(self):
+    def max_pole_radius(self) -> float:
         """Largest |eigenvalue| of the closed loop (in rate mode y_prev, unused, is left out)."""
         A = self.closed_loop_matrix()
         if not self.angle:
@@ -317,7 +322,7 @@ class SampledLoop:
         return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
-def plant_and_sensor(inertia, viscous, sensor):
+def plant_and_sensor(inertia: float, viscous: float, sensor: Comagnetometer) -> tuple:
     """Continuous (A, B, C) of one axis's plant + Eq. (2) sensor: input the torque u, output the sensor's;
     state [w, (theta,) x_s] (theta only in angle mode: in rate mode the loop never sees it)."""
     J, c = float(inertia), float(viscous)
@@ -348,7 +353,8 @@ def _sampled_plant(inertia, viscous, sensor, dt):
     return Ad, Bd[:, 0], Cd[0]
 
 
-def controller_update(loop, y, th_hat, integ, w_hat, y_prev):
+def controller_update(loop: AxisLoop | SampledLoop, y: float, th_hat: float, integ: float, w_hat: float,
+                      y_prev: float) -> tuple:
     """One sample of :func:`controller_step` (one axis, linear): (th_hat, int, w_hat, y_prev, tau)."""
     dt = loop.dt
     if loop.angle:
@@ -387,7 +393,7 @@ class LoopMargins:
     delay_margin_s: float = math.nan
     delay_kind: str = "command"    # AxisLoop: command delay (hold included); SampledLoop: computation delay
 
-    def describe(self):
+    def describe(self) -> str:
         g, lo = self.gain_margin_db, self.lower_gain_margin_db
         gm = f"{g:.1f} dB at {self.phase_crossover_hz:.3g} Hz" if math.isfinite(g) else ("inf" if g > 0 else "n/a")
         if math.isfinite(lo):
@@ -398,7 +404,7 @@ class LoopMargins:
                 f"{self.max_pole_radius:.4f}), {self.delay_kind} delay {1e3 * self.delay_s:.3g} ms")
 
 
-def controller_response(loop, q, one_q):
+def controller_response(loop: AxisLoop | SampledLoop, q: np.ndarray, one_q: np.ndarray) -> np.ndarray:
     """The controller of :func:`controller_step` (times J: loop.J) as a function of q = z^-1, one_q = 1 - q."""
     dt, J = loop.dt, loop.J
     integ = dt / one_q
@@ -419,7 +425,8 @@ def frequency_grid(design, dt, n):
     return np.geomspace(min(1e-4, 1e-3 * design.loop_hz), 0.5 / dt * (1 - 1e-9), n)
 
 
-def margins(inertia, viscous, sensor, design, dt, delay_samples, n=6000, model=AxisLoop):
+def margins(inertia: float | tuple, viscous: float, sensor: Comagnetometer, design: ServoDesign, dt: float,
+            delay_samples: int, n: int = 6000, model: type = AxisLoop) -> LoopMargins:
     """Margins of ``model`` (:class:`AxisLoop`, delay = command delay >= 1; :class:`SampledLoop`, delay =
     computation delay >= 0) per axis (``inertia`` scalar or (3,)); the worst axis is returned."""
     worst, seen = None, set()
@@ -477,8 +484,10 @@ def _margins_axis(loop, n, axis):
                        delay_kind="computation" if isinstance(loop, SampledLoop) else "command")
 
 
-def design_loop_hz(inertia, viscous, sensor, design, dt, delay_samples, min_phase_margin_deg=45.0,
-                   min_gain_margin_db=10.0, f_min=0.01, model=AxisLoop, min_lower_gain_margin_db=None):
+def design_loop_hz(inertia: float | tuple, viscous: float, sensor: Comagnetometer, design: ServoDesign, dt: float,
+                   delay_samples: int, min_phase_margin_deg: float = 45.0, min_gain_margin_db: float = 10.0,
+                   f_min: float = 0.01, model: type = AxisLoop,
+                   min_lower_gain_margin_db: float | None = None) -> float | None:
     """Highest ``loop_hz`` (same zeta, integral ratio, filter rule) with the given margins; None if none.
 
     ``min_lower_gain_margin_db`` (dB > 0, None: not asked): the gain must also be allowed to fall by that

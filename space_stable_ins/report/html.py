@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import pages
-from .page import PNG_SIGNATURE, ReportError, render
+from .page import PNG_SIGNATURE, Page, ReportError, render
 
 __all__ = ["PNG_SIGNATURE", "ReportError", "load", "render", "write_report"]
 
@@ -30,7 +30,7 @@ def _resolve(path, base):
     raise ReportError(f"plot {path!r} not found (looked relative to {base} and the current directory)")
 
 
-def from_json(path):
+def from_json(path: str | Path) -> Page:
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
@@ -56,7 +56,7 @@ def from_json(path):
         raise ReportError(f"{path}: not a readable {kind} study ({type(exc).__name__}: {exc})") from None
 
 
-def from_run_dir(path):
+def from_run_dir(path: str | Path) -> Page:
     """The output directory of ``ssins run``: summary per *_errors.csv, every PNG."""
     from ..core.batch import hours_per_nmile
     path = Path(path)
@@ -81,7 +81,7 @@ def from_run_dir(path):
     return pages.run_dir(rows, str(path), sorted(path.glob("*.png")))
 
 
-def load(path):
+def load(path: str | Path) -> Page:
     """The :class:`page.Page` of a study JSON or a run directory."""
     path = Path(path)
     if path.is_dir():
@@ -91,7 +91,7 @@ def load(path):
     return from_json(path)
 
 
-def write_report(src, out=None):
+def write_report(src: str | Path, out: str | Path | None = None) -> tuple:
     """Render ``src`` (study JSON or run directory) to ``out`` (default: next to it, .html); returns (path, page)."""
     page = load(src)
     src = Path(src)

@@ -32,7 +32,7 @@ class Column:
     missing: str = "–"           # shown for None / NaN
     text: bool = False           # a text column: left-aligned, wraps (numbers never wrap)
 
-    def header(self):
+    def header(self) -> str:
         if self.unit is None:
             return f'<th class="unit-unknown">{html.escape(self.label)}</th>'
         unit = f" [{html.escape(self.unit)}]" if self.unit else ""
@@ -40,7 +40,7 @@ class Column:
         cls = f' class="{classes}"' if classes else ""
         return f"<th{cls}>{html.escape(self.label)}{unit}</th>"
 
-    def cell(self, value):
+    def cell(self, value: object) -> str:
         cls = ' class="text"' if self.text else ""
         return f"<td{cls}>{html.escape(format_value(value, self.scale, self.fmt, self.missing))}</td>"
 
@@ -77,15 +77,15 @@ class Page:
     sections: list = field(default_factory=list)
 
     @property
-    def tables(self):
+    def tables(self) -> list:
         return [s.table for s in self.sections if s.table is not None]
 
     @property
-    def images(self):
+    def images(self) -> list:
         return [f.path for s in self.sections for f in s.figures]
 
 
-def format_value(v, scale=1.0, fmt=",.4g", missing="–"):
+def format_value(v: object, scale: float = 1.0, fmt: str = ",.4g", missing: str = "–") -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return missing
     if isinstance(v, bool):
@@ -100,7 +100,7 @@ def format_value(v, scale=1.0, fmt=",.4g", missing="–"):
     return str(v)
 
 
-def png_data_uri(path):
+def png_data_uri(path: str | Path) -> str:
     data = Path(path).read_bytes()
     if not data.startswith(PNG_SIGNATURE):
         raise ReportError(f"{path} is not a PNG file")
@@ -135,7 +135,7 @@ def _table_html(table, cls=""):
 INPUT_COLUMNS = (Column("label", "input"), Column("value", "value (with its unit)", text=True))
 
 
-def render(page):
+def render(page: Page) -> str:
     """The page as one HTML document: no script, no external reference."""
     parts = [f"<h1>{html.escape(page.title)}</h1>"]
     if page.lead:

@@ -26,7 +26,7 @@ WORDS = {"lat": "latitude", "lon": "east", "std": "1σ", "rms": "RMS", "tau": "�
          "rrw": "rate random walk", "p50": "50 %", "p95": "95 %", "cep": "CEP", "nmi": ""}
 
 
-def split_unit(key):
+def split_unit(key: str) -> tuple:
     """('label', 'unit') of a JSON or scenario key from its suffix ('max_lat_nmi' -> 'max latitude', 'nmile');
     unit None when the key has no known suffix."""
     for suffix, unit in SUFFIX_UNITS:
@@ -39,7 +39,7 @@ def _words(key):
     return " ".join(w for w in (WORDS.get(p, p) for p in key.split("_")) if w)
 
 
-def generic_column(key):
+def generic_column(key: str) -> Column:
     return Column(key, *split_unit(key))
 
 
@@ -52,7 +52,7 @@ def _fig(path, caption):
     return Figure(Path(path), caption)
 
 
-def describe_errors(errors):
+def describe_errors(errors: dict | None) -> str:
     """The scenario's ``errors:`` mapping in words with units ('none' when empty)."""
     if not errors:
         return "none (no instrument errors)"
@@ -100,7 +100,7 @@ def _unit(u):
 
 # ------------------------------------------------------------------------------------------------ budget
 
-def budget(doc, src, images):
+def budget(doc: dict, src: str, images: list) -> Page:
     target, days, lat = doc.get("target_nmi"), doc.get("days"), doc.get("latitude_deg")
     rows = [dict(r, symbol=f"{_sym(r['term'])} [{_unit(r['unit'])}]") for r in doc.get("rows", [])]
     page = Page("budget", f"Requirement allocation: {target:g} nmile in {_days(days)} at {lat:g}° N", src,
@@ -160,7 +160,7 @@ def budget(doc, src, images):
 
 # ------------------------------------------------------------------------------------------------ physics
 
-def physics(doc, src, images):
+def physics(doc: dict, src: str, images: list) -> Page:
     p = doc.get("params") or {}
     page = Page("physics", f"Comagnetometer physics requirements: {doc['target_nmi']:g} nmile in {_days(doc['days'])} "
                 f"at {doc['latitude_deg']:g}° N", src,
@@ -211,7 +211,7 @@ def _mc_inputs(doc):
             ("navigation rate", f"{doc.get('nav_rate_hz', math.nan):g} Hz"), ("executor", str(doc.get("executor")))]
 
 
-def montecarlo(doc, src, images):
+def montecarlo(doc: dict, src: str, images: list) -> Page:
     n, hours = doc.get("runs"), doc.get("hours", math.nan)
     page = Page("montecarlo", f"Monte Carlo: {doc.get('scenario')}, {n} runs × {hours:g} h", src,
                 lead="How large is the position error over many random draws of the error model, and does it match "
@@ -255,7 +255,7 @@ def montecarlo(doc, src, images):
 
 # ------------------------------------------------------------------------------------------------ covariance
 
-def covariance(doc, src, images):
+def covariance(doc: dict, src: str, images: list) -> Page:
     hours = doc.get("hours", math.nan)
     page = Page("covariance", f"Covariance analysis: {doc.get('scenario')}, {hours:g} h", src,
                 lead="The 1σ position error of the linear error model (Eq. 9) for the scenario's random error "
@@ -283,7 +283,7 @@ def covariance(doc, src, images):
 
 # ------------------------------------------------------------------------------------------------ attribution
 
-def attribution(doc, src, images):
+def attribution(doc: dict, src: str, images: list) -> Page:
     rows = [dict(r, name=_sym(r["source"])) for r in doc.get("rows", [])]
     page = Page("attribution", f"Error attribution: {doc.get('scenario')}, {doc.get('hours', math.nan):g} h", src,
                 lead="Which error source eats the budget? Each source's part of the position error and its share "
@@ -339,7 +339,7 @@ RUN_COLUMNS = (("run", "run"), ("engine", "engine"), ("scenario", "scenario"), (
                Column("notes", "notes", text=True))
 
 
-def compare(doc, src, images):
+def compare(doc: dict, src: str, images: list) -> Page:
     rows = doc.get("rows", [])
     page = Page("compare", "Comparison: " + " vs ".join(str(r.get("run")) for r in rows), src,
                 lead="The same question answered by several runs (graph or batch): their errors side by side and "
@@ -373,7 +373,7 @@ def compare(doc, src, images):
     return page
 
 
-def run_dir(rows, src, images):
+def run_dir(rows: list, src: str, images: list) -> Page:
     page = Page("run", f"Batch run: {Path(src).name}", src,
                 lead="The position error of each `ssins run` in this directory.")
     page.inputs = [("directory", src), ("runs", ", ".join(r["run"] for r in rows)),
@@ -420,7 +420,7 @@ def _nav_text(r, lead):
     return lead + " and ".join(parts) if parts else ""
 
 
-def short_status(status):
+def short_status(status: str) -> str:
     """'ok', 'no design', or 'diverged at 0.321 s: <what>' (the bandwidth study's status in a table cell)."""
     if status.startswith("diverged:") and " at t = " in status:
         when = status.split(" at t = ", 1)[1].split(":", 1)
@@ -429,7 +429,7 @@ def short_status(status):
     return "no design" if status.startswith("no design") else status
 
 
-def bandwidth(doc, src, images):
+def bandwidth(doc: dict, src: str, images: list) -> Page:
     c = doc.get("conditions") or {}
     ss = c.get("sea_state") or {}
     d = doc.get("computation_delay_samples", c.get("computation_delay_samples"))
@@ -551,7 +551,7 @@ BUILDERS = {"budget": budget, "physics": physics, "montecarlo": montecarlo, "cov
 
 # ------------------------------------------------------------------------------------------------ generic
 
-def generic(doc, src, images):
+def generic(doc: dict, src: str, images: list) -> Page:
     """Any JSON with a 'kind': its scalars, flat sub-mappings and tables; units from the key suffixes."""
     kind = str(doc["kind"])
     page = Page(kind, f"{kind}: {doc.get('scenario', Path(src).stem)}", src)
@@ -593,7 +593,7 @@ def _tables(doc):
     return out
 
 
-def check_rows(rows, where):
+def check_rows(rows: object, where: str) -> list:
     if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
         raise ReportError(f"{where}: expected a list of flat mappings (a table)")
     for r in rows:

@@ -12,7 +12,8 @@ import numpy as np
 from ..core import servo, units
 
 
-def plot_bode(path, loops, reference=None, computation_delay_samples=1):
+def plot_bode(path: str | Path, loops: list, reference: tuple | None = None,
+              computation_delay_samples: int = 1) -> str:
     """|L| and phase of each designed loop, rate mode left, angle mode right, coloured by the sensor's
     bandwidth; a dot at each gain crossover; ``reference``: (label, SampledLoop) drawn dashed (rate mode)."""
     fig, axes = plt.subplots(2, 2, figsize=(13, 7.5), sharex=True, sharey="row")
@@ -68,7 +69,7 @@ def _phase(loop, f):
     return ph[len(lo) - 1:]
 
 
-def plot_isolation(path, rows):
+def plot_isolation(path: str | Path, rows: list) -> str:
     """Isolation error (rms, max) against the comagnetometer bandwidth, per mode."""
     fig, ax = plt.subplots(figsize=(8, 5))
     for mode, marker in (("rate", "o"), ("angle", "s")):
@@ -94,7 +95,7 @@ def plot_isolation(path, rows):
     return _save(fig, path)
 
 
-def plot_error_growth(path, rows, hours):
+def plot_error_growth(path: str | Path, rows: list, hours: float) -> str:
     """Attitude knowledge error from the read-out noise vs time (window), extended as D sqrt(t); navigation."""
     fig, (ak, an) = plt.subplots(2, 1, figsize=(10, 8))
     bws = sorted({r.bandwidth_hz for r in rows})
@@ -127,7 +128,7 @@ def plot_error_growth(path, rows, hours):
     return _save(fig, path)
 
 
-def write_study_plots(result, out_dir):
+def write_study_plots(result: object, out_dir: str | Path) -> list:
     """bode.png, isolation.png, error_growth.png of a bandwidth-study result into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

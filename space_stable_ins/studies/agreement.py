@@ -34,7 +34,7 @@ DEFAULT_ALPHA = 0.01
 DEFAULT_EPOCHS = 4
 
 
-def epoch_indices(t, epochs=DEFAULT_EPOCHS, skip_s=units.HOUR):
+def epoch_indices(t: np.ndarray, epochs: int = DEFAULT_EPOCHS, skip_s: float = units.HOUR) -> list:
     """K indices into the uniform times ``t``: evenly spaced from ``skip_s`` (at most half the run) to the end."""
     t = np.asarray(t, float)
     start = min(skip_s, 0.5 * t[-1])
@@ -43,13 +43,13 @@ def epoch_indices(t, epochs=DEFAULT_EPOCHS, skip_s=units.HOUR):
     return idx
 
 
-def epoch_covariances(cov, idx):
+def epoch_covariances(cov: dict, idx: list) -> np.ndarray:
     """The covariance analysis' 2 x 2 (latitude, east) covariance (nmile^2) at the indices ``idx``."""
     sl, so, rho = (np.asarray(cov[k], float)[idx] for k in ("lat_sigma", "lon_sigma", "lat_lon_corr"))
     return np.stack([np.stack([sl * sl, rho * sl * so], -1), np.stack([rho * sl * so, so * so], -1)], -2)
 
 
-def statistics(errors, P):
+def statistics(errors: np.ndarray, P: np.ndarray) -> tuple:
     """Chi-square statistic and degrees of freedom per epoch.
 
     errors (..., N, K, 2) nmile (latitude, east), P (K, 2, 2): T (..., K), dof (K,).  A singular P (one
@@ -63,18 +63,19 @@ def statistics(errors, P):
     return T, errors.shape[-3] * keep.sum(-1)
 
 
-def p_values(T, dof):
+def p_values(T: np.ndarray, dof: np.ndarray) -> np.ndarray:
     """Two-sided p-value of T against chi-square(dof)."""
     return np.minimum(1.0, 2.0 * np.minimum(chi2.cdf(T, dof), chi2.sf(T, dof)))
 
 
-def rejects(errors, P, alpha=DEFAULT_ALPHA):
+def rejects(errors: np.ndarray, P: np.ndarray, alpha: float = DEFAULT_ALPHA) -> np.ndarray:
     """True where any epoch's p-value is below alpha / K (errors (..., N, K, 2)): the verdict of :func:`check`."""
     T, dof = statistics(errors, P)
     return np.any(p_values(T, dof) < alpha / P.shape[0], axis=-1)
 
 
-def check(t, lat, lon, cov, alpha=DEFAULT_ALPHA, epochs=DEFAULT_EPOCHS, skip_s=units.HOUR):
+def check(t: np.ndarray, lat: np.ndarray, lon: np.ndarray, cov: dict, alpha: float = DEFAULT_ALPHA,
+          epochs: int = DEFAULT_EPOCHS, skip_s: float = units.HOUR) -> dict:
     """The verdict for Monte Carlo runs lat, lon (N, n) nmile at times ``t`` against ``cov``
     (covariance.propagate at the same times): a JSON-ready dict with ``agree`` and the reason in words."""
     lat, lon = np.asarray(lat, float), np.asarray(lon, float)
@@ -102,7 +103,7 @@ def check(t, lat, lon, cov, alpha=DEFAULT_ALPHA, epochs=DEFAULT_EPOCHS, skip_s=u
             "verdict": describe(agree, rows, alpha, level, n), "rows": rows}
 
 
-def describe(agree, rows, alpha, level, n):
+def describe(agree: bool, rows: list, alpha: float, level: float, n: int) -> str:
     """The verdict in words."""
     when = ", ".join(f"{r['time_h']:.3g}" for r in rows)
     worst = min(rows, key=lambda r: r["p_value"])
@@ -122,5 +123,5 @@ def describe(agree, rows, alpha, level, n):
               "covariance leaves out, a non-Gaussian draw, a moving vehicle).")
 
 
-def format_verdict(a):
+def format_verdict(a: dict) -> str:
     return f"agreement test ({a['method']}):\n  {a['verdict']}"

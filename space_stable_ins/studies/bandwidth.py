@@ -40,6 +40,7 @@ import json
 import math
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
@@ -76,7 +77,7 @@ class StudyOptions:
     lower_gain_margin_db: float = 10.0  # the gain may also fall by this much
     workers: int = 2                   # rows in parallel
 
-    def check(self):
+    def check(self) -> "StudyOptions":
         if not (isinstance(self.computation_delay_samples, int) and self.computation_delay_samples >= 0):
             raise ValueError(f"computation delay must be a whole number >= 0 of samples, "
                              f"got {self.computation_delay_samples!r}")
@@ -84,7 +85,7 @@ class StudyOptions:
             raise ValueError(f"workers must be >= 1, got {self.workers!r}")
         return self
 
-    def targets(self):
+    def targets(self) -> str:
         return (f"phase margin >= {self.phase_margin_deg:g} deg, gain margin >= +{self.gain_margin_db:g} dB and "
                 f"<= -{self.lower_gain_margin_db:g} dB")
 
@@ -110,12 +111,12 @@ class Row:
     status: str = "ok"
     series: dict = field(default_factory=dict, repr=False)    # for the plots
 
-    def set_margins(self, m):
+    def set_margins(self, m: servo.LoopMargins) -> None:
         self.crossover_hz, self.phase_margin_deg = m.crossover_hz, m.phase_margin_deg
         self.gain_margin_db, self.lower_gain_margin_db = m.gain_margin_db, m.lower_gain_margin_db
         self.delay_margin_ms = 1e3 * m.delay_margin_s
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ROW_KEYS}
         d.update(max_residual_rate_deg_s=self.max_residual_rate_deg_s, saturated_samples=self.saturated_samples)
         return {k: _json_number(v) for k, v in d.items()}
@@ -133,10 +134,10 @@ class StudyResult:
     seconds: float = math.nan          # wall time of the study
 
     @property
-    def reference_loop_hz(self):
+    def reference_loop_hz(self) -> float:
         return self.reference_config.servo.loop_hz if self.reference_config is not None else math.nan
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
         o = self.options
         return {"kind": "bandwidth", "scenario": self.scenario.name, "method": "full" if o.full else "window",
                 "computation_delay_samples": o.computation_delay_samples, "design_targets": o.targets(),
@@ -150,7 +151,7 @@ class StudyResult:
                 "plots": []}
 
 
-def margins_dict(bandwidth_hz, m):
+def margins_dict(bandwidth_hz: float, m: servo.LoopMargins) -> dict:
     return {"bandwidth_hz": bandwidth_hz, "phase_margin_deg": _json_number(m.phase_margin_deg),
             "gain_margin_db": _json_number(m.gain_margin_db),
             "lower_gain_margin_db": _json_number(m.lower_gain_margin_db),
@@ -163,7 +164,7 @@ def _json_number(v):
     return v
 
 
-def describe_conditions(scn, options):
+def describe_conditions(scn: scenario.Scenario, options: StudyOptions) -> dict:
     t = scn.trajectory
     p = scn.raw.get("platform") or {}
     return {"latitude_deg": math.degrees(t.L0), "speed_mps": t.speed,
@@ -185,7 +186,7 @@ class NoDesign(ValueError):
     """No loop frequency meets the design targets with this sensor and these delays."""
 
 
-def sampled_margins(cfg, computation_delay_samples):
+def sampled_margins(cfg: platform.PlatformConfig, computation_delay_samples: int) -> servo.LoopMargins:
     """servo.LoopMargins of ``cfg``'s loop as a digital servo runs it (servo.SampledLoop, worst axis)."""
     return servo.margins(cfg.plant.inertia, cfg.plant.viscous_friction, cfg.sensor, cfg.servo, cfg.dt,
                          computation_delay_samples, model=servo.SampledLoop)
@@ -201,7 +202,8 @@ def _row_base(mode, imu_rate, platform_json):
     return scenario.platform_from_mapping(raw, imu_rate)
 
 
-def design_row(scn, mode, bandwidth_hz, options):
+def design_row(scn: scenario.Scenario, mode: str, bandwidth_hz: float,
+               options: StudyOptions) -> platform.PlatformConfig:
     """The platform config of one row: the scenario's plant and servo law, the (mode, bandwidth) sensor, the
     highest loop frequency with ``options``' margins in the exact model with its computation delay, and the
     batch engine's command delay 1 + that delay.  Raises :class:`NoDesign` or scenario.ScenarioError."""
@@ -261,7 +263,8 @@ def _radial_figures(res):
     return float(np.max(radial[first])) if np.any(first) else math.nan, float(np.max(radial))
 
 
-def run_row(scn, mode, bandwidth_hz, options, progress=None):
+def run_row(scn: scenario.Scenario, mode: str, bandwidth_hz: float, options: StudyOptions,
+            progress: Callable | None = None) -> tuple:
     """One (mode, bandwidth) of the study: a :class:`Row`, and the platform config (None without a design)."""
     row = Row(bandwidth_hz=float(bandwidth_hz), mode=mode)
     try:
@@ -316,7 +319,7 @@ def run_row(scn, mode, bandwidth_hz, options, progress=None):
     return row, cfg
 
 
-def reference_loop(scn, options):
+def reference_loop(scn: scenario.Scenario, options: StudyOptions) -> tuple:
     """The loop designed for the ``reference_hz`` sensor (rate mode): its config (None without a design) and
     its margins with every bandwidth."""
     try:
@@ -328,7 +331,8 @@ def reference_loop(scn, options):
                  for bw in options.bandwidths]
 
 
-def saturation_test(scn, options, design_10hz=None, seconds=60.0):
+def saturation_test(scn: scenario.Scenario, options: StudyOptions,
+                    design_10hz: platform.PlatformConfig | None = None, seconds: float = 60.0) -> dict:
     """The sea state at a caged comagnetometer (rate and angle mode), and a severe sea at the 10-Hz rate-mode
     design (``design_10hz``, the row's platform config; designed here if None)."""
     traj = scn.trajectory
@@ -378,20 +382,21 @@ def saturation_test(scn, options, design_10hz=None, seconds=60.0):
     return out
 
 
-def row_cost_s(options, sample_rate_hz):
+def row_cost_s(options: StudyOptions, sample_rate_hz: float) -> float:
     """Expected CPU seconds of one row on this project's machine (idle): the up-front estimate."""
     servo_s = options.hours * units.HOUR if options.full else 2.0 * options.window_s
     nav_h = 0.0 if options.full else options.hours
     return DESIGN_CPU_S + servo_s * sample_rate_hz * SERVO_SAMPLE_CPU_S + nav_h * NAV_HOUR_CPU_S
 
 
-def estimate_seconds(scn, options):
+def estimate_seconds(scn: scenario.Scenario, options: StudyOptions) -> float:
     """Wall-time estimate of the whole study with ``options.workers`` parallel rows (idle machine)."""
     n = len(options.modes) * len(options.bandwidths)
     return math.ceil(n / options.workers) * row_cost_s(options, scn.imu_rate) + 2 * DESIGN_CPU_S
 
 
-def run_bandwidth_study(scn, options=None, progress=None):
+def run_bandwidth_study(scn: scenario.Scenario, options: StudyOptions | None = None,
+                        progress: Callable | None = None) -> StudyResult:
     """The whole study on base scenario ``scn`` (it must have a ``platform:`` section).
 
     ``progress(label, fraction)`` is called from the worker threads (serialised here)."""
@@ -441,7 +446,7 @@ def _lower(v):
     return "none" if v == -math.inf else _f(v, "6.1f")
 
 
-def format_table(result):
+def format_table(result: StudyResult) -> str:
     """The study as text: the row table, the reference-loop margins, the saturation test."""
     o = result.options
     c = describe_conditions(result.scenario, o)

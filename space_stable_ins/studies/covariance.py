@@ -31,6 +31,7 @@ from scipy.linalg import expm
 from ..core import earth, units
 from ..core.batch import nominal_C_pi
 from ..core.batch_mc import gravity_gradient
+from ..core.scenario import Scenario
 from ..core.transform import skew
 
 N_STATES = 37
@@ -173,7 +174,7 @@ def _lat_east(scn):
     return earth.C_en(traj.L0, traj.lam0)[:2]
 
 
-def propagate(scn, t, draw="normal"):
+def propagate(scn: Scenario, t: np.ndarray, draw: str = "normal") -> dict:
     """1-sigma latitude / east envelopes (nmile) of the linear model at the uniform times ``t`` (s)."""
     t = np.asarray(t, float)
     t0 = time.perf_counter()
@@ -188,7 +189,7 @@ def propagate(scn, t, draw="normal"):
             "seconds": time.perf_counter() - t0}
 
 
-def joint_epoch_covariance(scn, t, epochs, draw="normal"):
+def joint_epoch_covariance(scn: Scenario, t: np.ndarray, epochs: list, draw: str = "normal") -> np.ndarray:
     """Joint covariance (nmile^2, 2K x 2K; order latitude, east per epoch) of the errors at ``t[epochs]``
     (K ascending indices into the uniform times ``t``): Cov(x_j, x_i) = Phi^(j - i) P_i for i <= j, since
     the process noise after t_i is independent of x(t_i)."""
@@ -206,7 +207,8 @@ def joint_epoch_covariance(scn, t, epochs, draw="normal"):
     return out
 
 
-def compare(mc_result, cov, lat=None, lon=None, skip_h=1.0):
+def compare(mc_result: dict, cov: dict, lat: np.ndarray | None = None, lon: np.ndarray | None = None,
+            skip_h: float = 1.0) -> dict:
     """Monte Carlo 1-sigma vs covariance 1-sigma over time, in units of the sampling error of a sigma
     (diagnostics: their maximum over ~1,000 correlated times is no test), and, given the runs' errors
     ``lat``, ``lon`` (N, n) nmile, the verdict of studies.agreement (known false-alarm rate)."""
@@ -232,7 +234,7 @@ def compare(mc_result, cov, lat=None, lon=None, skip_h=1.0):
     return out
 
 
-def format_comparison(c):
+def format_comparison(c: dict) -> str:
     text = (f"covariance ({c['covariance_seconds']:.2f} s) vs Monte Carlo ({c['runs']} runs, sampling error of a "
             f"sigma {100 * c['relative_sampling_error_of_sigma']:.1f} %): sigma ratio MC/cov latitude "
             f"{c['lat_ratio_min']:.3f}..{c['lat_ratio_max']:.3f}, east "
@@ -243,7 +245,8 @@ def format_comparison(c):
     return text
 
 
-def run_covariance(scn, hours=None, step_s=None, draw="normal"):
+def run_covariance(scn: Scenario, hours: float | None = None, step_s: float | None = None,
+                   draw: str = "normal") -> tuple:
     """Covariance study of a scenario (kind "covariance")."""
     if hours is not None:
         scn = scn.with_changes(duration_h=float(hours))
