@@ -94,6 +94,10 @@ def _sym(name):
     return t.symbol if t else name
 
 
+def _param(name):
+    return {"dB_z": "δB_z", "L_x": "L_x", "L_y": "L_y", "pump_power": "pump power"}.get(name, name)
+
+
 def _unit(u):
     return {"deg/h": "°/h", "arcsec": "″", "ug": "µg", "deg": "°"}.get(u, u)
 
@@ -168,21 +172,23 @@ def physics(doc: dict, src: str, images: list) -> Page:
                      "(Eq. 3/4 carried down from the requirement allocation)?")
     units_ = {"gamma_e": "rad s⁻¹ T⁻¹", "gamma_n": "rad s⁻¹ T⁻¹", "gamma": "rad s⁻¹ T⁻¹", "P_z": "",
               "R_tot": "s⁻¹", "L_pump": "T", "theta_pump": "rad", "Q": ""}
-    page.inputs = [(k, f"{format_value(v)} {units_.get(k, '')}".rstrip()) for k, v in p.items()]
+    names = {"gamma_e": "γ_e (electron)", "gamma_n": "γ_n (²¹Ne)", "gamma": "γ (comagnetometer)", "P_z": "P_z^e",
+             "R_tot": "R_tot^e", "L_pump": "L_pump (pump light shift)", "theta_pump": "θ_pump (pump tilt)",
+             "Q": "Q (slowing-down factor)"}
+    page.inputs = [(names.get(k, k), f"{format_value(v)} {units_.get(k, '')}".rstrip()) for k, v in p.items()]
     page.inputs.append(("seeds, runs", "none: deterministic"))
-    rows = [dict(r, name=f"{r['parameter']} [{r['unit']}]", limited=_sym(r.get("limited_by", "")))
+    rows = [dict(r, name=f"{_param(r['parameter'])} [{r['unit']}]", limited=_sym(r.get("limited_by", "")))
             for r in doc.get("rows", [])]
     if rows:
-        tight = min(rows, key=lambda r: r["requirement_allocated"] / max(r["requirement_alone"], 1e-300))
         page.verdicts.append((None, "; ".join(
-            f"{r['parameter']} must stay within {format_value(r['requirement_allocated'])} {r['unit']} "
+            f"{_param(r['parameter'])} must stay within {format_value(r['requirement_allocated'])} {r['unit']} "
             f"(allocated; {format_value(r['requirement_alone'])} {r['unit']} alone), bound by {r['limited']}"
-            for r in rows) + f". Tightest relative to its single-term value: {tight['parameter']}."))
+            for r in rows) + "."))
     page.sections.append(Section("Requirements", table=Table(_cols(
         ("name", "parameter [unit]"), ("limited", "binding navigation term"),
         ("requirement_alone", "allowed change, alone", "parameter unit"),
         ("requirement_allocated", "allowed change, allocated (RSS)", "parameter unit")), rows)))
-    pairs = [dict(r, name=f"{r['parameter']} [{r['unit']}]", term=_sym(r.get("nav_term", "")))
+    pairs = [dict(r, name=f"{_param(r['parameter'])} [{r['unit']}]", term=_sym(r.get("nav_term", "")))
              for r in (doc.get("tables") or {}).get("all_pairs", [])]
     page.sections.append(Section("Every parameter against every navigation term", table=Table(_cols(
         ("name", "parameter [unit]"), ("gyro", "comagnetometer"), ("term", "navigation term"),

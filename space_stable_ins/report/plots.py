@@ -20,13 +20,18 @@ def _save(fig, path):
     return str(path)
 
 
+def _symbol(name):
+    """The paper's symbol of an error term (eps_x -> ε_x), else the name."""
+    from ..studies.terms import TERMS
+    return TERMS[name].symbol if name in TERMS else name
+
+
 def budget_vs_latitude(path, sweep, target_nmi, days, units_by_term, paper=None):
     """Single-term limits against latitude, one panel per unit (deg/h, arcsec, ppm, ug)."""
     lats = np.asarray(sweep["latitudes"])
     groups = {}
     for name, unit in units_by_term.items():
         groups.setdefault(unit, []).append(name)
-    from ..studies.terms import TERMS
     fig, axes = plt.subplots(1, len(groups), figsize=(3.3 * len(groups), 3.6))
     axes = np.atleast_1d(axes)
     shown = {"deg/h": "°/h", "arcsec": "″", "ug": "µg"}
@@ -34,7 +39,7 @@ def budget_vs_latitude(path, sweep, target_nmi, days, units_by_term, paper=None)
         for n in names:
             y = np.asarray(sweep[n], float)
             y[~np.isfinite(y)] = np.nan
-            line, = ax.semilogy(lats, y, marker=".", label=TERMS[n].symbol if n in TERMS else n)
+            line, = ax.semilogy(lats, y, marker=".", label=_symbol(n))
             if paper and paper.get(n) is not None:
                 ax.axhline(paper[n], color=line.get_color(), ls=":", lw=0.8)
         ax.set_xlabel("latitude [°]")
@@ -99,7 +104,7 @@ def attribution_stack(path, t, parts, full, residual, title):
             y = np.asarray(parts[n][k])
             pos = np.clip(y, 0, None)
             neg = np.clip(y, None, 0)
-            ax.fill_between(h, pos_base, pos_base + pos, color=c, lw=0, label=n)
+            ax.fill_between(h, pos_base, pos_base + pos, color=c, lw=0, label=_symbol(n))
             ax.fill_between(h, neg_base, neg_base + neg, color=c, lw=0)
             pos_base += pos
             neg_base += neg
@@ -114,7 +119,7 @@ def attribution_stack(path, t, parts, full, residual, title):
 
 
 def attribution_shares(path, rows, title):
-    names = [r["source"] for r in rows]
+    names = [_symbol(r["source"]) for r in rows]
     share = [100 * r["share_of_ms_radial"] for r in rows]
     fig, ax = plt.subplots(figsize=(8, 0.35 * len(rows) + 1.5))
     ax.barh(names[::-1], share[::-1])
