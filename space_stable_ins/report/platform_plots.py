@@ -12,32 +12,54 @@ import numpy as np
 from ..core import servo, units
 
 
-def plot_bode(path, loops, reference=None):
-    """|L| and phase of each designed loop; ``reference``: (label, AxisLoop) drawn dashed."""
-    fig, (am, ap) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
-    items = list(loops) + ([reference] if reference else [])
-    for i, (label, loop) in enumerate(items):
-        f = servo.frequency_grid(loop.design, loop.dt, 3000)
-        f = f[f >= 1e-2]
-        h = loop.response(f)
-        style = "--" if reference is not None and i == len(items) - 1 else "-"
-        line, = am.loglog(f, np.abs(h), style, lw=1, label=label)
-        ap.semilogx(f, _phase(loop, f), style, lw=1, color=line.get_color())
-    am.axhline(1.0, color="k", lw=0.6)
-    ap.axhline(-180.0, color="k", lw=0.6)
-    am.set_ylim(1e-3, 1e4)
-    ap.set_ylim(-540, 0)
-    am.set_ylabel("|L|")
-    ap.set_ylabel("phase of L [deg]")
-    ap.set_xlabel("frequency [Hz]")
-    am.set_title("open loop of one stable-element axis (discrete, with command delay)")
-    am.legend(fontsize=6, ncol=2)
-    for ax in (am, ap):
-        ax.grid(True, which="both", alpha=0.3)
+def plot_bode(path: str | Path, loops: list, reference: tuple | None = None,
+              computation_delay_samples: int = 1) -> str:
+    """|L| and phase of each designed loop, rate mode left, angle mode right, coloured by the sensor's
+    bandwidth; a dot at each gain crossover; ``reference``: (label, SampledLoop) drawn dashed (rate mode)."""
+    fig, axes = plt.subplots(2, 2, figsize=(13, 7.5), sharex=True, sharey="row")
+    groups = {"rate": [], "angle": []}
+    for label, loop in loops:
+        groups["angle" if loop.angle else "rate"].append((label, loop))
+    for col, (mode, items) in enumerate(groups.items()):
+        am, ap = axes[0, col], axes[1, col]
+        colors = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(items), 1)))
+        extra = [(reference, "k")] if reference is not None and mode == "rate" else []
+        for (label, loop), color in list(zip(items, colors)) + extra:
+            f = servo.frequency_grid(loop.design, loop.dt, 3000)
+            f = f[f >= 1e-2]
+            h = loop.response(f)
+            style = "--" if (label, loop) == reference else "-"
+            am.loglog(f, np.abs(h), style, lw=1.1, color=color, label=label.replace(f"{mode} ", ""))
+            ph = _phase(loop, f)
+            ap.semilogx(f, ph, style, lw=1.1, color=color)
+            i = np.nonzero(np.diff(np.sign(np.log(np.abs(h)))) != 0)[0]
+            if len(i) and style == "-":
+                am.plot(f[i[0]], 1.0, "o", color=color, ms=4)
+                ap.plot(f[i[0]], ph[i[0]], "o", color=color, ms=4)
+        am.axhline(1.0, color="k", lw=0.6)
+        ap.axhline(-180.0, color="k", lw=0.6)
+        am.set_ylim(1e-3, 1e4)
+        ap.set_ylim(-540, 0)
+        am.set_title(f"{mode} mode")
+        ap.set_xlabel("frequency [Hz]")
+        if items:
+            am.legend(fontsize=7, loc="lower left", title="sensor bandwidth (loop)", title_fontsize=7)
+        else:
+            am.text(0.5, 0.5, f"no {mode}-mode rows", transform=am.transAxes, ha="center")
+        for ax in (am, ap):
+            ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].set_ylabel("|L| (open-loop gain)")
+    axes[1, 0].set_ylabel("phase of L [deg]")
+    fig.suptitle("open loop L of one stable-element axis: zero-order hold + "
+                 f"{computation_delay_samples} sample(s) of computation delay (dots: gain crossover)", fontsize=11)
+    return _save(fig, path)
+
+
+def _save(fig, path):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    return path
+    return str(path)
 
 
 def _phase(loop, f):
@@ -47,7 +69,7 @@ def _phase(loop, f):
     return ph[len(lo) - 1:]
 
 
-def plot_isolation(path, rows):
+def plot_isolation(path: str | Path, rows: list) -> str:
     """Isolation error (rms, max) against the comagnetometer bandwidth, per mode."""
     fig, ax = plt.subplots(figsize=(8, 5))
     for mode, marker in (("rate", "o"), ("angle", "s")):
@@ -70,31 +92,32 @@ def plot_isolation(path, rows):
     ax.set_title("platform isolation error under the sea state (dotted: diverged / no design)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
-def plot_error_growth(path, rows, hours):
+def plot_error_growth(path: str | Path, rows: list, hours: float) -> str:
     """Attitude knowledge error from the read-out noise vs time (window), extended as D sqrt(t); navigation."""
-    fig, (ak, an) = plt.subplots(2, 1, figsize=(8, 8))
+    fig, (ak, an) = plt.subplots(2, 1, figsize=(10, 8))
+    bws = sorted({r.bandwidth_hz for r in rows})
+    colors = dict(zip(bws, plt.cm.viridis(np.linspace(0.0, 0.9, max(len(bws), 1)))))
     for r in rows:
         k = r.series.get("knowledge")
         if not k:
             continue
         t, x, D = k
         keep = t > 0
-        line, = ak.loglog(t[keep] / units.HOUR, x[keep] / units.ARCSEC, lw=1, label=f"{r.mode} {r.bandwidth_hz:g} Hz")
+        color, style = colors[r.bandwidth_hz], "-" if r.mode == "rate" else "--"
+        label = f"{r.mode} {r.bandwidth_hz:g} Hz"
+        ak.loglog(t[keep] / units.HOUR, x[keep] / units.ARCSEC, style, lw=1, color=color, label=label)
         if math.isfinite(D) and D > 0:
             tt = np.geomspace(t[keep][0], hours * units.HOUR, 50)
-            ak.loglog(tt / units.HOUR, D * np.sqrt(tt) / units.ARCSEC, ":", color=line.get_color(), lw=1)
+            ak.loglog(tt / units.HOUR, D * np.sqrt(tt) / units.ARCSEC, ":", color=color, lw=1)
         nav = r.series.get("nav")
         if nav:
-            an.plot(nav[0] / units.HOUR, nav[1], lw=1, color=line.get_color(), label=f"{r.mode} {r.bandwidth_hz:g} Hz")
+            an.plot(nav[0] / units.HOUR, nav[1], style, lw=1, color=color, label=label)
     ak.set_xlabel("time [h]")
     ak.set_ylabel("|knowledge error| from read-out noise [arcsec]")
-    ak.set_title("platform attitude error accumulation (dotted: D sqrt(t))")
+    ak.set_title("platform attitude error accumulation (solid: rate mode, dashed: angle mode, dotted: D sqrt(t))")
     an.set_xlabel("time [h]")
     an.set_ylabel("radial position error [nmile]")
     an.set_title("navigation error from the platform's effective drift and random walk")
@@ -102,24 +125,20 @@ def plot_error_growth(path, rows, hours):
         ax.grid(True, which="both", alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=6, ncol=2)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
-def write_study_plots(result, out_dir):
+def write_study_plots(result: object, out_dir: str | Path) -> list:
     """bode.png, isolation.png, error_growth.png of a bandwidth-study result into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ref = None
     if any(bw == 10.0 for bw, _ in result.reference_rows) and result.loops:
         from ..core import platform
-        base = result.scenario.platform
-        cfg = platform.replace_servo(platform.replace_sensor(base, bandwidth_hz=10.0, mode="rate"),
-                                     loop_hz=result.reference_loop_hz)
+        cfg = platform.replace_sensor(result.reference_config, bandwidth_hz=10.0)
         ref = (f"10 Hz sensor with the {result.options.reference_hz:g}-Hz loop ({result.reference_loop_hz:.3g} Hz)",
-               servo.AxisLoop(cfg.plant.inertia[0], cfg.plant.viscous_friction, cfg.sensor, cfg.servo, cfg.dt,
-                              cfg.command_delay_samples))
-    return [plot_bode(out / "bode.png", result.loops, ref), plot_isolation(out / "isolation.png", result.rows),
+               servo.SampledLoop(cfg.plant.inertia[0], cfg.plant.viscous_friction, cfg.sensor, cfg.servo, cfg.dt,
+                                 result.options.computation_delay_samples))
+    d = result.options.computation_delay_samples
+    return [plot_bode(out / "bode.png", result.loops, ref, d), plot_isolation(out / "isolation.png", result.rows),
             plot_error_growth(out / "error_growth.png", result.rows, result.options.hours)]

@@ -20,23 +20,30 @@ def _save(fig, path):
     return str(path)
 
 
+def _symbol(name):
+    """The paper's symbol of an error term (eps_x -> ε_x), else the name."""
+    from ..studies.terms import TERMS
+    return TERMS[name].symbol if name in TERMS else name
+
+
 def budget_vs_latitude(path, sweep, target_nmi, days, units_by_term, paper=None):
     """Single-term limits against latitude, one panel per unit (deg/h, arcsec, ppm, ug)."""
     lats = np.asarray(sweep["latitudes"])
     groups = {}
     for name, unit in units_by_term.items():
         groups.setdefault(unit, []).append(name)
-    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.8))
+    fig, axes = plt.subplots(1, len(groups), figsize=(3.3 * len(groups), 3.6))
     axes = np.atleast_1d(axes)
+    shown = {"deg/h": "°/h", "arcsec": "″", "ug": "µg"}
     for ax, (unit, names) in zip(axes, groups.items()):
         for n in names:
             y = np.asarray(sweep[n], float)
             y[~np.isfinite(y)] = np.nan
-            line, = ax.semilogy(lats, y, marker=".", label=n)
+            line, = ax.semilogy(lats, y, marker=".", label=_symbol(n))
             if paper and paper.get(n) is not None:
                 ax.axhline(paper[n], color=line.get_color(), ls=":", lw=0.8)
-        ax.set_xlabel("latitude [deg]")
-        ax.set_ylabel(f"largest value alone [{unit}]")
+        ax.set_xlabel("latitude [°]")
+        ax.set_ylabel(f"largest value alone [{shown.get(unit, unit)}]")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
     fig.suptitle(f"Single-term limits for {target_nmi:g} nmile in {days:g} days (Eq. 12/14; dotted: paper)",
@@ -62,7 +69,7 @@ def percentile_bands(path, t, stats, title, covariance=None):
         a2.plot(h, stats[f"{key}_mean"], lw=0.8, alpha=0.6, label=f"MC mean {lab}")
         if covariance is not None:
             a2.plot(h, covariance[f"{key}_sigma"], ":", lw=1.3, label=f"covariance 1-sigma {lab}")
-    a2.set_ylabel("[nmile]")
+    a2.set_ylabel("latitude / east error [nmile]")
     a2.set_xlabel("time [h]")
     a2.legend(fontsize=7, loc="upper left", ncol=2)
     for ax in (a1, a2):
@@ -77,7 +84,7 @@ def covariance_envelope(path, t, cov, title):
     ax.plot(h, cov["lon_sigma"], label="1-sigma east")
     ax.plot(h, cov["radial_rms"], "--", label="radial RMS")
     ax.set_xlabel("time [h]")
-    ax.set_ylabel("[nmile]")
+    ax.set_ylabel("1σ error [nmile]")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
@@ -97,7 +104,7 @@ def attribution_stack(path, t, parts, full, residual, title):
             y = np.asarray(parts[n][k])
             pos = np.clip(y, 0, None)
             neg = np.clip(y, None, 0)
-            ax.fill_between(h, pos_base, pos_base + pos, color=c, lw=0, label=n)
+            ax.fill_between(h, pos_base, pos_base + pos, color=c, lw=0, label=_symbol(n))
             ax.fill_between(h, neg_base, neg_base + neg, color=c, lw=0)
             pos_base += pos
             neg_base += neg
@@ -112,7 +119,7 @@ def attribution_stack(path, t, parts, full, residual, title):
 
 
 def attribution_shares(path, rows, title):
-    names = [r["source"] for r in rows]
+    names = [_symbol(r["source"]) for r in rows]
     share = [100 * r["share_of_ms_radial"] for r in rows]
     fig, ax = plt.subplots(figsize=(8, 0.35 * len(rows) + 1.5))
     ax.barh(names[::-1], share[::-1])
