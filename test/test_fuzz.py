@@ -99,7 +99,8 @@ def test_malformed_messages_into_every_node_of_a_running_graph(ros_env, tmp_path
     from nodefuzz import fuzz_graph
     r = fuzz_graph(tmp_path, ros_env, n_per_topic=300, hours=0.01)
     assert r["sent_total"] == 6 * 300, r
-    assert all(code == 130 for name, code in r["exit_codes"].items() if name != "sensor_simulator"), r
+    # alive to the end: finished at the end of stream (0) or stopped then (130)
+    assert all(code in (0, 130) for name, code in r["exit_codes"].items() if name != "sensor_simulator"), r
     assert r["exit_codes"]["sensor_simulator"] == 0 and r["tracebacks"] == 0, r
     assert r["fixes"] == r["n_nav"] and r["max_nav_diff_nmi"] < 1e-6, r          # the results are unchanged
     mech = r["dropped"]["ssins: mechanization"]

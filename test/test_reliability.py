@@ -146,7 +146,9 @@ def test_foreign_messages_during_a_run_fail_it_and_stay_out_of_the_bag(ssins_gra
     report = json.loads(runbag.counts_path(run_dir / "run").read_text())
     refused = report["rejected"]["/ssins/imu"]
     assert refused.get("non-finite value (NaN/inf)", 0) >= 5 and refused.get("stamp not on the sample grid", 0) >= 10
-    assert refused.get("duplicate stamp", 0) + refused.get("out-of-order stamp", 0) >= 5, refused
+    # the intruder's old stamps: not the simulator's sequence (checked before the order), or out of order
+    assert refused.get("duplicate stamp", 0) + refused.get("out-of-order stamp", 0) + \
+        refused.get("not from the run's publisher (publication sequence)", 0) >= 5, refused
     summary = json.loads(runbag.summary_path(run_dir / "run").read_text())["graph"]
     assert summary["status"].startswith("FAILED") and any("intruder" in f for f in summary["foreign"]), summary
     from space_stable_ins.testing import BagData

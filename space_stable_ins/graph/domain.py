@@ -153,6 +153,13 @@ class DomainLease:
         if held[1] == 0:
             del _HELD[self.domain]
             _RELEASED[self.domain] = time.monotonic()
+            try:        # other processes take the release time from the lock file (a participant may linger)
+                held[0].seek(0)
+                held[0].truncate()
+                held[0].write(f"released {time.time():.3f}\n")
+                held[0].flush()
+            except OSError:
+                pass
             try:
                 fcntl.flock(held[0], fcntl.LOCK_UN)
             finally:
@@ -185,6 +192,20 @@ def _lock(domain):
     fh.write(f"pid {os.getpid()}\n")
     fh.flush()
     return fh, None
+
+
+def _released_lately(domain):
+    """Whether any process released ``domain`` less than COOLDOWN_S ago (its lock file says when)."""
+    try:
+        text = (LOCK_DIR / f"{domain}.lock").read_text()
+    except OSError:
+        return False
+    if not text.startswith("released "):
+        return False
+    try:
+        return time.time() - float(text.split()[1]) < COOLDOWN_S
+    except (IndexError, ValueError):
+        return False
 
 
 def explicit_domain(option=None, environ=None):
@@ -226,7 +247,7 @@ def lease_domain(option=None, environ=None, probe_s=1.0, candidates=DOMAIN_RANGE
     order = list(candidates)
     random.SystemRandom().shuffle(order)
     recent = {d for d, t in _RELEASED.items() if time.monotonic() - t < COOLDOWN_S}
-    for domain in [d for d in order if d not in _HELD and d not in recent][:tries]:
+    for domain in [d for d in order if d not in _HELD and d not in recent and not _released_lately(d)][:tries]:
         fh, _ = _lock(domain)
         if fh is None:
             continue

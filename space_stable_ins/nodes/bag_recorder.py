@@ -33,7 +33,6 @@ from .lockstep import FlowAcker
 from .params import (RUN_ID, RUN_MEMBERS, RUN_PARAMS, NodeParameterError, Param, check_unknown_parameters,
                      declare, declare_all, explicit_parameters)
 from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node, stop_requested, stop_signal_name
-from .provenance import OwnStream
 from .roster import RunRoster
 from .spinner import Spinner, steady_clock
 
@@ -124,7 +123,8 @@ class BagRecorder(Node):
         self._next_discovery = 0.0
         # the run's own messages only: the sample grid and the end are set from /ssins/scenario
         self.guard = InputGuard(self, verb="refused a message (not the run's own, not recorded)")
-        self.own_stream = OwnStream()
+        self.own_stream = self.guard.own_stream
+        self.guard.on_foreign_message = self._mark_tainted
         for topic, frame in t.TOPIC_FRAMES.items():
             self.guard.expect_frame(topic, frame)
         self._tracked = {x: 0 for x in complete if x}
@@ -205,23 +205,18 @@ class BagRecorder(Node):
         return out
 
     def _accept_sample(self, topic, msgtype, data, seq=None):
-        """The stamp (ns) of a message on a sample-stamped topic if it is the run's own, else None (refused):
-        the publisher's sequence first (nodes/provenance.py), so that a foreign copy of the next stamp can
-        never make the run's own message look like a duplicate."""
+        """The stamp (ns) of a message on a sample-stamped topic if it is the run's own, else None (refused:
+        unreadable, NaN/inf, frame, grid, then whose it is by the publisher's sequence, then the order)."""
         try:
             ns = cdr_stamp_ns(data)
             frame = cdr_frame_id(data).decode("utf-8", "replace")
         except (ValueError, IndexError, struct.error):       # a runt message
             self.guard.drop(topic, "unreadable message")
             return None
-        if not self.own_stream.own(topic, seq, ns):
-            self.guard.drop(topic, "not from the run's publisher (publication sequence)")
-            self._mark_tainted()
-            return None
         if not finite_payload(msgtype, data):
             self.guard.drop(topic, "non-finite value (NaN/inf)")
             return None
-        return ns if self.guard.check_parts(topic, ns, frame) else None
+        return ns if self.guard.check_parts(topic, ns, frame, seq=seq) else None
 
     def _sample_cb(self, conn, topic, msgtype):
         is_imu = topic == t.TOPIC_IMU

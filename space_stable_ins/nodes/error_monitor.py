@@ -81,10 +81,10 @@ class ErrorMonitorNode(Node):
             f"{self.period:g} sim s{(' to ' + self.summary_file) if self.summary_file else ''}")
 
     # ------------------------------------------------------------------ input
-    def _read(self, sub, msg, buf):
+    def _read(self, sub, msg, buf, info):
         llh = (msg.latitude, msg.longitude, msg.altitude)
         self.waiting.arrived = True
-        if not self.guard.check(sub.topic_name, msg.header, llh):
+        if not self.guard.check(sub.topic_name, msg.header, llh, seq=info.get("publication_sequence_number")):
             return
         k = ad.sample_index(msg.header.stamp, self.dt)
         if k <= self._last:
@@ -95,11 +95,11 @@ class ErrorMonitorNode(Node):
             del buf[min(buf)]
         self._match()
 
-    def _on_nav(self, msg):
-        self._read(self.sub_nav, msg, self._nav)
+    def _on_nav(self, msg, info):
+        self._read(self.sub_nav, msg, self._nav, info)
 
-    def _on_truth(self, msg):
-        self._read(self.sub_truth, msg, self._truth)
+    def _on_truth(self, msg, info):
+        self._read(self.sub_truth, msg, self._truth, info)
 
     def _match(self):
         for k in sorted(k for k in self._nav if k in self._truth):

@@ -94,15 +94,15 @@ class GimbalControllerNode(Node):
         self.get_logger().info(f"servo: {design}, dt {self.dt:g} s; input {self.sub_in.topic_name}, output "
                                f"{self.pub_cmd.topic_name}")
 
-    def _on_imu(self, data):
+    def _on_imu(self, data, info):
         """A serialized sensor_msgs/Imu, read in place (raw subscription); the command goes out raw."""
-        got = self._checked(data, ad.imu_from_cdr)
+        got = self._checked(data, ad.imu_from_cdr, info)
         if got is not None:
             self._command(got[0], self.servo.update(got[1], self.dt))
 
-    def _on_signal(self, data):
+    def _on_signal(self, data, info):
         """A serialized Vector3Stamped comagnetometer signal (platform scenario), read in place."""
-        got = self._checked(data, ad.vector3_from_cdr)
+        got = self._checked(data, ad.vector3_from_cdr, info)
         if got is None:
             return
         ns, y = got
@@ -113,7 +113,7 @@ class GimbalControllerNode(Node):
             raise NodeRuntimeError(str(exc)) from None
         self._command(ns, tau)
 
-    def _checked(self, data, decode):
+    def _checked(self, data, decode, info):
         """(stamp ns, vector) of a raw message on the input topic, or None (dropped and counted)."""
         topic = self.sub_in.topic_name
         self.waiting.arrived = True
@@ -122,7 +122,8 @@ class GimbalControllerNode(Node):
         except (struct.error, ValueError):
             self.guard.drop(topic, "unreadable message")
             return None
-        return (ns, v) if self.guard.check_parts(topic, ns, frame, v) else None
+        seq = info.get("publication_sequence_number")
+        return (ns, v) if self.guard.check_parts(topic, ns, frame, v, seq=seq) else None
 
     def _command(self, ns, tau):
         """Publish the torque command (N m) computed from the sample stamped ``ns``; ack it."""
@@ -140,9 +141,10 @@ class GimbalControllerNode(Node):
             self._next_diag = (math.floor(self._t / self.diag_period + 1e-9) + 1) * self.diag_period
             self.publish_diagnostics()
 
-    def _on_angles(self, msg):
+    def _on_angles(self, msg, info):
         a = msg.vector
-        if not self.guard.check(self.sub_angles.topic_name, msg.header, (a.x, a.y, a.z)):
+        if not self.guard.check(self.sub_angles.topic_name, msg.header, (a.x, a.y, a.z),
+                                seq=info.get("publication_sequence_number")):
             return
         self.lock_angle_deg = math.degrees(a.y if self.platform is None else a.x)
         self.max_lock_angle_deg = max(self.max_lock_angle_deg, abs(self.lock_angle_deg))

@@ -10,6 +10,7 @@ import time
 from typing import Any
 
 from .adapters import all_finite, index_of_ns, on_grid, stamp_ns
+from .provenance import OwnStream
 from .spinner import steady_clock
 
 class InputGuard:
@@ -37,6 +38,8 @@ class InputGuard:
         self._frames = {}
         self._verb = verb
         self.counts = collections.Counter()      # (topic, problem) -> dropped
+        self.own_stream = OwnStream()            # whose message is whose (the publisher's sequence)
+        self.on_foreign_message = None           # called after a message found foreign (the recorder marks its bag)
 
     def set_grid(self, dt: float, n_samples: int | None) -> None:
         """The sample grid and the scenario's end, once known (the recorder learns them from the run)."""
@@ -71,15 +74,27 @@ class InputGuard:
         """Only the NaN/inf check (for nodes that check the stamp order themselves)."""
         return True if all_finite(*arrays) else self.drop(topic, "non-finite value (NaN/inf)")
 
-    def check(self, topic, header, *arrays):
-        return self.check_parts(topic, stamp_ns(header.stamp), header.frame_id, *arrays)
+    def check(self, topic, header, *arrays, seq=None):
+        return self.check_parts(topic, stamp_ns(header.stamp), header.frame_id, *arrays, seq=seq)
 
-    def check_parts(self, topic, ns, frame_id, *arrays, max_index=None):
+    def own(self, topic, seq, ns):
+        """False (dropped, counted) for a message not from the run's own publisher of ``topic``: its
+        publication sequence ``seq`` (rclpy's MessageInfo) breaks the stream's (nodes/provenance.py)."""
+        if self.own_stream.own(topic, seq, ns):
+            return True
+        self.drop(topic, "not from the run's publisher (publication sequence)")
+        if self.on_foreign_message is not None:
+            self.on_foreign_message()
+        return False
+
+    def check_parts(self, topic, ns, frame_id, *arrays, max_index=None, seq=None):
         """:meth:`check` for a stamp (ns) and frame_id read from the serialized message.
 
         ``max_index``: the newest sample this message may be about (e.g. the last one published);
         checked before the stamp becomes the topic's last, so a stray future stamp cannot make
-        the run's own messages look out of order."""
+        the run's own messages look out of order.  ``seq``: the publication sequence number (whose
+        message it is), checked before the order, so that a foreign copy of the next stamp cannot
+        make the run's own message look like a duplicate."""
         if not all_finite(*arrays):
             return self.drop(topic, "non-finite value (NaN/inf)")
         if self.stamp(topic, ns, frame_id) is None:
@@ -87,6 +102,8 @@ class InputGuard:
         if max_index is not None and index_of_ns(ns, self._dt) > max_index:
             return self.drop(topic, "stamp of a sample not published yet",
                              f" (sample {index_of_ns(ns, self._dt)}, last published {max_index})")
+        if not self.own(topic, seq, ns):
+            return False
         last = self._last_ns.get(topic)
         if last is not None and ns <= last:
             return self.drop(topic, "duplicate stamp" if ns == last else "out-of-order stamp",

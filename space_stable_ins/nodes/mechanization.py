@@ -114,7 +114,7 @@ class MechanizationNode(Node):
             f"R ({self.arw_norm:.3g} rad/sqrt(s)) sqrt(t)")
 
     # ------------------------------------------------------------------ input
-    def _on_imu(self, data):
+    def _on_imu(self, data, info):
         """A serialized sensor_msgs/Imu, read in place (raw subscription: no deserialisation)."""
         topic = self.sub_imu.topic_name
         self.waiting.arrived = True
@@ -124,6 +124,8 @@ class MechanizationNode(Node):
             return self.guard.drop(topic, "unreadable message")
         f, w = np.array(f), np.array(w)
         if not self.guard.finite(topic, f, w) or self.guard.stamp(topic, ns, frame) is None:
+            return
+        if not self.guard.own(topic, info.get("publication_sequence_number"), ns):        # a foreign copy of the stream
             return
         k = ad.index_of_ns(ns, self.dt)
         if k < self._next:
@@ -209,11 +211,11 @@ class MechanizationNode(Node):
         self.pub_fix.publish(self._fix)
         self.pub_vel.publish(self._vel)
 
-    def _on_angles(self, msg):
+    def _on_angles(self, msg, info):
         a = msg.vector
         ang = (a.x, a.y, a.z)
         topic = self.sub_angles.topic_name
-        if not self.guard.check(topic, msg.header, ang):
+        if not self.guard.check(topic, msg.header, ang, seq=info.get("publication_sequence_number")):
             return
         k = ad.sample_index(msg.header.stamp, self.dt)
         if (k + 1) % self.spn:

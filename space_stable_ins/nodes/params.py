@@ -183,6 +183,16 @@ def _flat(d: dict[str, Any], prefix: str = "") -> Iterable[tuple[str, str]]:
             yield f"{prefix}{k}", yaml.safe_dump(v, default_flow_style=True).strip().removesuffix("\n...")
 
 
+#: parameters every rclpy node has, whatever it declares
+RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+
+def unknown_given(node_name: str, specs: Sequence[Param], args: Sequence[str]) -> list[str]:
+    """The parameters given for ``node_name`` on its command line that its specs do not declare."""
+    known = {s.name for s in specs} | set(RCLPY_PARAMETERS)
+    return sorted(n for n in explicit_parameters(node_name, args) if n not in known)
+
+
 def check_unknown_parameters(node: Any, args: Sequence[str]) -> None:
     """A parameter given for this node (``-p``, its section of a params file) that it does not declare
     is an error (rclpy would ignore it).  Nodes with side effects call it before them."""

@@ -95,6 +95,11 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, name
     from .spinner import Spinner
 
     _Stop.args = args
+    unknown = params_mod.unknown_given(name, params, args) if params else []
+    if unknown:         # before anything starts, or a consumer would first wait for its stream
+        print(f"[ERROR] [{name}]: parameter error: unknown parameter{'s' if len(unknown) > 1 else ''} {unknown} "
+              f"for {name}; it declares: {', '.join(sorted(p.name for p in params))}", file=sys.stderr, flush=True)
+        return EXIT_PARAMETER_ERROR
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, _Stop.handler)
     try:
