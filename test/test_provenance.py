@@ -32,3 +32,11 @@ def test_lost_messages_of_the_run_stay_its_own():
     assert s.own("/t", 7, 7 * DT)                # five lost: sequence and stamp advance alike
     assert not s.own("/t", 3, 8 * DT)            # another counter
     assert s.own("/t", None, 9 * DT)             # no sequence from the middleware: taken
+
+
+def test_an_irregular_own_stream_stays_its_own():
+    """A step without attitude (its gimbal angles never came) skips a stamp, not the sequence."""
+    s = OwnStream()
+    assert s.own("/a", 10, 20 * DT) and s.own("/a", 11, 40 * DT) and s.own("/a", 12, 80 * DT)
+    assert not s.own("/a", 40, 81 * DT)          # far ahead in sequence, one step in stamp: not ours
+    assert s.own("/a", 13, 100 * DT)

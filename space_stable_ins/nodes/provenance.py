@@ -1,22 +1,23 @@
 """Which message is the run's own, per message (rclpy-free): :class:`OwnStream`.
 
 rclpy's ``MessageInfo`` carries ``publication_sequence_number``, which each publisher advances by one
-with each of its own messages on a topic.  The run's producer publishes a sample-stamped topic at a
-fixed stamp period, so between two of its messages the stamp advances by exactly (sequence
-difference) x period; a foreign publisher, even one copying the stream's rate and stamps, has a
-sequence of its own and breaks that rule.  The first message of a topic is taken as the run's (a
-publisher present before the run fails it at start: the launcher's roster).
+with each of its own messages on a topic.  The run's message is the next of its publisher's sequence;
+after messages were lost on the way, the sequence may jump ahead, but then the stamp has moved on by
+at least one stamp step per lost message.  A foreign publisher, even one copying the stream's rate
+and stamps, has a sequence of its own and breaks both (a copy started mid-run has a smaller one).
+The first message of a topic is taken as the run's (a publisher present before the run fails it at
+start: the launcher's roster).
 """
 
 from __future__ import annotations
 
 
 class OwnStream:
-    """Per topic: the last own message (sequence, stamp ns) and the stamp period per sequence step."""
+    """Per topic: the last own message (sequence, stamp ns) and the smallest stamp step between two."""
 
     def __init__(self) -> None:
         self._last: dict[str, tuple[int, int]] = {}
-        self._period: dict[str, int] = {}
+        self._step: dict[str, int] = {}
         self.foreign: dict[str, int] = {}           # topic -> messages found not to be the run's own
         self.foreign_span: dict[str, list[int]] = {}    # topic -> [first, last] stamp (ns) of those
 
@@ -30,10 +31,12 @@ class OwnStream:
             self._last[topic] = (seq, ns)
             return True
         d_seq, d_ns = seq - last[0], ns - last[1]
-        period = self._period.get(topic)
-        if d_seq > 0 and d_ns > 0 and (period is None and d_seq == 1 or period is not None and d_ns == d_seq * period):
-            if period is None:
-                self._period[topic] = d_ns
+        step = self._step.get(topic)
+        if d_seq == 1 and d_ns > 0:
+            self._step[topic] = d_ns if step is None else min(step, d_ns)
+            self._last[topic] = (seq, ns)
+            return True
+        if d_seq > 1 and step is not None and d_ns >= d_seq * step:        # messages lost on the way
             self._last[topic] = (seq, ns)
             return True
         self.foreign[topic] = self.foreign.get(topic, 0) + 1
