@@ -16,8 +16,20 @@ class CommandError(Exception):
     """A user-facing error: printed without a traceback, exit status 2."""
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (no usage block): ``ssins run: error: ... (see ssins run --help)``."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def one_line(exc):
+    """An error's text on one line (a library's message may span several)."""
+    return "; ".join(x.strip() for x in str(exc).splitlines() if x.strip()) or type(exc).__name__
+
+
 def build_parser():
-    parser = argparse.ArgumentParser(prog="ssins", description=__doc__.splitlines()[0])
+    parser = Parser(prog="ssins", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         try:
@@ -37,12 +49,13 @@ def main(argv=None):
         print("ssins: interrupted", file=sys.stderr)
         return 130
     from .bags.errors import BagError
+    from .checks import InputError
     from .core.platform import PlatformError
     from .core.scenario import ScenarioError
     try:
         return args.func(args) or 0
-    except (CommandError, ScenarioError, FileNotFoundError, BagError, PlatformError) as exc:
-        print(f"ssins {args.command}: error: {exc}", file=sys.stderr)
+    except (CommandError, InputError, ScenarioError, FileNotFoundError, BagError, PlatformError) as exc:
+        print(f"ssins {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:       # Ctrl-C in a long batch, study or Monte Carlo run
         print(f"ssins {args.command}: interrupted", file=sys.stderr)

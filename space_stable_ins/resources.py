@@ -1,4 +1,4 @@
-"""Locate installed data (config/*.yaml, msg_defs/*.msg) of space_stable_ins.
+"""Locate installed data (config/*.yaml, msg_defs/*.msg) of space_stable_ins, and the shipped scenarios.
 
 Works for a colcon/ament install, a source checkout and a plain pip install.
 No ROS import at module import time.
@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 
 PACKAGE = 'space_stable_ins'
+#: the file of config/ that holds node parameters, not a scenario
+NODE_PARAMETERS = 'nodes.yaml'
 
 
 def _has_data(path):
@@ -39,3 +41,26 @@ def config_path(name):
 def msg_defs_dir():
     """Directory holding the .msg definitions."""
     return share_dir() / 'msg_defs'
+
+
+def shipped_scenarios():
+    """{name: path} of the scenarios in config/ (``default``, ``paper_168h``, ...), by name."""
+    config = share_dir() / 'config'
+    return {p.stem: p for p in sorted(config.glob('*.yaml')) if p.name != NODE_PARAMETERS}
+
+
+def scenario_path(name_or_path):
+    """The file of a scenario given as a path or as the name of a shipped one (``default``, ``paper_168h.yaml``).
+
+    An existing file, or anything with a directory part, is a path; a bare name that is not a file here is
+    looked up among :func:`shipped_scenarios` (returned unchanged when it is none of them).
+    """
+    path = Path(name_or_path).expanduser()
+    try:
+        if path.exists() or path.parent != Path('.'):
+            return path
+    except (OSError, ValueError):           # a name too long, a NUL byte: the loader says so
+        return path
+    stem = path.stem if path.suffix in ('.yaml', '.yml') else path.name
+    return shipped_scenarios().get(stem, path)
+

@@ -11,6 +11,7 @@ are refused unless allowed, short gaps interpolated.
 
 import sys
 
+from .. import checks
 from ..cli import CommandError
 
 
@@ -41,6 +42,11 @@ def run(args):
     from ..core import units as u
     from .raw import Progress
 
+    checks.input_path(args.bag, "BAG")
+    if args.plot is not None:
+        checks.output_file(args.plot, "--plot")
+    if not args.max_gap_s >= 0:
+        raise CommandError(f"--max-gap-s must be >= 0, got {args.max_gap_s}")
     topics = bag_reader.bag_topics(args.bag)
     if args.topic not in topics:
         bag_reader.read_series(args.bag, args.topic, [])      # raises TopicNotFoundError with the list

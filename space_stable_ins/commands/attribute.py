@@ -3,16 +3,19 @@
 import json
 from pathlib import Path
 
+from .. import checks
 from ..cli import CommandError
 from ..core import scenario
 from ..progress import Progress
+from ..resources import scenario_path, shipped_scenarios
 
 
 def add_parser(sub):
     p = sub.add_parser("attribute", help="split a run's position error into the contribution of each error source",
                        description="RUN is a scenario YAML (batch run) or a run's bag (ssins graph --record or "
                                    "ssins run --record): its stored scenario and its recorded error are used.")
-    p.add_argument("run", help="scenario YAML or a run's rosbag2 bag (directory / .mcap / .db3)")
+    p.add_argument("run", help="scenario YAML (or a shipped scenario's name) or a run's rosbag2 bag "
+                               "(directory / .mcap / .db3)")
     p.add_argument("--method", choices=("sim", "eq14"), default="sim",
                    help="sim: single-source batch runs (default); eq14: Eq. (12)/(14) for the constant terms")
     p.add_argument("--hours", type=float, help="override duration_h (scenario files only)")
@@ -27,9 +30,17 @@ def _is_bag(path):
 
 def load_run(path, hours=None):
     """(scenario, recorded (t, lat, lon) or None) of a scenario file or a bag."""
-    path = Path(path)
-    if not path.exists():
-        raise CommandError(f"{path}: no such scenario file or bag")
+    path = scenario_path(path)
+    try:
+        exists = path.exists()
+    except (OSError, ValueError):
+        exists = True                        # checks.input_path names the problem
+    if not exists:
+        raise CommandError(f"{path}: no such scenario file or bag; the shipped scenarios, by name: "
+                           + ", ".join(shipped_scenarios()))
+    checks.input_path(path, "RUN")
+    if hours is not None:
+        checks.positive(hours, "--hours")
     if _is_bag(path):
         from ..bags import runbag         # errors are BagError, printed by cli.main
         scn = scenario.loads(runbag.scenario_text(path))
@@ -42,15 +53,17 @@ def load_run(path, hours=None):
         return scn, (s["t"], s["lat"], s["lon"])
     scn = scenario.load(path)
     if hours is not None:
-        if not hours > 0:
-            raise CommandError(f"--hours must be > 0, got {hours}")
         scn = scn.with_changes(duration_h=hours)
+    checks.batch_memory(scn)
     return scn, None
 
 
 def run(args):
     from ..report import plots
     from ..studies import attribution
+    checks.output_dir(args.out, "--out")
+    if args.json is not None:
+        checks.output_file(args.json, "--json")
     scn, full = load_run(args.run, args.hours)
     res, t, parts, e_full, residual = attribution.attribute(scn, args.method, full,
                                                             progress=Progress(f"attribute {scn.name}"))

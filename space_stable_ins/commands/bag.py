@@ -6,8 +6,11 @@
 * ``ssins bag play BAG [--topics ...] [--rate R | --lockstep]``: the ``bag_play`` node, in this process.
 """
 
+import math
 import os
 import sys
+
+from .. import checks
 
 #: ``ssins bag repair`` refuses a bag written to more recently (the recorder flushes every 1 s)
 IDLE_S = 3.0
@@ -58,6 +61,7 @@ def add_parser(subparsers):
 
 def run_info(args):
     from ..bags import runbag
+    checks.input_path(args.bag, "BAG")
     s = runbag.summary(args.bag)
     print(f"{s.path}: {len(s.topics)} topics, {s.total} messages"
           + (f", {s.duration_s:.3f} s (bag time {s.first_ns * 1e-9:.3f} .. {s.last_ns * 1e-9:.3f} s)"
@@ -83,6 +87,9 @@ def run_repair(args):
 
     def progress(label, fraction):
         bars.setdefault(label, Progress(f"repair: {label}"))(fraction)
+    checks.input_path(args.bag, "BAG")
+    if args.out is not None:
+        checks.new_bag(args.out, "--out")
     rep = repair.repair(args.bag, out=args.out, discard_original=args.discard_original,
                         progress=None if args.quiet else progress, idle_s=0.0 if args.force else IDLE_S)
     if rep.intact:
@@ -121,8 +128,13 @@ def play_argv(args):
 
 def run_play(args):
     from ..cli import CommandError
-    if args.rate is not None and not args.rate >= 0:
-        raise CommandError(f"--rate must be >= 0, got {args.rate}")
+    if args.rate is not None and not (args.rate >= 0 and math.isfinite(args.rate)):
+        raise CommandError(f"--rate must be a finite number >= 0, got {args.rate}")
+    checks.input_path(args.bag, "BAG")
+    from ..bags.reader import bag_topics
+    bag_topics(args.bag)                  # a bag that does not open: BagError now, before the node starts
+    if args.window_samples is not None and args.window_samples < 1:
+        raise CommandError(f"--window-samples must be >= 1, got {args.window_samples}")
     if args.domain_id is not None:
         if not 0 <= args.domain_id <= 232:
             raise CommandError(f"--domain-id must be in 0..232, got {args.domain_id}")

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import checks
 from ..cli import CommandError
 from ..progress import Progress
 
@@ -27,13 +28,20 @@ def add_parser(sub):
     p.set_defaults(func=run)
 
 
+#: a latitude sweep START:STOP:STEP has at most this many values (the plot's resolution is far coarser)
+MAX_LATITUDES = 1000
+
+
 def parse_latitudes(text):
     """'40' | '20,40,60' | '0:80:10' -> list of floats, each in [-89, 89]."""
     try:
         if ":" in text:
             start, stop, step = (float(x) for x in text.split(":"))
-            if step <= 0:
+            if not step > 0:
                 raise ValueError
+            count = (stop - start) / step + 1
+            if not 1 <= count <= MAX_LATITUDES:
+                raise CommandError(f"--lat {text!r}: {count:.4g} latitudes; give 1 to {MAX_LATITUDES}")
             lats = list(np.arange(start, stop + 0.5 * step, step))
         else:
             lats = [float(x) for x in text.split(",") if x.strip()]
@@ -47,11 +55,27 @@ def parse_latitudes(text):
 def run(args):
     from ..report import plots
     from ..studies import budget, terms
-    if not (np.isfinite(args.target_nmi) and args.target_nmi > 0):
-        raise CommandError(f"--target-nmi must be a positive number, got {args.target_nmi}")
-    if not (np.isfinite(args.days) and args.days > 0):
-        raise CommandError(f"--days must be a positive number, got {args.days}")
+    checks.positive(args.target_nmi, "--target-nmi")
+    checks.positive(args.days, "--days")
+    checks.positive(args.nav_rate, "--nav-rate")
     lats = parse_latitudes(args.lat)
+    checks.budget_memory(args.days)
+    if not args.no_check:
+        from ..studies.budget import check_scenario
+        checks.batch_memory(check_scenario({}, 24.0 * args.days, lats[0], args.nav_rate),
+                            what=f"the check simulations over {args.days:g} days")
+    checks.output_dir(args.out, "--out")
+    if args.json is not None:
+        checks.output_file(args.json, "--json")
+        if args.physics:
+            checks.output_file(Path(args.json).with_name(Path(args.json).stem + "_physics.json"), "--json")
+    params = None
+    if args.physics:
+        from ..studies import physics
+        try:
+            params = physics.parse_overrides(args.param)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from None
     out = Path(args.out)
     results = []
     for lat in lats:
@@ -74,11 +98,6 @@ def run(args):
     result["plots"] = [png]
     print(f"wrote {png}")
     if args.physics:
-        from ..studies import physics
-        try:
-            params = physics.parse_overrides(args.param)
-        except ValueError as exc:
-            raise CommandError(str(exc)) from None
         phys = physics.run_physics(result, params)
         print(physics.format_table(phys))
         phys["plots"] = [plots.physics_requirements(out / "physics_requirements.png", phys["rows"],

@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+from .. import checks
 from ..cli import CommandError
 
 
@@ -29,6 +30,12 @@ def run(args):
     from .. import compare as cmp_mod
     if args.fail_above is not None and not args.fail_above >= 0:
         raise CommandError(f"--fail-above must be >= 0, got {args.fail_above}")
+    for run in args.runs:
+        checks.input_path(run, "RUN")
+    if args.json is not None:
+        checks.output_file(args.json, "--json")
+    if not args.no_plots:
+        checks.output_dir(args.out, "--out")
     try:
         cmp = cmp_mod.compare(args.runs)
     except cmp_mod.CompareError as exc:

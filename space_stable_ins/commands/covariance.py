@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+from .. import checks
 from ..cli import CommandError
 from ..core import scenario
 
@@ -12,7 +13,7 @@ def add_parser(sub):
                        description="1-sigma latitude / east envelopes of the linear error model with the "
                                    "scenario's random terms as process noise and its constant terms as random "
                                    "constants (normal / sign draw) - what ssins montecarlo estimates by sampling.")
-    p.add_argument("--scenario", required=True, help="scenario YAML (a vehicle at rest)")
+    p.add_argument("--scenario", required=True, help="scenario YAML, or a shipped one's name (a vehicle at rest)")
     p.add_argument("--hours", type=float, help="override duration_h")
     p.add_argument("--draw", choices=("normal", "sign", "fixed"), default="normal",
                    help="how the constant terms are drawn (as ssins montecarlo --draw)")
@@ -24,9 +25,13 @@ def add_parser(sub):
 def run(args):
     from ..report import plots
     from ..studies import covariance
-    if args.hours is not None and not args.hours > 0:
-        raise CommandError(f"--hours must be > 0, got {args.hours}")
+    if args.hours is not None:
+        checks.positive(args.hours, "--hours")
+    checks.output_dir(args.out, "--out")
+    if args.json is not None:
+        checks.output_file(args.json, "--json")
     scn = scenario.load(args.scenario)
+    checks.covariance_memory(scn if args.hours is None else scn.with_changes(duration_h=args.hours))
     try:
         res, cov = covariance.run_covariance(scn, args.hours, draw=args.draw)
     except ValueError as exc:

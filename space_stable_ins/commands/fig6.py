@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli import CommandError
+from .. import checks
 
 PAPER = {"a": "about 1 nmile per 4 h", "b": "about 1 nmile per 7 days (168 h)"}
 FULL = {"raw_h": 7.0, "a_h": 7.0, "b_h": 168.0}
@@ -115,14 +115,19 @@ def run_fig6(args):
     from .raw import Progress
 
     d = QUICK if args.quick else FULL
-    out = Path(args.out)
+    out = checks.output_dir(args.out, "--out")
+    if args.raw is not None:
+        checks.input_path(args.raw, "--raw")
+        from ..bags.reader import bag_topics
+        bag_topics(args.raw)              # a bag that does not open: BagError now, not after the synthesis
+    scn_a, model_path = _model_scenario(args, d["a_h"])
+    scn_b, _ = _model_scenario(args, d["b_h"])
+    checks.batch_memory(scn_b, runs=2)
     out.mkdir(parents=True, exist_ok=True)
     quiet = args.quiet
     # --- raw data (Figure 5)
-    if args.raw:
+    if args.raw is not None:
         bag = Path(args.raw)
-        if not bag.exists():
-            raise CommandError(f"raw-data bag {bag} does not exist")
         synth = None
     else:
         bag = out / f"raw_{d['raw_h']:g}h"
@@ -130,8 +135,6 @@ def run_fig6(args):
         from ..bags import rawdata as rawbag
         synth = rawbag.write_bag(bag, rawdata.RawModel(), 200.0, d["raw_h"], args.seed, overwrite=True,
                                   progress=Progress("synth", 0.25, enabled=not quiet))
-    scn_a, model_path = _model_scenario(args, d["a_h"])
-    scn_b, _ = _model_scenario(args, d["b_h"])
     noise_a = replay_bag.make_extra_gyro_noise(_replay_cfg(args, bag, LEVEL_A), scn_a.imu_rate, scn_a.duration)
     noise_b = replay_bag.make_extra_gyro_noise(_replay_cfg(args, bag, LEVEL_B), scn_b.imu_rate, scn_b.duration)
     print(noise_a.report.format())

@@ -1,8 +1,13 @@
 """``ssins graph``: the node graph as separate supervised processes, recorded to a bag."""
 
+import os
 import sys
 
+from .. import checks
 from ..cli import CommandError
+
+#: the sensor_simulator's own bound on its real_time_factor parameter (nodes/sensor_simulator.py declares it)
+REAL_TIME_FACTOR_MAX = 1e6
 
 
 def add_parser(subparsers):
@@ -12,7 +17,8 @@ def add_parser(subparsers):
                     "bag_recorder as separate processes (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), "
                     "supervise them, print the error summary and plot the errors read back from the bag.")
     p.add_argument("--scenario", default=None,
-                   help="scenario YAML (e.g. config/default.yaml); with --play: default the bag's scenario")
+                   help="scenario YAML, or the name of a shipped one (default, paper_168h, ...); with --play: "
+                        "default the bag's scenario")
     p.add_argument("--hours", type=float, default=None, help="duration override (h)")
     p.add_argument("--record", required=True, help="bag to write (a rosbag2 directory; must not exist)")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
@@ -63,9 +69,44 @@ def node_params(items):
     return out
 
 
+def check_args(args):
+    """The options a run would trip on later (a plot path after the run, a DDS profile in every node),
+    checked before :func:`graph.runner.run_graph` starts anything; InputError / CommandError, exit 2."""
+    from ..graph.domain import DomainError, explicit_domain
+    for name in ("hours", "imu_rate", "nav_rate", "stall_timeout"):
+        if getattr(args, name) is not None:
+            checks.positive(getattr(args, name), "--" + name.replace("_", "-"))
+    checks.positive(args.real_time_factor, "--real-time-factor", REAL_TIME_FACTOR_MAX,
+                    "the sensor_simulator's limit")
+    try:
+        explicit_domain(args.domain_id)
+    except DomainError as exc:
+        raise CommandError(str(exc)) from None
+    checks.output_dir(args.record, "--record")
+    for option, value in (("--summary", args.summary), ("--plot", args.plot)):
+        if value is not None:
+            checks.output_file(value, option)
+    if args.log_dir is not None:
+        checks.output_dir(args.log_dir, "--log-dir")
+    if args.play is not None:
+        checks.input_path(args.play, "--play")
+    if args.dds_profile not in ("auto", "tuned", "none"):
+        checks.xml_file(args.dds_profile, "--dds-profile")
+    elif args.dds_profile == "auto" and os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
+        checks.xml_file(os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"], "FASTRTPS_DEFAULT_PROFILES_FILE")
+    if args.scenario is not None:
+        from ..core import scenario
+        scn = scenario.load(args.scenario)
+        changes = {k: v for k, v in (("duration_h", args.hours), ("imu_rate_hz", args.imu_rate),
+                                     ("nav_rate_hz", args.nav_rate)) if v is not None}
+        checks.graph_disk(scn.with_changes(**changes) if changes else scn, args.record)
+
+
 def options_from_args(args, **extra):
     from ..graph.runner import GraphOptions
-    return GraphOptions(scenario_file=args.scenario, record=args.record, hours=args.hours,
+    from ..resources import scenario_path
+    scenario_file = None if args.scenario is None else str(scenario_path(args.scenario))
+    return GraphOptions(scenario_file=scenario_file, record=args.record, hours=args.hours,
                         storage=args.storage, domain_id=args.domain_id, imu_rate=args.imu_rate,
                         nav_rate=args.nav_rate, plot=args.plot, summary=args.summary,
                         log_dir=args.log_dir, force=args.force, stall_timeout=args.stall_timeout,
@@ -88,4 +129,5 @@ def execute(opts, out=None):
 
 
 def run(args):
+    check_args(args)
     return execute(options_from_args(args))

@@ -1,8 +1,10 @@
 """``ssins montecarlo``: Monte Carlo of a scenario (in-process or on Dask), statistics over time and PNGs."""
 
 import json
+import sys
 from pathlib import Path
 
+from .. import checks
 from ..cli import CommandError
 from ..core import scenario
 from ..progress import Progress
@@ -14,7 +16,7 @@ def add_parser(sub):
                                    "realise its random processes, run them all; mean, RMS, 50/95 % radial error "
                                    "and CEP over time.  Small N runs in-process, large N on a dask.distributed "
                                    "LocalCluster, or on an existing cluster with --scheduler.")
-    p.add_argument("--scenario", required=True, help="scenario YAML")
+    p.add_argument("--scenario", required=True, help="scenario YAML, or the name of a shipped one")
     p.add_argument("--runs", type=int, required=True, help="number of runs")
     p.add_argument("--hours", type=float, help="override duration_h")
     p.add_argument("--draw", choices=("normal", "sign", "fixed"), default="normal",
@@ -23,6 +25,8 @@ def add_parser(sub):
                    help="auto: in-process up to 32 runs, else Dask")
     p.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask scheduler (tcp://host:port)")
     p.add_argument("--workers", type=int, default=2, help="workers of the LocalCluster (default 2)")
+    p.add_argument("--worker-timeout", type=float, default=60.0, metavar="S",
+                   help="Dask: give up (exit 1) when the cluster has had no worker for this long (default 60 s)")
     p.add_argument("--nav-rate", type=float, help="navigation rate of the runs (Hz; default: the scenario's)")
     p.add_argument("--covariance", action="store_true", help="overlay the covariance analysis (normal draw)")
     p.add_argument("--json", metavar="FILE", help="write the study as JSON (kind 'montecarlo')")
@@ -35,17 +39,29 @@ def run(args):
     from ..studies import covariance, montecarlo
     if args.runs < 1:
         raise CommandError(f"--runs must be >= 1, got {args.runs}")
-    if args.hours is not None and not args.hours > 0:
-        raise CommandError(f"--hours must be > 0, got {args.hours}")
+    if args.hours is not None:
+        checks.positive(args.hours, "--hours")
+    if args.nav_rate is not None:
+        checks.positive(args.nav_rate, "--nav-rate")
     if args.workers < 1:
         raise CommandError(f"--workers must be >= 1, got {args.workers}")
+    checks.positive(args.worker_timeout, "--worker-timeout")
+    if args.scheduler is not None and not montecarlo.is_scheduler_address(args.scheduler):
+        raise CommandError(f"--scheduler {args.scheduler!r}: expected an address such as tcp://host:8786")
+    checks.output_dir(args.out, "--out")
+    if args.json is not None:
+        checks.output_file(args.json, "--json")
     scn = scenario.load(args.scenario)
     if args.nav_rate is not None:
         scn = scn.with_changes(nav_rate_hz=args.nav_rate)
+    checks.montecarlo_memory(scn if args.hours is None else scn.with_changes(duration_h=args.hours), args.runs)
     try:
         res, (t, lat, lon) = montecarlo.run_montecarlo(
             scn, args.runs, args.hours, args.draw, args.executor, args.scheduler, args.workers,
-            progress=Progress(f"montecarlo {scn.name} ({args.runs} runs)"))
+            progress=Progress(f"montecarlo {scn.name} ({args.runs} runs)"), worker_timeout=args.worker_timeout)
+    except montecarlo.ClusterError as exc:
+        print(f"ssins montecarlo: FAILED: {exc}", file=sys.stderr)
+        return 1
     except ValueError as exc:
         raise CommandError(str(exc)) from None
     except OSError as exc:

@@ -9,7 +9,11 @@
 import sys
 import time
 
+from .. import checks
 from ..cli import CommandError
+
+#: bytes per ComagnetometerSample in a raw-data bag (measured: 4.73 MB for 36,000 samples, mcap; sqlite3 less)
+BAG_BYTES_PER_SAMPLE = 140
 
 
 class Progress:
@@ -91,12 +95,14 @@ def model_from_args(args):
 
 
 def run_synth(args):
-    if not args.hours > 0:
-        raise CommandError(f"--hours must be > 0, got {args.hours}")
-    if not args.rate > 0:
-        raise CommandError(f"--rate must be > 0, got {args.rate}")
+    checks.positive(args.hours, "--hours")
+    checks.positive(args.rate, "--rate")
     model = model_from_args(args)
+    out = checks.new_bag(args.out, "--out", args.force)
     n = int(round(args.hours * 3600 * args.rate))
+    checks.disk(n * BAG_BYTES_PER_SAMPLE, out,
+                f"a {args.hours:g}-h record at {args.rate:g} Hz ({checks.format_count(n)} samples)",
+                "a shorter record (--hours)")
     print(f"synthesising {args.hours:g} h at {args.rate:g} Hz ({n} samples, seed {args.seed}) -> {args.out}",
           file=sys.stderr)
     t0 = time.perf_counter()
@@ -114,6 +120,7 @@ def run_synth(args):
 
 def run_info(args):
     from ..bags.reader import bag_topics
+    checks.input_path(args.bag, "BAG")
     topics = bag_topics(args.bag)
     if not topics:
         print(f"{args.bag}: no topics")

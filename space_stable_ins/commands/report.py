@@ -1,6 +1,10 @@
 """``ssins report RUN_OR_STUDY``: one self-contained HTML page (tables, embedded PNGs; nothing fetched)."""
 
+from .. import checks
 from ..cli import CommandError
+
+#: a study JSON of a long run at a fine output interval is tens of MB
+MAX_STUDY_BYTES = 256 << 20
 
 
 def add_parser(sub):
@@ -15,6 +19,10 @@ def add_parser(sub):
 
 def run(args):
     from ..report.html import ReportError, write_report
+    if checks.input_path(args.source, "RUN_OR_STUDY").is_file():
+        checks.input_file(args.source, "RUN_OR_STUDY", MAX_STUDY_BYTES)
+    if args.out is not None:
+        checks.output_file(args.out, "--out")
     try:
         out, doc = write_report(args.source, args.out)
     except ReportError as exc:

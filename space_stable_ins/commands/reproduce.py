@@ -1,6 +1,6 @@
 """``ssins reproduce table1|table2|fig6``: the paper's results, computed."""
 
-from .. import reproduce
+from .. import checks, reproduce
 from ..progress import Progress
 
 
@@ -31,7 +31,22 @@ def _progress(case):
     return Progress(f"  {case:9s}")
 
 
+def _check(args):
+    """Options of table1 / table2, checked before the first run: numbers, outputs, the memory of every case."""
+    checks.positive(args.hours, "--hours")
+    checks.positive(args.nav_rate, "--nav-rate")
+    if args.json is not None:
+        checks.output_file(args.json, "--json")
+    if getattr(args, "plots", None) is not None:
+        checks.output_dir(args.plots, "--plots")
+    first = next(iter(reproduce.CASES))
+    scn = reproduce.case_scenario(first, args.hours, args.nav_rate, args.horizontal_damping)
+    checks.batch_memory(scn, runs=len(reproduce.CASES),
+                        what=f"the {len(reproduce.CASES)} {args.hours:g}-h runs of Table 2 (all kept for the table)")
+
+
 def _run_table2(args):
+    _check(args)
     print(f"latitude inferred from Table 2 (Eq. 14 fit of its longitude column): "
           f"{reproduce.infer_latitude():.1f} deg; running at {reproduce.LATITUDE_DEG} deg N")
     table, results = reproduce.run_table2(args.hours, args.nav_rate, args.horizontal_damping, _progress)
@@ -45,6 +60,7 @@ def _run_table2(args):
 
 
 def _run_table1(args):
+    _check(args)
     _, results = reproduce.run_table2(args.hours, args.nav_rate, args.horizontal_damping, _progress)
     rows = reproduce.table1_check(results)
     print(reproduce.format_table1(rows))

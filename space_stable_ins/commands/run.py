@@ -1,18 +1,16 @@
 """``ssins run SCENARIO [--record OUT.mcap]``: the batch engine on a scenario file, with a summary, CSV and
 PNG, and optionally a rosbag2 bag with the node graph's result topics (bags/batchbag.py)."""
 
-from pathlib import Path
-
 import numpy as np
 
-from .. import runs
+from .. import checks, runs
 from ..cli import CommandError
 from ..core import scenario
 
 
 def add_parser(sub):
     p = sub.add_parser("run", help="run a scenario through the batch engine")
-    p.add_argument("scenario", help="scenario YAML file (see config/)")
+    p.add_argument("scenario", help="scenario YAML file, or the name of a shipped one (default, paper_168h, ...)")
     p.add_argument("--hours", type=float, help="override duration_h")
     p.add_argument("--seed", type=int, help="override the random seed")
     p.add_argument("--horizontal-damping", action="store_true", help="switch on level velocity damping")
@@ -26,6 +24,13 @@ def add_parser(sub):
 
 
 def run(args):
+    out = checks.output_dir(args.out, "--out")
+    if args.record is not None:
+        checks.new_bag(args.record, "--record", args.force)
+    if args.hours is not None:
+        checks.positive(args.hours, "--hours")
+    if args.seed is not None and args.seed < 0:
+        raise CommandError(f"--seed must be >= 0, got {args.seed}")
     scn = scenario.load(args.scenario)
     changes = {}
     if args.hours is not None:
@@ -36,11 +41,11 @@ def run(args):
         changes["damping"] = dict(scn.raw.get("damping") or {}, horizontal=True)
     if changes:
         scn = scn.with_changes(**changes)
+    checks.batch_memory(scn)
     try:
         res, bag = runs.run_batch(scn, args.record, storage=args.storage, force=args.force)
     except runs.RunError as exc:
         raise CommandError(str(exc)) from None
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     csv = out / f"{scn.name}_errors.csv"
     np.savetxt(csv, np.column_stack([res.t, res.lat_err_nmi, res.lon_err_nmi,

@@ -2,6 +2,7 @@
 error through the batch engine as a bag, a short node-graph run of it as a bag, and ``ssins compare`` of
 the two; PNGs, bags and a summary in out/.  A previous run's outputs in out/ are replaced."""
 
+from .. import checks
 from ..cli import CommandError
 
 
@@ -19,11 +20,19 @@ def add_parser(subparsers):
 
 
 def run(args):
+    from ..core import scenario
+    from ..graph.domain import DomainError, explicit_domain
     from ..mainjob import format_result, main_job
     for name in ("hours", "graph_hours"):
-        value = getattr(args, name)
-        if not value > 0:
-            raise CommandError(f"--{name.replace('_', '-')} must be > 0, got {value}")
+        checks.positive(getattr(args, name), f"--{name.replace('_', '-')}")
+    checks.output_dir(args.out, "--out")
+    try:
+        explicit_domain(args.domain_id)
+    except DomainError as exc:
+        raise CommandError(str(exc)) from None
+    scn = scenario.load("default")
+    checks.batch_memory(scn.with_changes(duration_h=args.hours))
+    checks.graph_disk(scn.with_changes(duration_h=args.graph_hours), args.out)
     res = main_job(args.out, hours=args.hours, graph_hours=args.graph_hours, storage=args.storage,
                    domain_id=args.domain_id)
     print(format_result(res), flush=True)

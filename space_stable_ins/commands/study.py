@@ -3,7 +3,7 @@
 import json
 from pathlib import Path
 
-from .. import cli
+from .. import checks, cli
 from ..core import scenario
 from ..progress import Progress
 from ..resources import config_path
@@ -15,7 +15,8 @@ def add_parser(sub):
     q = what.add_parser("bandwidth", help="Sect. 3.2: comagnetometer bandwidth and measurement mode vs the "
                                           "platform servo, isolation, drift and navigation error")
     q.add_argument("--scenario", default=None,
-                   help="base scenario with a platform: section (default: config/platform_sea_state.yaml)")
+                   help="base scenario with a platform: section, a file or a shipped one's name "
+                        "(default: platform_sea_state)")
     q.add_argument("--bandwidths", default="1,3,10,30,100,300,1000", help="comma-separated, Hz")
     q.add_argument("--modes", default="rate,angle", help="comma-separated: rate, angle")
     q.add_argument("--hours", type=float, default=168.0, help="navigation duration (h)")
@@ -45,10 +46,15 @@ def run_bandwidth(args):
     if bad or not modes:
         raise cli.CommandError(f"--modes: {args.modes!r}: use rate and/or angle")
     for name in ("window_s", "hours"):
-        if not getattr(args, name) > 0:
-            raise cli.CommandError(f"--{name.replace('_', '-')}: must be > 0, got {getattr(args, name)!r}")
+        checks.positive(getattr(args, name), f"--{name.replace('_', '-')}")
+    bandwidths = _floats(args.bandwidths, "bandwidths")
+    if args.json is not None:
+        checks.output_file(args.json, "--json")
+    if args.plots is not None:
+        checks.output_dir(args.plots, "--plots")
     scn = scenario.load(args.scenario or config_path("platform_sea_state.yaml"))
-    options = bandwidth.StudyOptions(bandwidths=_floats(args.bandwidths, "bandwidths"), modes=modes,
+    checks.batch_memory(scn.with_changes(duration_h=args.hours if args.method == "full" else args.window_s / 3600.0))
+    options = bandwidth.StudyOptions(bandwidths=bandwidths, modes=modes,
                                      window_s=args.window_s, hours=args.hours, full=args.method == "full")
     bar = Progress("study bandwidth")
 

@@ -25,7 +25,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import yaml
 
 from . import comagnetometer as cm
 from . import errors as errmod
@@ -82,7 +81,7 @@ def _num(d, key, default, where, positive=False):
     val = d.get(key, default)
     try:
         val = float(val)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):      # OverflowError: an integer beyond any float
         raise ScenarioError(f"{where}{key}: expected a number, got {val!r}") from None
     if not np.isfinite(val):
         raise ScenarioError(f"{where}{key}: must be finite, got {val!r}")
@@ -359,6 +358,8 @@ def from_mapping(raw):
     if abs(out_iv * nav_rate - round(out_iv * nav_rate)) > 1e-9 or round(out_iv * nav_rate) < 1:
         raise ScenarioError(f"output_interval_s ({out_iv}) must be a whole number of navigation steps")
     duration = _num(raw, "duration_h", 1.0, "", positive=True) * u.HOUR
+    if not math.isfinite(duration):
+        raise ScenarioError(f"duration_h: {raw.get('duration_h')!r} h is beyond any run")
     if duration * nav_rate < 1.0 - 1e-9:
         raise ScenarioError(f"duration_h ({duration / u.HOUR:g} h = {duration:g} s) is shorter than one "
                             f"navigation step (1 / nav_rate_hz = {1.0 / nav_rate:g} s)")
@@ -383,20 +384,33 @@ def from_mapping(raw):
 
 
 def load(path):
-    """Load and validate a scenario YAML file."""
+    """Load and validate a scenario: a YAML file, or the name of a shipped one (``default``, ``paper_168h`` ...).
+
+    Files that are not UTF-8 text (binary, Latin-1), larger than ``checks.MAX_YAML_BYTES``, nested too
+    deeply or not YAML raise ScenarioError naming the file, as an invalid mapping does.
+    """
+    from .. import checks
+    from ..resources import scenario_path, shipped_scenarios
+    where = scenario_path(path)
     try:
-        with open(path, encoding="utf-8") as fh:
-            raw = yaml.safe_load(fh)
-    except OSError as exc:
-        raise ScenarioError(f"cannot read scenario file {path}: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"scenario file {path} is not valid YAML: {exc}") from None
+        exists = where.exists()
+    except (OSError, ValueError):
+        exists = True                     # let the reader name the problem (a name too long ...)
+    if not exists:
+        raise ScenarioError(f"cannot read scenario file {where}: no such file; the shipped scenarios, by name: "
+                            + ", ".join(shipped_scenarios()))
+    try:
+        raw = checks.read_yaml(where, "scenario file")
+    except checks.InputError as exc:
+        raise ScenarioError(str(exc)) from None
     return from_mapping(raw)
 
 
 def loads(text):
-    """Validate a scenario given as YAML text (as stored in a bag)."""
+    """Validate a scenario given as YAML text or bytes (as stored in a bag), checked as :func:`load` checks files."""
+    from .. import checks
     try:
-        return from_mapping(yaml.safe_load(text))
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"scenario text is not valid YAML: {exc}") from None
+        raw = checks.load_yaml(checks.decode_text(text, "scenario text", checks.MAX_YAML_BYTES), "scenario text")
+    except checks.InputError as exc:
+        raise ScenarioError(str(exc)) from None
+    return from_mapping(raw)

@@ -14,8 +14,14 @@ function runs in this process or as Dask tasks (a LocalCluster, or an existing
 scheduler), with no distribution code of our own.
 """
 
+import contextlib
 import copy
 import math
+import re
+import signal
+import sys
+import threading
+import time
 
 import numpy as np
 
@@ -91,31 +97,116 @@ def run_inprocess(raw, n_runs, draw="normal", progress=None):
     return _stack(parts)
 
 
-def run_dask(raw, n_runs, draw="normal", scheduler=None, n_workers=2, progress=None):
-    """The same blocks as Dask tasks: on ``scheduler`` (an address) or on a new LocalCluster of n_workers."""
-    from dask.distributed import Client, LocalCluster, as_completed
-    cluster = None
-    if scheduler:
-        client = Client(scheduler, timeout="5s")
-    else:
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, worker_dashboard_address=None, silence_logs=40)
-        client = Client(cluster)
+class ClusterError(RuntimeError):
+    """The Dask cluster cannot finish the runs (no worker left, a block's workers killed): a runtime failure."""
+
+
+#: how long a cluster may have no worker before the Monte Carlo gives up (``--worker-timeout``)
+WORKER_TIMEOUT_S = 60.0
+_POLL_S = 0.25
+_SCHEDULER_ADDRESS = re.compile(r"^((tcp|tls|ws|wss|ucx|inproc)://)?[^\s/:]+(:\d{1,5})?$")
+
+
+def is_scheduler_address(text):
+    """``tcp://host:port``, ``tls://...`` or ``host:port``: what ``dask.distributed.Client`` connects to."""
+    return bool(_SCHEDULER_ADDRESS.match(text or ""))
+
+
+@contextlib.contextmanager
+def _sigint_blocked():
+    """SIGINT blocked in this thread while the cluster starts: its loop thread, and the worker processes
+    that thread spawns, inherit the mask.  A Ctrl-C to the process group then reaches this process only
+    (KeyboardInterrupt here, the cluster closed in order), not every worker with a traceback of its own;
+    one that comes during the start is delivered when this block ends."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    # multiprocessing starts its resource tracker with SIGINT blocked and then *unblocks* it in the thread
+    # that asked (the cluster's loop thread): start it here first, so that it is never started there
+    from multiprocessing import resource_tracker
+    resource_tracker.ensure_running()
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        workers = max(1, len(client.scheduler_info()["workers"]))
-        bl = blocks(n_runs, workers)
-        futures = [client.submit(run_block, raw, idx, draw, pure=False) for idx in bl]
-        order = {f.key: k for k, f in enumerate(futures)}
-        parts = [None] * len(bl)
-        for done, fut in enumerate(as_completed(futures), 1):
-            parts[order[fut.key]] = fut.result()
-            if progress:
-                progress(done / len(bl))
-        return _stack(parts)
+        yield
     finally:
-        client.close()
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _quiet_dask():
+    """After a Ctrl-C: the cluster's teardown messages (connections closed, tasks cancelled) are noise."""
+    import logging
+    for name in ("distributed", "tornado", "asyncio"):
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+
+def run_dask(raw, n_runs, draw="normal", scheduler=None, n_workers=2, progress=None,
+             worker_timeout=WORKER_TIMEOUT_S):
+    """The same blocks as Dask tasks: on ``scheduler`` (an address) or on a new LocalCluster of n_workers.
+
+    Raises :class:`ClusterError` when the cluster has had no worker for ``worker_timeout`` s, or a block's
+    workers were killed (distributed's KilledWorker).
+    """
+    from dask.distributed import Client, LocalCluster
+    cluster = client = None
+    try:
+        if scheduler:
+            client = Client(scheduler, timeout="5s")
+            where = f"scheduler {scheduler}"
+        else:
+            with _sigint_blocked():
+                cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address=None, worker_dashboard_address=None, silence_logs=40)
+            client = Client(cluster)
+            where = f"the LocalCluster ({n_workers} workers)"
+            print(f"montecarlo: Dask LocalCluster of {n_workers} worker{'s' if n_workers > 1 else ''} at "
+                  f"{cluster.scheduler_address}", file=sys.stderr, flush=True)
+        bl = blocks(n_runs, max(1, len(client.nthreads())))
+        futures = [client.submit(run_block, raw, idx, draw, pure=False) for idx in bl]
+        return _stack(_gather(client, futures, where, worker_timeout, progress))
+    except KeyboardInterrupt:
+        _quiet_dask()
+        raise
+    finally:
+        if client is not None:
+            client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _gather(client, futures, where, worker_timeout, progress=None):
+    """The futures' results in order, watching the cluster: no worker for ``worker_timeout`` s -> ClusterError.
+
+    Polls (``Future.done`` is local) rather than blocking in distributed's ``wait``: a Ctrl-C then lands
+    here, not inside distributed's sync machinery (whose cancel callback logs a NameError traceback).
+    """
+    from dask.distributed import KilledWorker
+    parts = [None] * len(futures)
+    pending = dict(enumerate(futures))
+    idle_since = None
+    while pending:
+        done = [k for k, fut in pending.items() if fut.done()]
+        for k in done:
+            try:
+                parts[k] = pending.pop(k).result()
+            except KilledWorker as exc:
+                raise ClusterError(f"Dask on {where}: block {k + 1} of {len(futures)} killed its workers "
+                                   f"({str(exc).splitlines()[0]})") from None
+            if progress:
+                progress(sum(p is not None for p in parts) / len(parts))
+        if done or not pending:
+            idle_since = None
+            continue
+        time.sleep(_POLL_S)
+        if client.nthreads():
+            idle_since = None
+        elif idle_since is None:
+            idle_since = time.monotonic()
+            print(f"montecarlo: Dask on {where} has no worker; waiting up to {worker_timeout:g} s for one "
+                  "(--worker-timeout)", file=sys.stderr, flush=True)
+        elif time.monotonic() - idle_since > worker_timeout:
+            raise ClusterError(f"Dask on {where} has had no worker for {worker_timeout:g} s (all lost?); "
+                               f"{len(futures) - len(pending)} of {len(futures)} blocks of runs were done")
+    return parts
 
 
 def _stack(parts):
@@ -140,7 +231,7 @@ def statistics(lat, lon):
 
 
 def run_montecarlo(scn, n_runs, hours=None, draw="normal", executor="auto", scheduler=None, n_workers=2,
-                   progress=None, inprocess_max=32, nav_rate=None):
+                   progress=None, inprocess_max=32, nav_rate=None, worker_timeout=WORKER_TIMEOUT_S):
     """Monte Carlo of scenario ``scn``; returns a JSON-ready dict (kind "montecarlo") and the raw arrays.
 
     ``nav_rate`` (Hz) overrides the scenario's navigation rate (a numerical parameter: the white-noise
@@ -157,7 +248,7 @@ def run_montecarlo(scn, n_runs, hours=None, draw="normal", executor="auto", sche
     raw = scn.raw
     use_dask = executor == "dask" or scheduler is not None or (executor == "auto" and n_runs > inprocess_max)
     if use_dask:
-        t, lat, lon = run_dask(raw, n_runs, draw, scheduler, n_workers, progress)
+        t, lat, lon = run_dask(raw, n_runs, draw, scheduler, n_workers, progress, worker_timeout)
     else:
         t, lat, lon = run_inprocess(raw, n_runs, draw, progress)
     stats = statistics(lat, lon)
