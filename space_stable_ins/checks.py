@@ -73,7 +73,7 @@ def _stat(path: Path, what: str):
     try:
         return os.stat(path)
     except FileNotFoundError:
-        raise InputError(f"{what} {path}: no such file or directory") from None
+        raise InputError(f"{what} {path}: does not exist") from None
     except NotADirectoryError:
         raise InputError(f"{what} {path}: a part of the path is a file, not a directory") from None
     except ValueError as exc:
@@ -355,9 +355,8 @@ def positive(value, option: str, upper: float = None, upper_why: str = "") -> No
     ok = isinstance(value, (int, float)) and math.isfinite(value) and value > 0
     if ok and (upper is None or value < upper):
         return
-    bounds = "a finite number > 0" + (f" and < {upper:g}" + (f" ({upper_why})" if upper_why else "")
-                                       if upper is not None else "")
-    raise InputError(f"{option} must be {bounds}, got {value!r}")
+    bounds = "> 0" + (f" and < {upper:g}" + (f" ({upper_why})" if upper_why else "") if upper is not None else "")
+    raise InputError(f"{option} must be {bounds} and finite, got {value!r}")
 
 
 # --------------------------------------------------------------------------- memory
@@ -407,44 +406,45 @@ BUDGET_STEP_S = 60.0
 GRAPH_BAG_BYTES_PER_SAMPLE = 560
 
 
-def output_rows(scn) -> int:
-    """Output samples of a batch run of scenario ``scn``."""
-    return scn.n_nav // max(1, scn.nav_per_output) + 1
+def output_rows(scn, hours: float = None) -> int:
+    """Output samples of a batch run of scenario ``scn`` (lasting ``hours`` instead of its own duration)."""
+    n_nav = scn.n_nav if hours is None else int(round(hours * 3600.0 * scn.nav_rate))
+    return n_nav // max(1, scn.nav_per_output) + 1
 
 
-def batch_bytes(scn, runs: int = 1) -> float:
-    return runs * output_rows(scn) * BATCH_ROW_BYTES
+def batch_bytes(scn, runs: int = 1, hours: float = None) -> float:
+    return runs * output_rows(scn, hours) * BATCH_ROW_BYTES
 
 
-def montecarlo_bytes(scn, runs: int) -> float:
+def montecarlo_bytes(scn, runs: int, hours: float = None) -> float:
     block = min(16, -(-runs // 4))            # studies.montecarlo.blocks in one process
-    return output_rows(scn) * (runs * MONTECARLO_RUN_ROW_BYTES + block * MONTECARLO_BLOCK_ROW_BYTES)
+    return output_rows(scn, hours) * (runs * MONTECARLO_RUN_ROW_BYTES + block * MONTECARLO_BLOCK_ROW_BYTES)
 
 
-def covariance_bytes(scn) -> float:
-    return output_rows(scn) * COVARIANCE_ROW_BYTES
+def covariance_bytes(scn, hours: float = None) -> float:
+    return output_rows(scn, hours) * COVARIANCE_ROW_BYTES
 
 
-def _hours(scn) -> str:
-    return f"{scn.duration / 3600.0:g}-h"
+def _run(scn, hours: float = None) -> str:
+    """'1e+12-h default (3.6e+14 outputs every 10 s)'."""
+    h = scn.duration / 3600.0 if hours is None else hours
+    return f"{h:g}-h {scn.name} ({format_count(output_rows(scn, hours))} outputs every {scn.output_interval:g} s)"
 
 
-def batch_memory(scn, runs: int = 1, what: str = None) -> None:
-    """Refuse ``runs`` batch runs of ``scn`` held at once (reproduce keeps every case) that would not fit."""
-    memory(batch_bytes(scn, runs),
-           what or f"a {_hours(scn)} run of {scn.name} ({format_count(output_rows(scn))} outputs every "
-                   f"{scn.output_interval:g} s)", "shorten the run (--hours) or raise output_interval_s")
+def batch_memory(scn, runs: int = 1, what: str = None, hours: float = None) -> None:
+    """Refuse ``runs`` batch runs of ``scn`` held at once (reproduce keeps every case) that would not fit;
+    ``hours``: the runs last that long (a command's --hours), not the scenario's duration."""
+    memory(batch_bytes(scn, runs, hours), what or f"a run of {_run(scn, hours)}",
+           "shorten the run (--hours) or raise output_interval_s")
 
 
-def montecarlo_memory(scn, runs: int) -> None:
-    memory(montecarlo_bytes(scn, runs),
-           f"a Monte Carlo of {runs} {_hours(scn)} runs of {scn.name} ({format_count(output_rows(scn))} outputs each)",
+def montecarlo_memory(scn, runs: int, hours: float = None) -> None:
+    memory(montecarlo_bytes(scn, runs, hours), f"a Monte Carlo of {runs} runs of {_run(scn, hours)}",
            "fewer runs, a shorter run (--hours) or a larger output_interval_s")
 
 
-def covariance_memory(scn) -> None:
-    memory(covariance_bytes(scn),
-           f"a {_hours(scn)} covariance of {scn.name} ({format_count(output_rows(scn))} output times)",
+def covariance_memory(scn, hours: float = None) -> None:
+    memory(covariance_bytes(scn, hours), f"a covariance of {_run(scn, hours)}",
            "shorten it (--hours) or raise output_interval_s")
 
 
@@ -455,9 +455,11 @@ def budget_memory(days: float) -> None:
            "a shorter mission (--days)")
 
 
-def graph_disk(scn, record) -> None:
-    """Refuse a node-graph run of ``scn`` whose bag would not fit on the disk of ``record``."""
-    n = scn.n_nav * scn.samples_per_nav
+def graph_disk(scn, record, hours: float = None, imu_rate: float = None) -> None:
+    """Refuse a node-graph run of ``scn`` (``hours`` long at ``imu_rate``, default the scenario's) whose bag
+    would not fit on the disk of ``record``."""
+    hours = scn.duration / 3600.0 if hours is None else hours
+    n = int(round(hours * 3600.0 * (imu_rate or scn.imu_rate)))
     disk(n * GRAPH_BAG_BYTES_PER_SAMPLE, record,
-         f"the bag of a {_hours(scn)} graph run of {scn.name} ({format_count(n)} IMU samples)",
+         f"the bag of a {hours:g}-h graph run of {scn.name} ({format_count(n)} IMU samples)",
          "shorten the run (--hours) or record fewer topics (--param bag_recorder.topics=[...])")

@@ -5,7 +5,9 @@ with ``add_parser(subparsers)`` registering it and setting ``func``.
 """
 
 import argparse
+import errno
 import importlib
+import os
 import sys
 
 COMMANDS = ("run", "run_default", "reproduce", "graph", "raw", "allan", "bag", "compare",
@@ -60,6 +62,17 @@ def main(argv=None):
     except KeyboardInterrupt:       # Ctrl-C in a long batch, study or Monte Carlo run
         print(f"ssins {args.command}: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:          # a write that failed (disk full, the output gone): a runtime failure
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"ssins {args.command}: FAILED: {where}{exc.strerror or one_line(exc)}"
+              + (f" ({errno.errorcode.get(exc.errno, exc.errno)})" if exc.errno else ""), file=sys.stderr)
+        return 1
+    except Exception as exc:        # noqa: BLE001 - a bug: one line for the user, SSINS_DEBUG=1 for the traceback
+        if os.environ.get("SSINS_DEBUG"):
+            raise
+        print(f"ssins {args.command}: internal error: {type(exc).__name__}: {one_line(exc)} "
+              "(SSINS_DEBUG=1 for the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

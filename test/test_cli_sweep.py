@@ -41,6 +41,7 @@ WORK = [("space_stable_ins.core.batch", "run"), ("space_stable_ins.core.batch", 
         ("space_stable_ins.studies.montecarlo", "run_dask"), ("space_stable_ins.studies.montecarlo", "run_inprocess"),
         ("space_stable_ins.graph.runner", "lease_domain"), ("space_stable_ins.nodes.bag_play", "main"),
         ("space_stable_ins.mainjob", "main_job"), ("space_stable_ins.reproduce", "run_table2"),
+        ("space_stable_ins.reproduce", "infer_latitude"),
         ("space_stable_ins.bags.rawdata", "write_bag")]
 #: what still runs with --observe (a real run of the graph, a node or the main job is minutes, not seconds)
 HEAVY = {"lease_domain", "main", "main_job", "run_dask"}
@@ -349,7 +350,7 @@ def run_case(argv: list, root: Path, cwd: Path, observe: bool = False) -> tuple:
         return "hang", f"still running after {CASE_TIMEOUT_S:g} s", seconds
     if isinstance(exc, WorkStarted):
         return "work", f"started {exc} before refusing", seconds
-    if exc is not None or "Traceback" in stderr:
+    if exc is not None or "Traceback" in stderr or "internal error" in stderr:
         what = f"{type(exc).__name__}: {str(exc)[:200]}" if exc is not None else lines[-1][:200]
         return "traceback", what, seconds
     if rc != 2:

@@ -31,7 +31,7 @@ def run(args):
     if args.json is not None:
         checks.output_file(args.json, "--json")
     scn = scenario.load(args.scenario)
-    checks.covariance_memory(scn if args.hours is None else scn.with_changes(duration_h=args.hours))
+    checks.covariance_memory(scn, args.hours)
     try:
         res, cov = covariance.run_covariance(scn, args.hours, draw=args.draw)
     except ValueError as exc:

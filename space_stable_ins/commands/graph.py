@@ -96,10 +96,7 @@ def check_args(args):
         checks.xml_file(os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"], "FASTRTPS_DEFAULT_PROFILES_FILE")
     if args.scenario is not None:
         from ..core import scenario
-        scn = scenario.load(args.scenario)
-        changes = {k: v for k, v in (("duration_h", args.hours), ("imu_rate_hz", args.imu_rate),
-                                     ("nav_rate_hz", args.nav_rate)) if v is not None}
-        checks.graph_disk(scn.with_changes(**changes) if changes else scn, args.record)
+        checks.graph_disk(scenario.load(args.scenario), args.record, args.hours, args.imu_rate)
 
 
 def options_from_args(args, **extra):

@@ -54,7 +54,7 @@ def run(args):
     scn = scenario.load(args.scenario)
     if args.nav_rate is not None:
         scn = scn.with_changes(nav_rate_hz=args.nav_rate)
-    checks.montecarlo_memory(scn if args.hours is None else scn.with_changes(duration_h=args.hours), args.runs)
+    checks.montecarlo_memory(scn, args.runs, args.hours)
     try:
         res, (t, lat, lon) = montecarlo.run_montecarlo(
             scn, args.runs, args.hours, args.draw, args.executor, args.scheduler, args.workers,

@@ -31,8 +31,8 @@ def run(args):
     except DomainError as exc:
         raise CommandError(str(exc)) from None
     scn = scenario.load("default")
-    checks.batch_memory(scn.with_changes(duration_h=args.hours))
-    checks.graph_disk(scn.with_changes(duration_h=args.graph_hours), args.out)
+    checks.batch_memory(scn, hours=args.hours)
+    checks.graph_disk(scn, args.out, args.graph_hours)
     res = main_job(args.out, hours=args.hours, graph_hours=args.graph_hours, storage=args.storage,
                    domain_id=args.domain_id)
     print(format_result(res), flush=True)

@@ -53,7 +53,7 @@ def run_bandwidth(args):
     if args.plots is not None:
         checks.output_dir(args.plots, "--plots")
     scn = scenario.load(args.scenario or config_path("platform_sea_state.yaml"))
-    checks.batch_memory(scn.with_changes(duration_h=args.hours if args.method == "full" else args.window_s / 3600.0))
+    checks.batch_memory(scn, hours=args.hours if args.method == "full" else args.window_s / 3600.0)
     options = bandwidth.StudyOptions(bandwidths=bandwidths, modes=modes,
                                      window_s=args.window_s, hours=args.hours, full=args.method == "full")
     bar = Progress("study bandwidth")
