@@ -6,6 +6,7 @@ with ``add_parser(subparsers)`` registering it and setting ``func``.
 
 import argparse
 import errno
+import functools
 import importlib
 import os
 import sys
@@ -22,15 +23,18 @@ class Parser(argparse.ArgumentParser):
     """argparse with its errors on one line (no usage block): ``ssins run: error: ... (see ssins run --help)``."""
 
     def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        self.exit(2, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
 
 
 def one_line(exc):
-    """An error's text on one line (a library's message may span several)."""
-    return "; ".join(x.strip() for x in str(exc).splitlines() if x.strip()) or type(exc).__name__
+    """An error's text on one line (a library's message may span several), control characters escaped."""
+    text = "; ".join(x.strip() for x in str(exc).splitlines() if x.strip()) or type(exc).__name__
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
+@functools.lru_cache(maxsize=None)
 def build_parser():
+    """The ``ssins`` parser (built once per process: parsing does not change it)."""
     parser = Parser(prog="ssins", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
