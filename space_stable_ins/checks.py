@@ -2,9 +2,9 @@
 
 Input files (exist, regular, readable, size limit, UTF-8 text, YAML / XML that parses), output paths
 (a file or a directory that can be written, never a directory where a file goes or the reverse), and
-the memory a run would need against what the machine has.  Each check raises :class:`InputError`
-with one line naming the path or option and the problem; ``ssins`` prints it and exits 2.
-Standard library and PyYAML only: the scenario loader (core/scenario.py) uses it too.
+the memory and disk a run would need against what the machine has.  Each check raises
+:class:`InputError` with one line naming the path or option and the problem; ``ssins`` prints it and
+exits 2.  Standard library and PyYAML only at import: the scenario loader (core/scenario.py) uses it too.
 """
 
 import errno
@@ -121,11 +121,26 @@ def input_path(path, what: str) -> Path:
     return p
 
 
+def _existing_ancestor(path: Path, what: str) -> Path:
+    """``path`` itself, or its nearest parent that exists."""
+    while _lstat(path, what) is None and path != path.parent:
+        path = path.parent
+    return path
+
+
+def _new_name(p: Path, what: str) -> None:
+    """The last part of a path to create is not longer than its file system allows."""
+    try:
+        name_max = os.pathconf(_existing_ancestor(p.parent, what), "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    if len(p.name.encode(errors="surrogateescape")) > name_max:
+        raise InputError(f"{what} {p}: {os.strerror(errno.ENAMETOOLONG)}")
+
+
 def _writable_dir(directory: Path, what: str, path: Path) -> None:
     """``directory`` exists and takes a new file, or can be made in the nearest existing ancestor."""
-    anc = directory
-    while _lstat(anc, what) is None and anc != anc.parent:
-        anc = anc.parent
+    anc = _existing_ancestor(directory, what)
     st = _stat(anc, what)
     if not stat.S_ISDIR(st.st_mode):
         raise InputError(f"{what} {path}: {anc} is {_kind(st.st_mode)}, not a directory")
@@ -147,8 +162,8 @@ def output_file(path, what: str) -> Path:
             raise InputError(f"{what} {p}: is a directory (give a file name)")
         if not stat.S_ISREG(st.st_mode):
             raise InputError(f"{what} {p}: exists and is {_kind(st.st_mode)}, not a file")
-    if len(p.name.encode(errors="surrogateescape")) > _name_max(p):
-        raise InputError(f"{what} {p}: {os.strerror(errno.ENAMETOOLONG)}")
+    else:
+        _new_name(p, what)
     _writable_dir(p.parent, what, p)
     return p
 
@@ -163,20 +178,9 @@ def output_dir(path, what: str) -> Path:
             raise InputError(f"{what} {p}: exists and is {_kind(st.st_mode)}, not a directory")
         _writable_dir(p, what, p)
         return p
-    if len(p.name.encode(errors="surrogateescape")) > _name_max(p):
-        raise InputError(f"{what} {p}: {os.strerror(errno.ENAMETOOLONG)}")
+    _new_name(p, what)
     _writable_dir(p.parent, what, p)
     return p
-
-
-def _name_max(p: Path) -> int:
-    anc = p.parent
-    while not anc.exists() and anc != anc.parent:
-        anc = anc.parent
-    try:
-        return os.pathconf(anc, "PC_NAME_MAX")
-    except (OSError, ValueError):
-        return 255
 
 
 def new_bag(path, what: str, force: bool = False) -> Path:
@@ -199,9 +203,7 @@ def new_bag(path, what: str, force: bool = False) -> Path:
 def disk(n_bytes: float, path, what: str, hint: str = "") -> None:
     """Refuse writing about ``n_bytes`` at ``path`` when its file system has less free space."""
     import shutil
-    anc = Path(path)
-    while _lstat(anc, what) is None and anc != anc.parent:
-        anc = anc.parent
+    anc = _existing_ancestor(Path(path), what)
     free = shutil.disk_usage(anc).free
     if n_bytes > free:
         raise InputError(f"{what} would need about {format_bytes(n_bytes)} of disk, more than the "
@@ -276,7 +278,7 @@ def load_yaml(text: str, what: str):
     if _flow_depth(text) > MAX_YAML_DEPTH:          # PyYAML's scanner is quadratic in open flow brackets
         raise InputError(f"{what}: YAML nested more than {MAX_YAML_DEPTH} levels deep")
     try:
-        value = yaml.load(text, Loader=Loader)       # noqa: S506 - Loader is a SafeLoader
+        value = yaml.load(text, Loader=Loader)       # a SafeLoader with the depth guard
     except yaml.YAMLError as exc:
         raise InputError(f"{what}: not valid YAML: {yaml_problem(exc)}") from None
     except (ValueError, OverflowError) as exc:       # e.g. an integer of more than 4300 digits

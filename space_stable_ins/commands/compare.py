@@ -30,8 +30,8 @@ def run(args):
     from .. import compare as cmp_mod
     if args.fail_above is not None and not args.fail_above >= 0:
         raise CommandError(f"--fail-above must be >= 0, got {args.fail_above}")
-    for run in args.runs:
-        checks.input_path(run, "RUN")
+    for path in args.runs:
+        checks.input_path(path, "RUN")
     if args.json is not None:
         checks.output_file(args.json, "--json")
     if not args.no_plots:
