@@ -6,7 +6,7 @@ import os
 import time
 from pathlib import Path
 
-from .. import cli
+from .. import checks, cli
 from ..core import scenario
 from ..progress import Progress
 from ..resources import config_path
@@ -18,7 +18,8 @@ def add_parser(sub):
     q = what.add_parser("bandwidth", help="Sect. 3.2: comagnetometer bandwidth and measurement mode vs the "
                                           "platform servo, isolation, drift and navigation error")
     q.add_argument("--scenario", default=None,
-                   help="base scenario with a platform: section (default: config/platform_sea_state.yaml)")
+                   help="base scenario with a platform: section, a file or a shipped one's name "
+                        "(default: platform_sea_state)")
     q.add_argument("--bandwidths", default="1,3,10,30,100,300,1000", help="comma-separated, Hz")
     q.add_argument("--modes", default="rate,angle", help="comma-separated: rate, angle")
     q.add_argument("--hours", type=float, default=168.0, help="navigation duration (h)")
@@ -55,14 +56,19 @@ def run_bandwidth(args: argparse.Namespace) -> None:
     if bad or not modes:
         raise cli.CommandError(f"--modes: {args.modes!r}: use rate and/or angle")
     for name in ("window_s", "hours"):
-        if not getattr(args, name) > 0:
-            raise cli.CommandError(f"--{name.replace('_', '-')}: must be > 0, got {getattr(args, name)!r}")
+        checks.positive(getattr(args, name), f"--{name.replace('_', '-')}")
     if args.computation_delay < 0:
         raise cli.CommandError(f"--computation-delay: must be >= 0 samples, got {args.computation_delay}")
     if args.workers < 1:
         raise cli.CommandError(f"--workers: must be >= 1, got {args.workers}")
+    bandwidths = _floats(args.bandwidths, "bandwidths")
+    if args.json is not None:
+        checks.output_file(args.json, "--json")
+    if args.plots is not None:
+        checks.output_dir(args.plots, "--plots")
     scn = scenario.load(args.scenario or config_path("platform_sea_state.yaml"))
-    options = bandwidth.StudyOptions(bandwidths=_floats(args.bandwidths, "bandwidths"), modes=modes,
+    checks.batch_memory(scn, hours=args.hours if args.method == "full" else args.window_s / 3600.0)
+    options = bandwidth.StudyOptions(bandwidths=bandwidths, modes=modes,
                                      window_s=args.window_s, hours=args.hours, full=args.method == "full",
                                      computation_delay_samples=args.computation_delay, workers=args.workers)
     n_rows = len(modes) * len(options.bandwidths)
