@@ -12,7 +12,7 @@ from ..bags.writer import check_new_bag_path, is_bag_dir
 from ..core import platform
 from ..core import scenario as scenario_mod
 from ..nodes import contract as t
-from ..resources import config_path
+from ..resources import config_path, scenario_path
 
 SIMULATOR, RECORDER, REPLAY, PLAY = t.SIMULATOR, t.RECORDER, t.REPLAY, t.PLAY
 CONSUMER_NODES = (t.CONTROLLER, t.MECHANIZATION, t.MONITOR)
@@ -142,7 +142,7 @@ def prepare(opts):
     if scenario_file is None:                    # the played bag's scenario, for the nodes
         scenario_file = log_dir / "scenario.yaml"
         scenario_file.write_text(text)
-    return scn, str(Path(scenario_file).resolve()), record, summary, log_dir
+    return scn, str(scenario_path(scenario_file).resolve()), record, summary, log_dir
 
 
 def default_record(scenario_name):
