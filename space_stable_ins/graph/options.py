@@ -12,6 +12,7 @@ from ..bags.writer import check_new_bag_path, is_bag_dir
 from ..core import platform
 from ..core import scenario as scenario_mod
 from ..nodes import contract as t
+from ..nodes.params import check_values
 from ..resources import config_path, scenario_path
 
 SIMULATOR, RECORDER, REPLAY, PLAY = t.SIMULATOR, t.RECORDER, t.REPLAY, t.PLAY
@@ -91,6 +92,7 @@ def prepare(opts):
     for name in ("stall_timeout", "finish_timeout", "stop_timeout", "startup_timeout", "progress_every",
                  "real_time_factor", "hours", "imu_rate", "nav_rate"):
         _positive("--" + name.replace("_", "-"), getattr(opts, name))
+    check_node_params({n: v for n, v in (opts.node_params or {}).items() if n not in (opts.executables or {})})
     topics = (opts.node_params or {}).get(RECORDER, {}).get("topics")
     if topics is not None:
         missing = [x for x in REPORT_TOPICS if not isinstance(topics, list) or x not in topics]
@@ -143,6 +145,20 @@ def prepare(opts):
         scenario_file = log_dir / "scenario.yaml"
         scenario_file.write_text(text)
     return scn, str(scenario_path(scenario_file).resolve()), record, summary, log_dir
+
+
+def check_node_params(node_params):
+    """``--param NODE.NAME=VALUE`` against each node's declared parameters (type, choices, check), before any
+    node starts: one GraphError naming the first problem (a user's replacement node declares its own)."""
+    import importlib
+    for node, values in node_params.items():
+        if node not in NODES + (REPLAY, PLAY):
+            raise GraphError(f"--param {node}.*: no node {node!r}; nodes: {', '.join(sorted(NODES + (REPLAY, PLAY)))}")
+        specs = importlib.import_module(f"space_stable_ins.nodes.{node}").PARAMS
+        for name, value in values.items():
+            problems = check_values(specs, {name: value})
+            if problems:
+                raise GraphError(f"--param {node}.{name}={value!r}: {problems[0]}")
 
 
 def default_record(scenario_name):
