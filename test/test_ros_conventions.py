@@ -170,3 +170,18 @@ def test_a_paused_realtime_consumer_resumes_and_the_run_says_so(ssins_graph):
         assert any("samples filled" in x for x in g.incomplete), g.incomplete
     else:                                                          # the writer's history held the backlog
         assert g.status == "OK", g.status
+
+
+@pytest.mark.parametrize("param, needle", [
+    ("mechanization.max_gap_samples=abc", "expected an integer, got a string 'abc'"),
+    ("mechanization.bogus=1", "unknown parameter 'bogus'"),
+    ("sensor_simulator.pacing=fast", "must be one of ['lockstep', 'realtime']"),
+    ("nobody.x=1", "no node 'nobody'"),
+])
+def test_a_bad_param_is_one_line_before_any_node_starts(tmp_path, param, needle, capsys):
+    from space_stable_ins import cli
+    t0 = time.monotonic()
+    rc = cli.main(["graph", "--hours", "0.001", "--record", str(tmp_path / "run"), "--param", param])
+    err = capsys.readouterr().err
+    assert rc == 2 and needle in err and err.count("\n") == 1, err
+    assert time.monotonic() - t0 < 20 and not (tmp_path / "run").exists()
