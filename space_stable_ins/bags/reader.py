@@ -216,19 +216,20 @@ def iter_messages(path, topics=None):
     return _iterate(path, topics, decode=True)
 
 
-def iter_raw(path, topics=None):
-    """``(topic, t_ns, serialized bytes)`` of the given topics (default: all), in bag order."""
-    return _iterate(path, topics, decode=False)
+def iter_raw(path, topics=None, start_ns=None, stop_ns=None):
+    """``(topic, t_ns, serialized bytes)`` of the given topics (default: all), in bag order; only
+    ``start_ns <= t_ns < stop_ns`` when given (the storage's index skips the rest)."""
+    return _iterate(path, topics, decode=False, start=start_ns, stop=stop_ns)
 
 
-def _iterate(path, topics, decode):
+def _iterate(path, topics, decode, start=None, stop=None):
     p = _bag_paths(path)
     reader = _open(p)
     try:
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
         if not conns:
             return
-        for conn, t, raw in reader.messages(connections=conns):
+        for conn, t, raw in reader.messages(connections=conns, start=start, stop=stop):
             yield conn.topic, t, reader.deserialize(raw, conn.msgtype) if decode else raw
     except _READ_ERRORS as exc:
         raise BagFormatError(f"{p}: cannot read the bag's messages (damaged?): {_describe(exc)}") from None

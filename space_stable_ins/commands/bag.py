@@ -6,6 +6,7 @@
 * ``ssins bag play BAG [--topics ...] [--rate R | --lockstep]``: the ``bag_play`` node, in this process.
 """
 
+import argparse
 import os
 import sys
 
@@ -36,23 +37,7 @@ def add_parser(subparsers):
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.set_defaults(func=run_repair)
 
-    pl = sub.add_parser("play", help="publish a recorded bag's topics (the bag_play node, in this process)",
-                        description="Publish the bag's topics in bag order with their recorded bytes, sim time on "
-                        "/clock; --rate R paces bag time at R x wall time (0: as fast as possible), --lockstep "
-                        "uses the simulator's credit window (the consumers ack each sample: nothing is dropped). "
-                        "Exit status: the node's.")
-    pl.add_argument("bag")
-    pl.add_argument("--topics", nargs="+", default=None,
-                    help="topics to play (default: the scenario, IMU, gimbal angles and truth topics)")
-    pace = pl.add_mutually_exclusive_group()
-    pace.add_argument("--rate", type=float, default=None, help="bag time per wall time (default 1; 0: no pacing)")
-    pace.add_argument("--lockstep", action="store_true", help="credit-window flow control on /ssins/imu")
-    pl.add_argument("--consumers", nargs="+", default=None,
-                    help="lockstep: the nodes whose acks gate the samples (default mechanization, error_monitor, "
-                         "bag_recorder)")
-    pl.add_argument("--window-samples", type=int, default=None, help="lockstep: credit window (default 200)")
-    pl.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: the environment's)")
-    pl.set_defaults(func=run_play)
+    add_play_parser(sub)
     return p
 
 
@@ -104,6 +89,103 @@ def run_repair(args):
     return 0
 
 
+BARE = "bare"              # ``--clock`` without a value
+
+
+class _BareClock(argparse.Action):
+    """``--clock [HZ]``: HZ, or :data:`BARE` when given alone (the default rate, which is already on)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, BARE if values is None else values)
+
+
+def add_play_parser(sub):
+    """``ssins bag play``: the options of ``ros2 bag play`` (Jazzy) that replay needs, plus ours (docs/bag_play.md)."""
+    pl = sub.add_parser("play", help="publish a recorded bag's topics (the bag_play node, in this process)",
+                        description="Publish the bag's topics in bag order with their recorded bytes, sim time on "
+                        "/clock, after their subscribers matched; -r/--rate R paces bag time at R x wall time "
+                        "(0: as fast as possible), --lockstep uses the simulator's credit window (the consumers ack "
+                        "each sample: nothing is dropped). Prints a report of drops and gaps per topic and announces "
+                        "the end on /ssins/flow/end. Keys: space pause / resume, right arrow next message, up / down "
+                        "arrow rate. Exit status: the node's (0 done, 1 runtime error, 2 bad option, 130 SIGINT).")
+    pl.add_argument("bag")
+    sel = pl.add_argument_group("topics (rosbag2's rule: (--topics or --regex) minus the excluded)")
+    sel.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
+                     help="topics to play (default: the scenario, IMU, gimbal angles and truth topics)")
+    sel.add_argument("--all-topics", action="store_true", help="every topic of the bag (ros2 bag play's default)")
+    sel.add_argument("-e", "--regex", default=None, help="also play the topics whose whole name matches")
+    sel.add_argument("--exclude-topics", "--exclude", nargs="+", default=None, metavar="TOPIC",
+                     dest="exclude_topics", help="topics not to play")
+    sel.add_argument("-x", "--exclude-regex", default=None, help="do not play the topics whose whole name matches")
+    sel.add_argument("-m", "--remap", nargs="+", default=None, metavar="OLD:=NEW",
+                     help="publish topic OLD as NEW (ROS remapping rules)")
+    when = pl.add_argument_group("what and when")
+    pace = when.add_mutually_exclusive_group()
+    pace.add_argument("-r", "--rate", type=float, default=None, help="bag time per wall time (default 1; 0: no "
+                      "pacing)")
+    pace.add_argument("--lockstep", action="store_true", help="credit-window flow control on /ssins/imu")
+    when.add_argument("-l", "--loop", action="store_true", help="start again at the start after the end, until "
+                      "stopped (Ctrl-C or the ~/stop service)")
+    when.add_argument("--start-offset", type=float, default=None, metavar="S",
+                      help="start S seconds after the bag's first message")
+    when.add_argument("--playback-duration", type=float, default=None, metavar="S",
+                      help="play S bag seconds from the start (< 0: no limit)")
+    until = when.add_mutually_exclusive_group()
+    until.add_argument("--playback-until", "--playback-until-sec", type=float, default=None, metavar="T",
+                       dest="playback_until", help="play the messages up to bag time T (s)")
+    until.add_argument("--playback-until-nsec", type=int, default=None, metavar="NS",
+                       help="the same in ns")
+    when.add_argument("-d", "--delay", type=float, default=None, metavar="S", help="wait S wall seconds before "
+                      "playing (at each loop)")
+    when.add_argument("--clock", type=float, nargs="?", action=_BareClock, default=None, metavar="HZ",
+                      help="/clock messages per second (default 100; a bare --clock keeps it; 0: no /clock)")
+    when.add_argument("-p", "--start-paused", action="store_true", help="start paused (resume: space or ~/resume)")
+    when.add_argument("--disable-keyboard-controls", action="store_true", help="no keys on the terminal")
+    when.add_argument("--restamp", action="store_true", help="set header stamps to the play clock "
+                      "(default: keep the recorded ones)")
+    io = pl.add_argument_group("publishing")
+    io.add_argument("--qos-profile-overrides-path", default=None, metavar="YAML",
+                    help="QoS overrides per topic (rosbag2's format)")
+    io.add_argument("--read-ahead-queue-size", type=int, default=None, metavar="N",
+                    help="messages read ahead of the player (default 1000)")
+    io.add_argument("--wait-for", nargs="+", default=None, metavar="NODE",
+                    help="before the first message, wait for these nodes' subscriptions")
+    io.add_argument("--min-subscribers", type=int, default=None, metavar="N",
+                    help="matched subscribers each played data topic needs before the first message "
+                         "(default 1; 0: do not wait)")
+    io.add_argument("--wait-timeout", type=float, default=None, metavar="S",
+                    help="give up (exit 1) after S s without them (default 30)")
+    io.add_argument("--consumers", nargs="+", default=None,
+                    help="lockstep: the nodes whose acks gate the samples (default mechanization, error_monitor, "
+                         "bag_recorder)")
+    io.add_argument("--window-samples", type=int, default=None, help="lockstep: credit window (default 200)")
+    io.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: the environment's)")
+    pl.set_defaults(func=run_play)
+
+
+def _check_play_args(args):
+    from ..cli import CommandError
+    for name, value, ok, what in (
+            ("--rate", args.rate, lambda v: v >= 0, ">= 0"),
+            ("--start-offset", args.start_offset, lambda v: v >= 0, ">= 0"),
+            ("--delay", args.delay, lambda v: v >= 0, ">= 0"),
+            ("--clock", None if args.clock == BARE else args.clock, lambda v: v >= 0, ">= 0"),
+            ("--read-ahead-queue-size", args.read_ahead_queue_size, lambda v: v >= 1, ">= 1"),
+            ("--min-subscribers", args.min_subscribers, lambda v: v >= 0, ">= 0"),
+            ("--wait-timeout", args.wait_timeout, lambda v: v > 0, "> 0"),
+            ("--playback-duration", args.playback_duration, lambda v: v == v, "a number")):
+        if value is not None and not ok(value):
+            raise CommandError(f"{name} must be {what}, got {value}")
+    if args.all_topics and args.topics:
+        raise CommandError("--all-topics and --topics: give one of them")
+    for rule in args.remap or ():
+        old, sep, new = rule.partition(":=")
+        if not sep or not old or not new:
+            raise CommandError(f"--remap {rule!r}: expected OLD:=NEW")
+    if args.qos_profile_overrides_path is not None and not os.path.isfile(args.qos_profile_overrides_path):
+        raise CommandError(f"--qos-profile-overrides-path: {args.qos_profile_overrides_path} is not a file")
+
+
 def play_argv(args):
     """ROS arguments of the bag_play node for ``ssins bag play``."""
     from pathlib import Path
@@ -112,17 +194,37 @@ def play_argv(args):
     params = {"bag": str(Path(args.bag).resolve()), "pacing": "lockstep" if args.lockstep else "rate"}
     if args.rate is not None:
         params["rate"] = float(args.rate)
-    for key, value in (("topics", args.topics), ("consumers", args.consumers),
-                       ("window_samples", args.window_samples)):
-        if value is not None:
-            params[key] = value
-    return node_argv(["bag_play"], params)
+    topics = args.topics
+    if args.all_topics or (topics is None and args.regex):      # ros2: --regex alone selects by it only
+        topics = [""]
+    optional = {
+        "topics": topics, "consumers": args.consumers, "window_samples": args.window_samples,
+        "exclude_topics": args.exclude_topics, "regex": args.regex, "exclude_regex": args.exclude_regex,
+        "loop": args.loop or None, "start_offset_s": _float(args.start_offset),
+        "playback_duration_s": _float(args.playback_duration), "playback_until_s": _float(args.playback_until),
+        "playback_until_ns": args.playback_until_nsec, "delay_s": _float(args.delay),
+        "clock_hz": None if args.clock in (None, BARE) else float(args.clock),
+        "start_paused": args.start_paused or None,
+        "keyboard_controls": False if args.disable_keyboard_controls else None,
+        "qos_profile_overrides_path": str(Path(args.qos_profile_overrides_path).resolve())
+        if args.qos_profile_overrides_path else None,
+        "read_ahead_queue_size": args.read_ahead_queue_size, "restamp": args.restamp or None,
+        "wait_for_subscribers": args.wait_for, "min_subscribers": args.min_subscribers,
+        "start_timeout_s": _float(args.wait_timeout)}
+    params.update({k: v for k, v in optional.items() if v is not None})
+    argv = node_argv(["bag_play"], params)
+    for rule in args.remap or ():
+        argv += ["-r", rule]
+    return argv
+
+
+def _float(v):
+    return None if v is None else float(v)
 
 
 def run_play(args):
     from ..cli import CommandError
-    if args.rate is not None and not args.rate >= 0:
-        raise CommandError(f"--rate must be >= 0, got {args.rate}")
+    _check_play_args(args)
     if args.domain_id is not None:
         if not 0 <= args.domain_id <= 232:
             raise CommandError(f"--domain-id must be in 0..232, got {args.domain_id}")

@@ -53,6 +53,13 @@ def cdr_stamp_ns(data):
     return sec * 1_000_000_000 + nsec
 
 
+def with_cdr_stamp(data, ns):
+    """A copy of serialized (CDR) ``data`` whose leading builtin_interfaces/Time is ``ns``."""
+    buf = bytearray(data)
+    struct.pack_into("<iI" if buf[1] == 1 else ">iI", buf, 4, *divmod(int(ns), 1_000_000_000))
+    return bytes(buf)
+
+
 def cdr_frame_id(data):
     """The header.frame_id bytes (no NUL) of a serialized message that starts with a std_msgs/Header."""
     n = int.from_bytes(data[12:16], "little" if data[1] == 1 else "big")

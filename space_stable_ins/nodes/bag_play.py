@@ -2,52 +2,105 @@
 
 The comparison workflow without re-simulating: record once, then run a modified mechanization
 (ours with other parameters, or a user's node) against the same IMU stream.  The serialized
-messages go out unchanged (raw publish).  Sim time goes out on ``/clock`` (from the bag's time
-stamps).  ``pacing``: ``rate`` (bag time x ``rate`` against wall time; 0 = as fast as possible,
-no flow control) or ``lockstep`` (the simulator's credit window on the played ``/ssins/imu``
-samples: nothing is dropped, the consumers ack as for the simulator).
+messages go out unchanged (raw publish; ``restamp``: header stamps set to the play clock).  The
+options of ``ros2 bag play`` (Jazzy) are parameters here: topic selection (``topics``,
+``exclude_topics``, ``regex``, ``exclude_regex``; remap with ``-r old:=new``), the window
+(``start_offset_s``, ``playback_duration_s``, ``playback_until_s``), ``loop``, ``delay_s``,
+``clock_hz``, ``start_paused`` with pause / resume / step (services ``~/pause`` ... and keys),
+QoS overrides from a file and the read-ahead size.  ``pacing``: ``rate`` (bag time x ``rate``
+against wall time; 0 = as fast as possible) or ``lockstep`` (the simulator's credit window on the
+played ``/ssins/imu`` samples: nothing is dropped, the consumers ack as for the simulator).
+
+Before its first message it waits until the subscribers matched (rate pacing: at least
+``min_subscribers`` per played data topic, and the nodes named in ``wait_for_subscribers``;
+lockstep: the consumers' hello).  At the end it prints a report of drops and gaps per topic,
+and announces the end on ``/ssins/flow/end``.  docs/bag_play.md has the details and the
+differences from ``ros2 bag play``.
 """
 
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Header
 
 from ..bags import reader, runbag
 from ..bags.errors import BagError
+from ..bags.play import EMPTY, PlayClock, PlayReport, PlayWindow, ReadAhead, TopicFilter
 from ..core import scenario as scenario_mod
 from . import contract as t
 from . import flow
+from .adapters import cdr_stamp_ns, index_of_ns, ns_to_stamp, stamp_ns, with_cdr_stamp
+from .bag_recorder import message_class
 from .diagnostics import diagnostic_array
 from .lockstep import CreditGate
 from .params import RUN_ID, NodeParameterError, Param, check_unknown_parameters, declare, declare_all
-from .process import EXIT_OK, NodeRuntimeError, process_args, run_node
+from .play_control import RATE_STEP, Keyboard, create_services
+from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node
+from .qos_file import load_qos_overrides
 from .roster import RunRoster
-from .spinner import Spinner
-from .adapters import index_of_ns, stamp_ns
-from .bag_recorder import message_class
+from .spinner import SLICE_S, Spinner, steady_clock
 
 NODE_NAME = t.PLAY
 #: what the downstream nodes (mechanization, error_monitor) take from a run: played by default
 DEFAULT_TOPICS = [t.TOPIC_SCENARIO, t.TOPIC_IMU, t.TOPIC_GIMBAL_ANGLES, t.TOPIC_TRUTH_FIX,
                   t.TOPIC_TRUTH_VELOCITY, t.TOPIC_TRUTH_ATTITUDE]
+#: of the default topics, those a bag may lack
+OPTIONAL_TOPICS = {t.TOPIC_SCENARIO, t.TOPIC_TRUTH_VELOCITY, t.TOPIC_TRUTH_ATTITUDE}
 DEFAULT_CONSUMERS = [t.MECHANIZATION, t.MONITOR, t.RECORDER]
 PACINGS = ("rate", "lockstep")
-NEVER_PLAYED = (t.TOPIC_ACK, t.TOPIC_RUN, t.TOPIC_CLOCK)
+#: flow control and run identity belong to the live run, never to a played one
+NEVER_PLAYED = {t.TOPIC_ACK: "flow control", t.TOPIC_END: "flow control (bag play announces its own end)",
+                t.TOPIC_RUN: "run identity (bag play announces its own)"}
+#: /clock: 100 Hz, so that a timer on sim time at the 10-Hz navigation rate fires within a tenth of
+#: its period of its due time (ros2 bag play: none unless --clock, whose bare value is 40 Hz)
+DEFAULT_CLOCK_HZ = 100.0
+END_LINGER_S = 2.0          # after the end message: wait this long at most for its subscribers to take it
+QUIET_S, SPIN_S = 2e-3, 5e-4    # rate pacing: no callbacks this close to a due time; then busy-wait the last bit
+
+
+def _topic_list(v):
+    return all(isinstance(x, str) for x in v) and len(set(v)) == len(v)
+
+
 OWN_PARAMS = (
     Param("bag", "", "the bag to play (a rosbag2 directory, .mcap or .db3)", bool, "the bag to play is required"),
-    Param("topics", list(DEFAULT_TOPICS), "topics to play"),
+    Param("topics", list(DEFAULT_TOPICS), "topics to play ([''] : every topic, or only those `regex` matches)",
+          _topic_list, "expected a list of distinct topic names"),
+    Param("exclude_topics", [""], "topics not to play", _topic_list, "expected a list of distinct topic names"),
+    Param("regex", "", "also play the topics whose whole name matches this regular expression"),
+    Param("exclude_regex", "", "do not play the topics whose whole name matches this regular expression"),
     Param("pacing", "rate", "rate: bag time x rate against wall time; lockstep: the credit window", choices=PACINGS),
     Param("rate", 1.0, "rate pacing: bag time per wall time (0: as fast as possible)", lambda v: v >= 0,
           "must be >= 0 (0: as fast as possible)"),
+    Param("loop", False, "rate pacing: start again at the window's start after its end, until stopped"),
+    Param("start_offset_s", 0.0, "start this many seconds after the bag's first message", lambda v: v >= 0,
+          "must be >= 0"),
+    Param("playback_duration_s", -1.0, "play this many bag seconds from the start (< 0: no limit)"),
+    Param("playback_until_s", -1.0, "play the messages up to this bag time, s (< 0: no limit)"),
+    Param("playback_until_ns", -1, "the same in ns (exact; not together with playback_until_s)"),
+    Param("delay_s", 0.0, "wait this long (wall s) before playing, at each loop", lambda v: v >= 0, "must be >= 0"),
+    Param("clock_hz", DEFAULT_CLOCK_HZ, "/clock messages per second (rate pacing: of wall time; otherwise: of "
+          "bag time); 0: none", lambda v: v >= 0, "must be >= 0 (0: no /clock)"),
+    Param("start_paused", False, "start paused (resume: ~/resume, ~/toggle_paused or the space key)"),
+    Param("keyboard_controls", True, "keys on the terminal (space, right arrow, up / down arrow)"),
+    Param("qos_profile_overrides_path", "", "YAML file of QoS overrides per topic (rosbag2's format)"),
+    Param("read_ahead_queue_size", 1000, "messages read ahead of the player", lambda v: v >= 1, "must be >= 1"),
+    Param("restamp", False, "set header stamps to the play clock (default: the recorded stamps)"),
+    Param("wait_for_subscribers", [""], "rate pacing: nodes that must have subscribed before the first message",
+          _topic_list, "expected a list of distinct node names"),
+    Param("min_subscribers", 1, "rate pacing: matched subscribers each played data topic needs before the "
+          "first message (0: do not wait)", lambda v: v >= 0, "must be >= 0"),
     Param("consumers", list(DEFAULT_CONSUMERS), "lockstep: the nodes whose acks gate the samples",
           lambda v: len(v) > 0 and len(set(v)) == len(v), "expected a non-empty list of distinct node names"),
     Param("window_samples", 200, "lockstep: samples out before the slowest consumer's ack", lambda v: v >= 1,
           "must be >= 1"),
-    Param("clock_period_s", 0.1, "bag seconds between /clock messages", lambda v: v > 0, "must be > 0"),
-    Param("start_timeout_s", 30.0, "wait this long for the consumers", lambda v: v > 0, "must be > 0"),
-    Param("finish_timeout_s", 60.0, "lockstep: wait this long for the last sample's acks", lambda v: v > 0,
+    Param("start_timeout_s", 30.0, "wait this long for the subscribers (lockstep: the consumers)", lambda v: v > 0,
+          "must be > 0"),
+    Param("finish_timeout_s", 60.0, "wait this long for the last messages' acks", lambda v: v > 0,
           "must be > 0"),
 )
 PARAMS = OWN_PARAMS + (RUN_ID,)
@@ -59,32 +112,39 @@ class BagPlayNode(Node):
         super().__init__(NODE_NAME, **node_kwargs)
         p = declare_all(self, OWN_PARAMS)
         self.bag = p["bag"]
-        wanted = p["topics"]
         self.pacing = p["pacing"]
-        self.rate = p["rate"]
+        self.rate = p["rate"] if self.pacing == "rate" else 0.0
+        self.loop = p["loop"]
+        self.delay = p["delay_s"]
+        self.clock_hz = p["clock_hz"]
+        self.restamp = p["restamp"]
+        self.read_ahead = p["read_ahead_queue_size"]
+        self.wait_names = [x for x in p["wait_for_subscribers"] if x]
+        self.min_subscribers = p["min_subscribers"]
         self.consumers = p["consumers"]
-        window = p["window_samples"]
-        self.clock_period = p["clock_period_s"]
         self.start_timeout = p["start_timeout_s"]
         self.finish_timeout = p["finish_timeout_s"]
         run_id = declare(self, RUN_ID)
         check_unknown_parameters(self, process_args())
+        if self.loop and self.pacing == "lockstep":
+            raise NodeParameterError("parameter 'loop': lockstep consumers integrate one stream; loop with "
+                                     "pacing rate")
+        if p["playback_until_s"] >= 0 and p["playback_until_ns"] >= 0:
+            raise NodeParameterError("parameters 'playback_until_s' and 'playback_until_ns': give one of them")
+        until_ns = p["playback_until_ns"] if p["playback_until_ns"] >= 0 else (
+            round(p["playback_until_s"] * 1e9) if p["playback_until_s"] >= 0 else -1)
         try:
             topics, _ = reader.bag_info(self.bag)
+            first_ns, _ = reader.bag_times(self.bag)
         except BagError as exc:
             raise NodeParameterError(f"parameter 'bag': {exc}") from None
-        missing = [x for x in wanted if x not in topics]
-        optional = {t.TOPIC_SCENARIO, t.TOPIC_TRUTH_VELOCITY, t.TOPIC_TRUTH_ATTITUDE}
-        if [x for x in missing if x not in optional]:
-            raise NodeParameterError(
-                f"parameter 'topics': {[x for x in missing if x not in optional]} not in {self.bag}; it has: "
-                + ", ".join(f"{x} ({i.msgtype})" for x, i in sorted(topics.items())))
-        self.topics = {x: topics[x].msgtype for x in wanted if x in topics and x not in NEVER_PLAYED}
-        self.counts = {x: topics[x].count for x in self.topics}
-        self.n_imu = self.counts.get(t.TOPIC_IMU, 0)
+        self.window = PlayWindow.of(first_ns or 0, p["start_offset_s"], p["playback_duration_s"], until_ns)
+        self.topics, not_played = self._select(topics, p)
+        counts = {x: i.count for x, i in topics.items()}
+        self.n_imu = counts.get(t.TOPIC_IMU, 0) if t.TOPIC_IMU in self.topics else 0
         if self.pacing == "lockstep" and not self.n_imu:
             raise NodeParameterError(f"pacing lockstep needs {t.TOPIC_IMU} among the played topics "
-                                        "(its samples are the credit window's unit)")
+                                     "(its samples are the credit window's unit)")
         self.dt, self.first_index = None, 0
         if self.pacing == "lockstep":
             try:
@@ -92,107 +152,437 @@ class BagPlayNode(Node):
             except (BagError, scenario_mod.ScenarioError) as exc:
                 raise NodeParameterError(f"pacing lockstep needs the run's scenario in the bag: {exc}") from None
             self.dt = 1.0 / scn.imu_rate
-        self.pubs = {}
+        overrides = load_qos_overrides(p["qos_profile_overrides_path"]) if p["qos_profile_overrides_path"] else {}
+        for x in sorted(set(overrides) - set(self.topics)):
+            self.get_logger().warning(f"QoS override for {x}: not a played topic, not used")
+        self.pubs, self.stamped, self.latched = {}, set(), set()
         for topic, msgtype in self.topics.items():
             try:
                 cls = message_class(msgtype)
             except (ImportError, AttributeError, ValueError):
                 raise NodeParameterError(f"{topic}: message type {msgtype} is not available in this ROS "
-                                            "install") from None
-            self.pubs[topic] = self.create_publisher(cls, topic, t.qos_for(topic))
-        self.pub_clock = self.create_publisher(Clock, t.TOPIC_CLOCK, t.DATA_QOS)
+                                         "install") from None
+            fields = list(cls.get_fields_and_field_types().items())
+            if fields and fields[0] == ("header", "std_msgs/Header"):
+                self.stamped.add(topic)
+            qos = overrides.get(topic, t.qos_for(topic))
+            if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL:
+                self.latched.add(topic)
+            self.pubs[topic] = self.create_publisher(cls, topic, qos)
+        self.pub_clock = self.create_publisher(Clock, t.TOPIC_CLOCK, t.DATA_QOS) if self.clock_hz > 0 else None
         self.pub_diag = self.create_publisher(DiagnosticArray, t.TOPIC_DIAGNOSTICS, t.DATA_QOS)
-        self.window = flow.CreditWindow(self.consumers, window)
-        self.sub_ack = self.create_subscription(message_class("std_msgs/msg/Header"), t.TOPIC_ACK,
-                                                self._on_ack, t.DATA_QOS)
+        self.pub_end = self.create_publisher(Header, t.TOPIC_END, t.qos_for(t.TOPIC_END))
+        self.credit = flow.CreditWindow(self.consumers, p["window_samples"])
+        self.sub_ack = self.create_subscription(Header, t.TOPIC_ACK, self._on_ack, t.DATA_QOS)
         self._foreign = []
-        watch = [x for x in self.topics if x in t.PUBLISHERS] + [t.TOPIC_ACK]
+        watch = [pub.topic_name for pub in self.pubs.values() if pub.topic_name in t.PUBLISHERS] + [t.TOPIC_ACK]
         self.roster = RunRoster(self, run_id, watch=watch, on_foreign=self._foreign.append)
+        self.report = PlayReport(counts, list(self.topics), not_played)
+        self.clock = PlayClock(self.window.start_ns, self.rate, paused=p["start_paused"])
+        self.keyboard = Keyboard() if p["keyboard_controls"] else None
+        self._control_services = create_services(self, self)
         self.roster.announce()
-        self.played = {x: 0 for x in self.topics}
+        self.played = dict.fromkeys(self.topics, 0)
         self.k = 0                       # IMU samples published
+        self.last_imu_stamp = self.last_stamp = None
+        self.lateness = flow.LatenessStats(1e-3)
+        self._pending = None             # the message waiting for its time
+        self._stop_asked = False
+        self._next_clock = None
+        self._clock_timer = None
         self._wall0 = None
+        self._final_done = False
         self.get_logger().info(
-            f"playing {self.bag}: " + ", ".join(f"{x} ({n})" for x, n in self.counts.items())
-            + f"; pacing {self.pacing}"
-            + (f" (consumers {self.consumers}, window {window})" if self.pacing == "lockstep"
-               else f" (rate {self.rate:g}{', as fast as possible' if self.rate == 0 else ''})"))
+            f"playing {self.bag}: " + ", ".join(
+                f"{x}{'' if p.topic_name == x else ' -> ' + p.topic_name} ({counts[x]})" for x, p in self.pubs.items())
+            + self._window_text() + f"; pacing {self.pacing}"
+            + (f" (consumers {self.consumers}, window {p['window_samples']})" if self.pacing == "lockstep"
+               else f" (rate {self.rate:g}{', as fast as possible' if self.rate == 0 else ''})")
+            + (f"; loop, delay {self.delay:g} s" if self.loop else f"; delay {self.delay:g} s" if self.delay else "")
+            + ("; restamp" if self.restamp else "")
+            + (f"; /clock {self.clock_hz:g} Hz" if self.clock_hz else "; no /clock"))
 
+    # -- set-up ------------------------------------------------------------------
+    def _select(self, topics, p):
+        """{topic: msgtype} to play (bag order of names) and {topic: why not} for the others."""
+        explicit = [x for x in p["topics"] if x]
+        try:
+            filt = TopicFilter(explicit, p["regex"], [x for x in p["exclude_topics"] if x], p["exclude_regex"])
+        except ValueError as exc:
+            raise NodeParameterError(f"parameter {exc}") from None
+        missing = [x for x in explicit if x not in topics and x not in OPTIONAL_TOPICS]
+        if missing:
+            raise NodeParameterError(
+                f"parameter 'topics': {missing} not in {self.bag}; it has: "
+                + ", ".join(f"{x} ({i.msgtype})" for x, i in sorted(topics.items())))
+        never = dict(NEVER_PLAYED)
+        if self.clock_hz > 0:
+            never[t.TOPIC_CLOCK] = "bag play publishes its own /clock (clock_hz 0 plays the bag's)"
+        selected, not_played = {}, {}
+        for x in sorted(topics):
+            if not filt.allows(x):
+                not_played[x] = "filtered out"
+            elif x in never:
+                not_played[x] = never[x]
+                if x in explicit:
+                    self.get_logger().warning(f"{x} is not played: {never[x]}")
+            elif topics[x].msgtype is None:
+                not_played[x] = "several message types on one topic"
+            else:
+                selected[x] = topics[x].msgtype
+        if not selected:
+            raise NodeParameterError(f"no topic of {self.bag} selected (topics {explicit or 'all'}, regex "
+                                     f"{p['regex']!r}, exclude_topics {[x for x in p['exclude_topics'] if x]}, "
+                                     f"exclude_regex {p['exclude_regex']!r}); it has: " + ", ".join(sorted(topics)))
+        return selected, not_played
+
+    def _window_text(self):
+        w = self.window
+        if w.empty:
+            return "; window empty (nothing to play)"
+        text = f"; from bag time {w.start_ns * 1e-9:.9g} s"
+        return text + (f" to {w.until_ns * 1e-9:.9g} s" if w.until_ns is not None else "")
+
+    # -- the controls (services, keys) ---------------------------------------------
+    def is_paused(self):
+        return self.clock.paused
+
+    def set_paused(self, paused):
+        if paused != self.clock.paused:
+            (self.clock.pause if paused else self.clock.resume)()
+            self.get_logger().info("paused" if paused else "resumed")
+
+    def play_next(self):
+        """While paused: publish the next message now (rosbag2's play_next); (done, why)."""
+        if not self.clock.paused:
+            return False, "not paused"
+        if self._pending is None:
+            return False, "no message ready (end of the window, or still reading)"
+        topic, t_ns, _ = self._pending
+        if self.dt and topic == t.TOPIC_IMU and not self.credit.allows(self.k):
+            return False, "held back by the lockstep credit window"
+        self._emit(*self._pending)
+        self._pending = None
+        self.clock.jump(t_ns)
+        return True, f"published {topic} at bag time {t_ns * 1e-9:.9g} s"
+
+    def change_rate(self, delta):
+        if self.clock.set_rate(round(self.clock.rate + delta, 6)):
+            self.get_logger().info(f"rate {self.clock.rate:g}")
+
+    def request_stop(self):
+        self._stop_asked = True
+
+    def _keys(self):
+        if self.keyboard is None:
+            return
+        for action in self.keyboard.poll():
+            if action == "toggle":
+                self.set_paused(not self.clock.paused)
+            elif action == "next":
+                self.play_next()
+            else:
+                self.change_rate(RATE_STEP if action == "faster" else -RATE_STEP)
+
+    # -- running ------------------------------------------------------------------
     def _on_ack(self, msg):
         if self.dt is None:             # rate pacing: nothing waits for acks
             return
         ns = stamp_ns(msg.stamp)
         index = -1 if ns == 0 else index_of_ns(ns, self.dt) - self.first_index
-        self.window.ack(msg.frame_id, index, self.k)
+        self.credit.ack(msg.frame_id, index, self.k)
 
     def _check(self):
         self._spin.check_stop()
+        self._keys()
         if self._foreign and self.roster.run_id:
             raise NodeRuntimeError(f"{t.FOREIGN_FAILURE}{self._foreign[0]}; stopping")
 
     def run(self):
         self._spin = Spinner(self)
-        gate = CreditGate(self, self._spin, self.window, list(self.pubs.values()), self.start_timeout,
-                             self.finish_timeout, self._check)
+        self._gate = CreditGate(self, self._spin, self.credit, list(self.pubs.values()), self.start_timeout,
+                                self.finish_timeout, self._check)
+        if self.keyboard is not None and self.keyboard.active:
+            self.get_logger().info("keys: space pause / resume, right arrow next message, up / down arrow rate "
+                                   f"+/- {RATE_STEP:g}")
         if self.pacing == "lockstep":
-            gate.wait_for_consumers()
+            self._gate.wait_for_consumers()
         else:
-            gate.settle_matches()
-        pacer = flow.RealtimePacer(1.0, self.rate) if self.pacing == "rate" and self.rate > 0 else None
-        clock = Clock()
-        next_clock = None
+            self._wait_for_subscribers()
         self._wall0 = time.monotonic()
-        t_first = None
         try:
-            for topic, t_ns, data in reader.iter_raw(self.bag, set(self.topics)):
-                self._check()
-                if topic == t.TOPIC_SCENARIO:           # latched, bag time = receive time: out at once
-                    self._publish(topic, data)
-                    continue
-                if pacer is not None:
-                    if t_first is None:
-                        t_first = t_ns
-                        pacer.start()
-                    pacer.sleep_until(pacer.t0 + (t_ns - t_first) * 1e-9 / self.rate, self._spin.wait)
-                elif self.dt and topic == t.TOPIC_IMU:
-                    while not self.window.allows(self.k):
-                        gate.blocked(self.k, lambda: gate.describe_window(self.k))
-                    gate.running()
-                self._spin.drain()
-                self._publish(topic, data)
-                if topic == t.TOPIC_IMU:
-                    if self.k == 0 and self.dt:
-                        self.first_index = index_of_ns(t_ns, self.dt)
-                    self.k += 1
-                if next_clock is None or t_ns >= next_clock:
-                    clock.clock.sec, clock.clock.nanosec = divmod(t_ns, 1_000_000_000)
-                    self.pub_clock.publish(clock)
-                    next_clock = t_ns + int(self.clock_period * 1e9)
-        except BagError as exc:
-            raise NodeRuntimeError(f"bag {self.bag}: {exc}") from None
+            self._publish_latched()
+            while not self._stop_asked:
+                self._sleep(self.delay)
+                self._play_pass()
+                if not self.loop:
+                    break
+        except Stopped:
+            self.report.stopped_early = True
+            if self.loop:               # a loop has no end of its own: its stop is the end of the stream
+                self._final()
+                self._end_of_stream(stopping=True)
+            raise
+        self.report.stopped_early = self._stop_asked
+        if self._clock_timer is not None:
+            self._clock_timer.cancel()
         if self.pacing == "lockstep":
-            gate.finish(self.k - 1)
-        self.publish_diagnostics()
-        wall = time.monotonic() - self._wall0
-        self.get_logger().info(f"finished: {sum(self.played.values())} messages ({self.k} IMU samples) in "
-                               f"{wall:.2f} s wall")
+            self._gate.finish(self.k - 1)
+        self._wait_acked()
+        self._final()
+        self._end_of_stream()
         return EXIT_OK
 
-    def _publish(self, topic, data):
+    def _sleep(self, seconds):
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0 and not self._stop_asked:
+            self._check()
+            self._spin.wait(left)
+
+    def _wait_for_subscribers(self):
+        """Rate pacing: until every played data topic has ``min_subscribers`` matched subscriptions, every
+        node of ``wait_for_subscribers`` one on a played topic, and every subscription seen is matched."""
+        data = {x: pub for x, pub in self.pubs.items() if x not in self.latched}
+        if not self.min_subscribers and not self.wait_names:
+            self._gate.settle_matches()
+            return
+        log = self.get_logger()
+        want = (f"{self.min_subscribers} matched subscriber{'s' if self.min_subscribers != 1 else ''} on each of "
+                f"{[p.topic_name for p in data.values()]}" if self.min_subscribers else "")
+        if self.wait_names:
+            want += (" and " if want else "") + f"the nodes {self.wait_names}"
+        log.info(f"waiting for {want} (at most start_timeout_s = {self.start_timeout:g} s)")
+        t0 = time.monotonic()
+        settled_at = ready_at = None
+        while True:
+            self._check()
+            now = time.monotonic()
+            lacking = [p.topic_name for p in data.values() if p.get_subscription_count() < self.min_subscribers]
+            unmatched = [p.topic_name for p in data.values()
+                         if p.get_subscription_count() < self.count_subscribers(p.topic_name)]
+            absent = self._absent_nodes(data.values())
+            if lacking or absent:
+                settled_at = ready_at = None
+            else:
+                ready_at = ready_at or now
+                if unmatched and now - ready_at <= CreditGate.MATCH_SETTLE_S:
+                    settled_at = None
+                else:
+                    if unmatched:
+                        log.warning(f"starting with unmatched subscriptions on {unmatched} (incompatible QoS?)")
+                        break
+                    settled_at = settled_at or now
+                    if now - settled_at >= CreditGate.START_SETTLE_S:
+                        break
+            if now - t0 > self.start_timeout:
+                raise NodeRuntimeError(self._nobody_line(lacking, absent, data))
+            self._spin.wait(0.05)
+        log.info(f"subscribers matched after {time.monotonic() - t0:.2f} s: starting")
+
+    def _absent_nodes(self, pubs):
+        seen = set()
+        for pub in pubs:
+            for info in self.get_subscriptions_info_by_topic(pub.topic_name):
+                ns = info.node_namespace.rstrip("/")
+                seen.update((info.node_name, f"{ns}/{info.node_name}"))
+        return [n for n in self.wait_names if n not in seen]
+
+    def _nobody_line(self, lacking, absent, data):
+        parts = []
+        if lacking:
+            parts.append(f"nobody subscribed to {', '.join(lacking)}" if self.min_subscribers == 1 else
+                         f"fewer than {self.min_subscribers} subscribers on {', '.join(lacking)}")
+        if absent:
+            parts.append(f"no subscription of {', '.join(absent)} on the played topics")
+        return (f"{'; '.join(parts)} within start_timeout_s = {self.start_timeout:g} s: start the nodes that take "
+                "them, or play fewer topics (--topics / --exclude-topics), or wait only for named nodes "
+                "(--wait-for NODE), or start without waiting (--min-subscribers 0)")
+
+    def _publish_latched(self):
+        """The latched topics (the run's scenario) go out first, whatever the window (consumers need it)."""
+        latched = [x for x in self.topics if x in self.latched]
+        if not latched:
+            return
+        for topic, t_ns, data in self._bag_messages(set(latched)):
+            self._emit(topic, t_ns, data)
+
+    def _bag_messages(self, topics, window=None):
+        try:
+            yield from reader.iter_raw(self.bag, topics, window.start_ns if window else None,
+                                       window.stop_ns if window else None)
+        except BagError as exc:
+            raise NodeRuntimeError(f"bag {self.bag}: {exc}") from None
+
+    def _play_pass(self):
+        """One pass over the window: each message at its time (rate pacing), or as the credit window allows."""
+        topics = {x for x in self.topics if x not in self.latched}
+        if self.window.empty or not topics:
+            self.report.pass_done()
+            return
+        ahead = ReadAhead(lambda: self._bag_messages(topics, self.window), self.read_ahead).start()
+        try:
+            while not ahead.filled():
+                self._check()
+                self._spin.wait(0.01)
+            self.clock.jump(self.window.start_ns)
+            self._start_clock()
+            starved_before = ahead.starved
+            while not self._stop_asked:
+                item = ahead.get()
+                if item is EMPTY:
+                    self._check()
+                    self._spin.wait(0.001)
+                    continue
+                if item is None:
+                    break
+                self._pending = item
+                self._wait_and_emit()
+            else:
+                return
+            if ahead.starved > starved_before:
+                self.get_logger().warning(f"the read-ahead queue ran empty {ahead.starved - starved_before} "
+                                          "times: messages were late (raise read_ahead_queue_size)")
+            self.report.pass_done()
+        finally:
+            ahead.close()
+        while self.clock.paused and not self._stop_asked:      # paused at the end: rosbag2 stays until resumed
+            self._check()
+            self._spin.wait(SLICE_S)
+
+    def _wait_and_emit(self):
+        """Publish ``_pending`` when its time has come (or a step published it meanwhile)."""
+        topic, t_ns, data = self._pending
+        while True:
+            self._check()
+            if self._pending is None or self._stop_asked:   # published by play_next, or stopped
+                return
+            due = self.clock.due(t_ns)
+            if due is None:                                  # paused
+                self._spin.wait(SLICE_S)
+                continue
+            if self.dt and topic == t.TOPIC_IMU and not self.credit.allows(self.k):
+                self._gate.blocked(self.k, lambda: self._gate.describe_window(self.k))
+                continue
+            left = due - time.monotonic()
+            if left <= QUIET_S:
+                break
+            self._spin.wait(left - QUIET_S)
+        if self.dt:
+            self._gate.running()
+        self._spin.drain()
+        if self._pending is None:           # a step (service callback) published it meanwhile
+            return
+        left = due - time.monotonic()
+        if left > SPIN_S:
+            time.sleep(left - SPIN_S)
+        while time.monotonic() < due:
+            pass
+        if self.rate:
+            self.lateness.add(max(0.0, time.monotonic() - due))
+        self._pending = None
+        self._emit(topic, t_ns, data)
+        if self.rate == 0:
+            self.clock.jump(t_ns)
+
+    def _emit(self, topic, t_ns, data):
+        if topic in self.stamped:
+            if self.restamp:
+                data = with_cdr_stamp(data, t_ns)
+            stamp = cdr_stamp_ns(data)
+        else:
+            stamp = t_ns
+        if self.pub_clock is not None and self.rate == 0 and (self._next_clock is None or t_ns >= self._next_clock):
+            self._publish_clock(t_ns)           # not wall-paced: /clock follows the messages, clock_hz per bag second
+            self._next_clock = t_ns + round(1e9 / self.clock_hz)
         self.pubs[topic].publish(bytes(data))
         self.played[topic] += 1
+        self.report.played(topic, stamp)
+        if topic == t.TOPIC_IMU:
+            if self.k == 0 and self.dt:
+                self.first_index = index_of_ns(stamp, self.dt)
+            self.k += 1
+            self.last_imu_stamp = stamp
+        self.last_stamp = stamp
+
+    def _start_clock(self):
+        if self.pub_clock is None:
+            return
+        if self.rate > 0:                   # wall-paced: the play clock's time, clock_hz per wall second
+            self._publish_clock(self.clock.now_ns())
+            if self._clock_timer is None:
+                self._clock_timer = self.create_timer(1.0 / self.clock_hz,
+                                                      lambda: self._publish_clock(self.clock.now_ns()),
+                                                      clock=steady_clock())
+        else:
+            self._next_clock = None
+
+    def _publish_clock(self, ns):
+        msg = Clock()
+        ns_to_stamp(ns, msg.clock)
+        self.pub_clock.publish(msg)
+
+    def _wait_acked(self):
+        """Until every subscriber has the last messages (they would be lost when this process ends)."""
+        pending = list(self.pubs.values())
+        t0 = time.monotonic()
+        while pending:
+            pending = [p for p in pending if not p.wait_for_all_acked(Duration(nanoseconds=int(SLICE_S * 1e9 / 2)))]
+            self._spin.drain()
+            if pending and time.monotonic() - t0 > self.finish_timeout:
+                self.get_logger().warning(f"{[p.topic_name for p in pending]}: not every subscriber acknowledged the "
+                                          f"last messages within finish_timeout_s = {self.finish_timeout:g} s")
+                return
+            if pending:
+                self._spin.check_stop()
+
+    def _end_of_stream(self, stopping=False):
+        """/ssins/flow/end (latched): the stamp of the last /ssins/imu played (else of the last message), and
+        a short wait for its subscribers to take it."""
+        msg = Header()
+        msg.frame_id = self.get_name()
+        last = self.last_imu_stamp if self.last_imu_stamp is not None else self.last_stamp
+        ns_to_stamp(last if last is not None else self.window.start_ns, msg.stamp)
+        self.pub_end.publish(msg)
+        self.get_logger().info(f"end of stream on {self.pub_end.topic_name} (stamp {stamp_ns(msg.stamp) * 1e-9:.9g} s)"
+                               + (" after the stop" if stopping else ""))
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < END_LINGER_S:
+            matched = self.pub_end.get_subscription_count() >= self.count_subscribers(self.pub_end.topic_name)
+            if matched and self.pub_end.wait_for_all_acked(Duration(nanoseconds=int(SLICE_S * 1e9 / 2))):
+                return
+            self._spin.wait(0.02)
+
+    def _final(self):
+        """The report (log) and the final /diagnostics, once."""
+        if self._final_done:
+            return
+        self._final_done = True
+        self.publish_diagnostics()
+        wall = time.monotonic() - self._wall0 if self._wall0 else 0.0
+        late = (f"; rate pacing: {self.lateness.share_within * 100:.1f} % within 1 ms of their time, worst "
+                f"{self.lateness.worst_s * 1e3:.2f} ms late" if self.lateness.n else "")
+        self.get_logger().info("\n".join(self.report.lines()))
+        self.get_logger().info(f"finished: {sum(self.played.values())} messages ({self.k} IMU samples) in "
+                               f"{wall:.2f} s wall{late}")
 
     def publish_diagnostics(self):
         vals = {"bag": self.bag, "pacing": self.pacing, "rate": self.rate, "imu_samples_played": self.k,
                 "wall_time_s": time.monotonic() - self._wall0 if self._wall0 else 0.0}
         vals.update({f"played {x}": n for x, n in self.played.items()})
+        vals.update(self.report.values())
+        if self.lateness.n:
+            vals.update(self.lateness.values())
         vals.update(self.roster.diagnostic_values())
-        self.pub_diag.publish(diagnostic_array(self, "ssins: bag play", vals, level=DiagnosticStatus.OK,
-                                                  message=f"played {sum(self.played.values())} messages"))
+        arr = diagnostic_array(self, "ssins: bag play", vals, level=DiagnosticStatus.OK,
+                               message=f"played {sum(self.played.values())} messages")
+        ns_to_stamp(self.last_stamp if self.last_stamp is not None else self.window.start_ns, arr.header.stamp)
+        self.pub_diag.publish(arr)
 
     def on_shutdown(self):
+        if self.keyboard is not None:
+            self.keyboard.close()
         if self.context.ok() and self._wall0 is not None:
-            self.publish_diagnostics()
+            self._final()
 
 
 def main(args=None):
