@@ -8,6 +8,7 @@ a node of the test's own context.  Every test stays within a few seconds.
 
 import os
 import pty
+import re
 import signal
 import subprocess
 import time
@@ -123,6 +124,12 @@ def test_play_clock_runs_pauses_jumps_and_changes_rate():
     assert not c.set_rate(0.0)
     c.jump(0)
     assert c.now_ns() == 0
+    c.hold(10)
+    now[0] += 1.0
+    assert c.now_ns() == 10                       # held (the delay before a pass)
+    c.jump(10)
+    now[0] += 1.0
+    assert c.now_ns() == 10 + 10**9
     fast = bp.PlayClock(0, 0.0, clock=lambda: now[0])
     assert fast.due(10**12) == now[0] and not fast.set_rate(2.0)
 
@@ -267,3 +274,335 @@ def test_qos_overrides_file_in_rosbag2_format(tmp_path):
         f.write_text(text)
         with pytest.raises(NodeParameterError, match=needle):
             load_qos_overrides(str(f))
+
+
+# --------------------------------------------------------------------------- with DDS
+
+class Listener:
+    """A node of the test's context that records what bag play publishes: (topic, stamp ns, wall time)."""
+
+    def __init__(self, ctx, topics, name="listener"):
+        from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import Header
+        self.node = rclpy.create_node(name, context=ctx)
+        self.got = []
+        self.end = []
+        self.subs = []
+        for topic, cls in topics.items():
+            self.add(topic, cls)
+        self.clock = []
+        self.subs.append(self.node.create_subscription(
+            Clock, tc.TOPIC_CLOCK, lambda m: self.clock.append((stamp_ns(m.clock), time.monotonic())), tc.DATA_QOS))
+        self.end_at = []
+        self.subs.append(self.node.create_subscription(
+            Header, tc.TOPIC_END, lambda m: (self.end.append(m), self.end_at.append(time.monotonic())),
+            tc.qos_for(tc.TOPIC_END)))
+        self._spinner = None
+
+    @property
+    def spinner(self):
+        """Made at first use, after every subscription (the test's own ones too)."""
+        if self._spinner is None:
+            self._spinner = Spinner(self.node)
+        return self._spinner
+
+    def add(self, topic, cls, qos=tc.DATA_QOS):
+        def cb(data):
+            self.got.append((topic, cdr_stamp_ns(data), time.monotonic()))
+        self.subs.append(self.node.create_subscription(cls, topic, cb, qos, raw=True))
+
+    def stamps(self, topic):
+        return [s for x, s, _ in self.got if x == topic]
+
+    def until(self, predicate, timeout, procs=()):
+        return spin_until(self.spinner, predicate, timeout, procs)
+
+
+def play(ros_env, tmp_path, bag, *argv, stdin=None, name="play"):
+    """``ssins bag play BAG ARGV...`` as a process (its output in tmp_path)."""
+    log = tmp_path / f"{name}.log"
+    if stdin is None:
+        return NodeProcess.console("ssins", ["bag", "play", str(bag), *argv], ros_env, log, name=name)
+    with open(log, "wb") as out:                  # a terminal on stdin (keys)
+        popen = subprocess.Popen([executable("ssins"), "bag", "play", str(bag), *argv], env=ros_env, stdin=stdin,
+                                 stdout=out, stderr=subprocess.STDOUT)
+    return popen, log
+
+
+def wait_log(proc, needle, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while needle not in proc.log() and time.monotonic() < deadline and proc.alive():
+        time.sleep(0.02)
+    return needle in proc.log()
+
+
+def test_no_subscriber_one_line_and_exit_1_within_the_timeout(ros_env, tmp_path):
+    """Default: at least one subscriber per played data topic; --wait-for names nodes instead."""
+    bag = tmp_path / "bag"
+    write_bag(bag)
+    by_topic = play(ros_env, tmp_path, bag, "--wait-timeout", "1.5", name="default")
+    by_name = play(ros_env, tmp_path, bag, "--topics", IMU, "--wait-for", "ghost", "--min-subscribers", "0",
+                   "--wait-timeout", "1.5", name="named")
+    for proc in (by_topic, by_name):
+        assert wait_log(proc, "waiting for"), proc.describe()
+        t0 = time.monotonic()
+        assert proc.wait(20.0) == 1, proc.describe()
+        assert time.monotonic() - t0 < 1.5 + 3.0, proc.describe()
+    errors = [x for x in by_topic.log().splitlines() if "ERROR" in x]
+    assert len(errors) == 1 and "Traceback" not in by_topic.log(), by_topic.describe()
+    assert f"nobody subscribed to {ANGLES}, {IMU}, {FIX} within start_timeout_s = 1.5 s" in errors[0]
+    assert "--min-subscribers 0" in errors[0] and tc.TOPIC_SCENARIO not in errors[0]   # latched: not waited for
+    assert "no subscription of ghost on the played topics" in by_name.log(), by_name.describe()
+    assert "play report" not in by_topic.log()      # nothing was played
+
+
+def test_a_late_subscriber_loses_nothing(ros_env, ros_context, tmp_path):
+    """The first samples of a rate-2 play went out before the subscriber matched and were lost: now the
+    play waits for it."""
+    from sensor_msgs.msg import Imu
+    bag = tmp_path / "bag"
+    stamps = write_bag(bag, n=60)
+    proc = play(ros_env, tmp_path, bag, "--topics", IMU, "--rate", "2")
+    assert wait_log(proc, "waiting for"), proc.describe()
+    time.sleep(0.5)
+    assert proc.alive() and not [x for x in proc.log().splitlines() if "play report" in x]
+    lis = Listener(ros_context, {IMU: Imu})
+    assert lis.until(lambda: lis.end, 20.0, [proc]), proc.describe()
+    assert lis.stamps(IMU) == stamps                         # every sample, in order
+    assert stamp_ns(lis.end[0].stamp) == stamps[-1] and lis.end[0].frame_id == "bag_play"
+    assert proc.wait(10.0) == 0, proc.describe()
+    assert "subscribers matched after" in proc.log()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_inside_a_long_gap_stops_the_play_within_a_second(sig, ros_env, ros_context, tmp_path):
+    """A /diagnostics message stamped in wall time 1.8e9 s after the others: the play waits for it, and a
+    stop signal ends the wait (130 / 143) within a second (it used to be ignored for minutes)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    bag = tmp_path / "bag"
+    write_bag(bag, n=10, diagnostics=[10**9, 1_797_435_495_499_000_000])
+    lis = Listener(ros_context, {DIAG: DiagnosticArray})
+    proc = play(ros_env, tmp_path, bag, "--topics", DIAG, "--rate", "1")
+    # the first /diagnostics (bag time 1 s) arrives (the listener's own one aside), then the gap
+    assert lis.until(lambda: 10**9 in lis.stamps(DIAG), 30.0, [proc]), proc.describe()
+    time.sleep(0.3)
+    t0 = time.monotonic()
+    proc.send(sig)
+    assert proc.wait(5.0) == 128 + sig, proc.describe()
+    assert time.monotonic() - t0 < 1.0, proc.describe()
+    assert not lis.until(lambda: lis.end, 0.3)               # a finite play cut short: no end of stream
+    assert "stopped before the end" in proc.log() and "Traceback" not in proc.log(), proc.describe()
+
+
+def call(node, spinner, srv_type, name, request=None, timeout=10.0):
+    """Call a service of the play; its response."""
+    client = node.create_client(srv_type, name)
+    assert client.wait_for_service(timeout_sec=timeout), f"no service {name}"
+    future = client.call_async(request if request is not None else srv_type.Request())
+    assert spin_until(spinner, future.done, timeout), f"{name}: no response"
+    node.destroy_client(client)
+    return future.result()
+
+
+def test_selection_remap_qos_override_restamp_and_no_clock(ros_env, ros_context, tmp_path):
+    """--regex / --exclude-topics pick the topics (rosbag2's rule), --remap renames one, the QoS file sets
+    its publisher's QoS, --restamp puts the play clock (the bag time) in its header stamps, --clock 0
+    publishes no /clock; --start-paused and ~/resume start it."""
+    from rclpy.qos import DurabilityPolicy
+    from sensor_msgs.msg import Imu
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+    bag = tmp_path / "bag"
+    offset = 1000 * 10**9                     # bag (log) times 1000 s after the header stamps
+    stamps = write_bag(bag, extra=("/extra/a", "/extra/b"), log_offset_ns=offset)
+    qos = tmp_path / "qos.yaml"
+    qos.write_text("/ssins/imu: {history: keep_all, durability: transient_local}\n")
+    lis = Listener(ros_context, {"/replayed/imu": Imu, IMU: Imu, "/extra/a": String, "/extra/b": String})
+    proc = play(ros_env, tmp_path, bag, "--regex", "/ssins/imu|/extra/.*", "--exclude-topics", "/extra/b",
+                "--remap", "/ssins/imu:=/replayed/imu", "--qos-profile-overrides-path", str(qos), "--restamp",
+                "--clock", "0", "--rate", "0", "--start-paused")
+    assert wait_log(proc, "subscribers matched"), proc.describe()
+    infos = lis.node.get_publishers_info_by_topic("/replayed/imu")
+    assert [i.qos_profile.durability for i in infos] == [DurabilityPolicy.TRANSIENT_LOCAL]
+    assert lis.node.get_publishers_info_by_topic(IMU) == []
+    time.sleep(0.3)
+    assert lis.got == []                                      # paused
+    assert call(lis.node, lis.spinner, Trigger, "/bag_play/resume").success
+    assert lis.until(lambda: lis.end, 20.0, [proc]), proc.describe()
+    assert proc.wait(10.0) == 0, proc.describe()
+    assert lis.stamps("/replayed/imu") == [s + offset for s in stamps]
+    assert len(lis.stamps("/extra/a")) == len(stamps)
+    assert lis.stamps(IMU) == [] and lis.stamps("/extra/b") == [] and lis.clock == []
+    log = proc.log()
+    assert "/ssins/imu -> /replayed/imu" in log and "/extra/b" in log and "filtered out" in log
+
+
+def test_start_offset_duration_until_and_read_ahead(ros_env, ros_context, tmp_path):
+    """The window as rosbag2: start = first message + offset; end = the later of start + duration and
+    until (inclusive); a read-ahead queue of 1 still plays everything in order."""
+    from sensor_msgs.msg import Imu
+    bag = tmp_path / "bag"
+    stamps = write_bag(bag)                   # the scenario at 0, IMU at 5, 10, ... 200 ms
+    lis = Listener(ros_context, {"/w1": Imu, "/w2": Imu})
+    both = play(ros_env, tmp_path, bag, "--topics", IMU, "--start-offset", "0.05", "--playback-duration", "0.05",
+                "--playback-until", "0.08", "--rate", "0", "--read-ahead-queue-size", "1", "-m", "/ssins/imu:=/w1",
+                name="window")
+    until = play(ros_env, tmp_path, bag, "--topics", IMU, "--playback-until-nsec", "80000000", "--rate", "4",
+                 "-m", "/ssins/imu:=/w2", name="until")
+    for proc in (both, until):
+        assert proc.wait(40.0) == 0, proc.describe()
+    assert lis.stamps("/w1") == [s for s in stamps if 50_000_000 <= s <= 100_000_000]
+    assert lis.stamps("/w2") == [s for s in stamps if s <= 80_000_000]
+    assert re.search(r"/ssins/imu +40 +11 +29 ", both.log()), both.log()       # in bag, played, outside
+
+
+@pytest.mark.parametrize("how", ["signal", "service"])
+def test_loop_with_delay_and_clock_rate_ends_the_stream_when_stopped(how, ros_env, ros_context, tmp_path):
+    """--loop plays the window again after --delay, /clock at --clock HZ of wall time carries the play
+    clock (back to the start at each pass); the end of stream comes only when the loop is stopped."""
+    from sensor_msgs.msg import Imu
+    from std_srvs.srv import Trigger
+    bag = tmp_path / "bag"
+    stamps = write_bag(bag)                   # 0.2 s of IMU
+    lis = Listener(ros_context, {IMU: Imu})
+    proc = play(ros_env, tmp_path, bag, "--topics", IMU, "--loop", "--delay", "0.4", "--clock", "50")
+    n = len(stamps)
+    assert lis.until(lambda: len(lis.got) >= 3 * n, 30.0, [proc]), proc.describe()
+    assert lis.end == []
+    if how == "signal":
+        proc.send(signal.SIGINT)
+    else:
+        assert call(lis.node, lis.spinner, Trigger, "/bag_play/stop").success
+    assert lis.until(lambda: lis.end, 10.0), proc.describe()
+    assert proc.wait(10.0) == (130 if how == "signal" else 0), proc.describe()
+    got = lis.stamps(IMU)
+    assert got == (stamps * (len(got) // n + 1))[:len(got)]               # whole passes, in order
+    assert stamp_ns(lis.end[0].stamp) == got[-1]
+    arrival = [a for _, _, a in lis.got]
+    pauses = [arrival[i * n] - arrival[i * n - 1] for i in (1, 2)]
+    assert all(p >= 0.4 for p in pauses), pauses                          # --delay before each pass
+    span = (stamps[-1] - stamps[0]) * 1e-9
+    assert all(span - 0.03 <= arrival[i * n + n - 1] - arrival[i * n] <= span + 0.15 for i in (0, 1))  # rate 1
+    values = [v for v, _ in lis.clock]
+    assert values and all(0 <= v <= stamps[-1] + 10**8 for v in values)    # the play clock, in bag time
+    assert any(b < a for a, b in zip(values, values[1:]))                  # back to the start at a new pass
+    t_clock = [a for _, a in lis.clock if arrival[0] <= a <= arrival[2 * n]]
+    rate = (len(t_clock) - 1) / (t_clock[-1] - t_clock[0])
+    assert 30 <= rate <= 55, rate                                          # 50 Hz of wall time (loaded machine)
+
+
+def test_pause_step_and_resume_by_service(ros_env, ros_context, tmp_path):
+    """--start-paused: nothing until ~/play_next (one message per call, in order), ~/is_paused says so,
+    ~/toggle_paused resumes; at the end the stream's end is announced with the last IMU stamp."""
+    from sensor_msgs.msg import Imu
+    from std_srvs.srv import SetBool, Trigger
+    bag = tmp_path / "bag"
+    stamps = write_bag(bag)
+    lis = Listener(ros_context, {IMU: Imu})
+    proc = play(ros_env, tmp_path, bag, "--topics", IMU, "--start-paused")
+    assert wait_log(proc, "subscribers matched"), proc.describe()
+    time.sleep(0.5)
+    assert lis.got == []
+    assert call(lis.node, lis.spinner, Trigger, "/bag_play/is_paused").success
+    for i in range(3):
+        r = call(lis.node, lis.spinner, Trigger, "/bag_play/play_next")
+        assert r.success, r.message
+        assert lis.until(lambda: len(lis.got) == i + 1, 5.0), lis.got                  # noqa: B023
+    assert lis.stamps(IMU) == stamps[:3]
+    lis.until(lambda: False, 0.3)
+    assert len(lis.got) == 3                                  # still paused
+    r = call(lis.node, lis.spinner, SetBool, "/bag_play/set_paused", SetBool.Request(data=False))
+    assert r.success and r.message == "playing"
+    assert lis.until(lambda: lis.end, 20.0, [proc]), proc.describe()
+    assert proc.wait(10.0) == 0, proc.describe()
+    assert lis.stamps(IMU) == stamps and stamp_ns(lis.end[0].stamp) == stamps[-1]
+
+
+def test_keys_on_a_terminal_step_and_resume(ros_env, ros_context, tmp_path):
+    """The right arrow plays the next message, space resumes (rosbag2's keys); the terminal's settings
+    are restored at the end."""
+    import termios
+    from sensor_msgs.msg import Imu
+    bag = tmp_path / "bag"
+    stamps = write_bag(bag)
+    lis = Listener(ros_context, {IMU: Imu})
+    master, slave = pty.openpty()
+    before = termios.tcgetattr(slave)
+    try:
+        popen, log = play(ros_env, tmp_path, bag, "--topics", IMU, "--start-paused", stdin=slave)
+        deadline = time.monotonic() + 30.0
+        while "subscribers matched" not in log.read_text() and time.monotonic() < deadline:
+            lis.until(lambda: False, 0.05)
+        assert "keys: space" in log.read_text(), log.read_text()
+        for i in range(2):
+            os.write(master, b"\x1b[C")
+            assert lis.until(lambda: len(lis.got) == i + 1, 5.0), log.read_text()   # noqa: B023
+        assert lis.stamps(IMU) == stamps[:2]
+        os.write(master, b" ")
+        assert lis.until(lambda: lis.end, 20.0), log.read_text()
+        assert popen.wait(10.0) == 0, log.read_text()
+        assert lis.stamps(IMU) == stamps
+        assert termios.tcgetattr(slave) == before
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_lockstep_announces_the_end_after_the_last_ack(ros_env, ros_context, tmp_path):
+    """Lockstep: /ssins/flow/end (latched, stamp = the last IMU stamp, frame_id = the node) comes only
+    once the consumer acked the last sample."""
+    from sensor_msgs.msg import Imu
+
+    from space_stable_ins.nodes.lockstep import FlowAcker
+    bag = tmp_path / "bag"
+    stamps = write_bag(bag)
+    lis = Listener(ros_context, {}, name="tester")
+    held = []
+
+    def on_imu(data):
+        ns = cdr_stamp_ns(data)
+        lis.got.append((IMU, ns, time.monotonic()))
+        if ns == stamps[-1]:
+            held.append(ns)                   # the last sample: acked later
+        else:
+            acker.done(ns)
+    sub = lis.node.create_subscription(Imu, IMU, on_imu, tc.DATA_QOS, raw=True)
+    acker = FlowAcker(lis.node, inputs=[sub])
+    proc = play(ros_env, tmp_path, bag, "--lockstep", "--consumers", "tester", "--topics", IMU, tc.TOPIC_SCENARIO,
+                "--window-samples", "5")
+    assert lis.until(lambda: held, 30.0, [proc]), proc.describe()
+    lis.until(lambda: False, 0.5)
+    assert lis.end == [] and proc.alive()
+    t_ack = time.monotonic()
+    acker.done(held[0], force=True)
+    assert lis.until(lambda: lis.end, 10.0, [proc]), proc.describe()
+    assert proc.wait(10.0) == 0, proc.describe()
+    assert lis.stamps(IMU) == stamps
+    assert stamp_ns(lis.end[0].stamp) == stamps[-1] and lis.end[0].frame_id == "bag_play"
+    assert lis.end_at[0] > t_ack
+
+
+def test_report_of_drops_and_gaps_on_a_bag_with_a_gap(ros_env, ros_context, tmp_path):
+    """The report: per topic the messages in the bag, played, outside the window, the topic's period,
+    its gaps and missing messages, the largest interval; the topics not played and why."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    bag = tmp_path / "bag"
+    wall = 1_797_435_495_499_000_000
+    write_bag(bag, gap_after=19, gap_ns=10**9, diagnostics=[10**9, 2 * 10**9, 3 * 10**9, wall])
+    report = []
+
+    def on_diag(msg):
+        report.extend({v.key: v.value for v in s.values} for s in msg.status if s.name == "ssins: bag play")
+    lis = Listener(ros_context, {})
+    lis.subs.append(lis.node.create_subscription(DiagnosticArray, DIAG, on_diag, tc.DATA_QOS))
+    proc = play(ros_env, tmp_path, bag, "--topics", IMU, DIAG, "--start-offset", "0.01", "--rate", "0",
+                "--min-subscribers", "0")
+    assert proc.wait(40.0) == 0, proc.describe()
+    assert lis.until(lambda: report, 5.0)
+    r = report[-1]
+    assert (r["gaps /ssins/imu"], r["missing /ssins/imu"], r["outside window /ssins/imu"]) == ("1", "200", "1")
+    assert r["gaps /diagnostics"] == "1" and int(r["missing /diagnostics"]) > 10**9
+    assert r["not played /ssins/gimbal/angles"] == "40 (filtered out)"
+    log = proc.log()
+    assert re.search(r"/ssins/imu +40 +39 +1 +0\.005 s +1 +200 +1\.005 s after 0\.1 s", log), log
+    assert re.search(r"/diagnostics +4 +4 +0 +1 s +1 +\d+ +1\.79744e\+09 s after 3 s", log), log

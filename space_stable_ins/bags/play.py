@@ -96,11 +96,12 @@ class PlayClock:
         self.rate = float(rate)
         self._clock = clock
         self.paused = paused
+        self.held = False
         self._bag0 = int(start_ns)
         self._wall0 = clock()
 
     def now_ns(self) -> int:
-        if self.paused or self.rate == 0:
+        if self.paused or self.held or self.rate == 0:
             return self._bag0
         return self._bag0 + int((self._clock() - self._wall0) * self.rate * 1e9)
 
@@ -114,6 +115,12 @@ class PlayClock:
 
     def jump(self, t_ns: int) -> None:
         self._bag0, self._wall0 = int(t_ns), self._clock()
+        self.held = False
+
+    def hold(self, t_ns: int) -> None:
+        """Stand at ``t_ns`` (the --delay before a pass) until the next :meth:`jump`."""
+        self.jump(t_ns)
+        self.held = True
 
     def pause(self) -> None:
         if not self.paused:
@@ -214,7 +221,7 @@ class TopicReport:
     period_s: float | None = None
     gaps: int = 0
     missing: int = 0
-    largest_gap_s: float | None = None
+    largest_gap_s: float | None = None      # the largest stamp interval, and the stamp it follows
     largest_gap_at_s: float | None = None
     backwards: int = 0
 
@@ -248,20 +255,20 @@ class PlayReport:
     def analyse(self) -> dict[str, TopicReport]:
         for x, r in self.topics.items():
             s = np.frombuffer(self._stamps[x], dtype=np.int64) if len(self._stamps[x]) else np.zeros(0, np.int64)
-            if s.size < 3:
+            if s.size < 2:
                 continue
             d = np.diff(s)
+            i = int(np.argmax(d))
+            r.largest_gap_s, r.largest_gap_at_s = float(d[i]) * 1e-9, float(s[i]) * 1e-9
             r.backwards = int(np.count_nonzero(d < 0))
             pos = d[d > 0]
-            if pos.size == 0:
+            if pos.size < 2:                    # one interval: no period to measure it against
                 continue
             period = float(np.median(pos))
             r.period_s = period * 1e-9
             big = d > GAP_FACTOR * period
             r.gaps = int(np.count_nonzero(big))
             r.missing = int(np.sum(np.rint(d[big] / period) - 1)) if r.gaps else 0
-            i = int(np.argmax(d))
-            r.largest_gap_s, r.largest_gap_at_s = float(d[i]) * 1e-9, float(s[i]) * 1e-9
         return self.topics
 
     def lines(self) -> list[str]:
@@ -271,12 +278,11 @@ class PlayReport:
         head = (f"play report ({self.passes} whole pass{'es' if self.passes != 1 else ''}"
                 + (", stopped before the end" if self.stopped_early else "") + "):")
         out = [head, f"  {'topic':<{width}}  {'in bag':>8}  {'played':>8}  {'outside':>8}  {'period':>10}  "
-               f"{'gaps':>5}  {'missing':>8}  largest gap"]
+               f"{'gaps':>5}  {'missing':>8}  largest interval"]
         for x, r in self.topics.items():
             period = f"{r.period_s:.6g} s" if r.period_s is not None else "-"
             outside = str(r.outside_window) if self.passes else "-"
-            largest = (f"{r.largest_gap_s:.6g} s at {r.largest_gap_at_s:.6g} s" if r.gaps and r.largest_gap_s
-                       else "-")
+            largest = f"{r.largest_gap_s:.6g} s after {r.largest_gap_at_s:.6g} s" if r.largest_gap_s else "-"
             back = f"; {r.backwards} stamps back in time" if r.backwards else ""
             out.append(f"  {x:<{width}}  {r.in_bag:>8}  {r.played:>8}  {outside:>8}  {period:>10}  "
                        f"{r.gaps:>5}  {r.missing:>8}  {largest}{back}")

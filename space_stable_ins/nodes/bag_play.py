@@ -18,6 +18,8 @@ and announces the end on ``/ssins/flow/end``.  docs/bag_play.md has the details 
 differences from ``ros2 bag play``.
 """
 
+import os
+import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -39,7 +41,7 @@ from .diagnostics import diagnostic_array
 from .lockstep import CreditGate
 from .params import RUN_ID, NodeParameterError, Param, check_unknown_parameters, declare, declare_all
 from .play_control import RATE_STEP, Keyboard, create_services
-from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node
+from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node, stop_requested
 from .qos_file import load_qos_overrides
 from .roster import RunRoster
 from .spinner import SLICE_S, Spinner, steady_clock
@@ -165,10 +167,9 @@ class BagPlayNode(Node):
             fields = list(cls.get_fields_and_field_types().items())
             if fields and fields[0] == ("header", "std_msgs/Header"):
                 self.stamped.add(topic)
-            qos = overrides.get(topic, t.qos_for(topic))
-            if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL:
-                self.latched.add(topic)
-            self.pubs[topic] = self.create_publisher(cls, topic, qos)
+            if t.qos_for(topic).durability == DurabilityPolicy.TRANSIENT_LOCAL:
+                self.latched.add(topic)             # the run's scenario: sent first, whatever the window
+            self.pubs[topic] = self.create_publisher(cls, topic, overrides.get(topic, t.qos_for(topic)))
         self.pub_clock = self.create_publisher(Clock, t.TOPIC_CLOCK, t.DATA_QOS) if self.clock_hz > 0 else None
         self.pub_diag = self.create_publisher(DiagnosticArray, t.TOPIC_DIAGNOSTICS, t.DATA_QOS)
         self.pub_end = self.create_publisher(Header, t.TOPIC_END, t.qos_for(t.TOPIC_END))
@@ -187,6 +188,8 @@ class BagPlayNode(Node):
         self.last_imu_stamp = self.last_stamp = None
         self.lateness = flow.LatenessStats(1e-3)
         self._pending = None             # the message waiting for its time
+        self._steps = 0                  # steps asked for while no message was pending
+        self._at_end = False             # the pass has no message left
         self._stop_asked = False
         self._next_clock = None
         self._clock_timer = None
@@ -253,18 +256,25 @@ class BagPlayNode(Node):
             self.get_logger().info("paused" if paused else "resumed")
 
     def play_next(self):
-        """While paused: publish the next message now (rosbag2's play_next); (done, why)."""
+        """While paused: publish the next message now (rosbag2's play_next; one not read yet goes out as
+        soon as it is); (done, why)."""
         if not self.clock.paused:
             return False, "not paused"
         if self._pending is None:
-            return False, "no message ready (end of the window, or still reading)"
-        topic, t_ns, _ = self._pending
-        if self.dt and topic == t.TOPIC_IMU and not self.credit.allows(self.k):
+            if self._at_end:
+                return False, "at the end of the window"
+            self._steps += 1
+            return True, "queued: the next message goes out as soon as it is read"
+        if not self._credit_allows(self._pending[0]):
             return False, "held back by the lockstep credit window"
-        self._emit(*self._pending)
+        topic, t_ns, data = self._pending
         self._pending = None
+        self._emit(topic, t_ns, data)
         self.clock.jump(t_ns)
         return True, f"published {topic} at bag time {t_ns * 1e-9:.9g} s"
+
+    def _credit_allows(self, topic):
+        return not (self.dt and topic == t.TOPIC_IMU and not self.credit.allows(self.k))
 
     def change_rate(self, delta):
         if self.clock.set_rate(round(self.clock.rate + delta, 6)):
@@ -313,6 +323,7 @@ class BagPlayNode(Node):
         try:
             self._publish_latched()
             while not self._stop_asked:
+                self.clock.hold(self.window.start_ns)      # /clock stands at the start during the delay
                 self._sleep(self.delay)
                 self._play_pass()
                 if not self.loop:
@@ -419,6 +430,7 @@ class BagPlayNode(Node):
         if self.window.empty or not topics:
             self.report.pass_done()
             return
+        self._at_end = False
         ahead = ReadAhead(lambda: self._bag_messages(topics, self.window), self.read_ahead).start()
         try:
             while not ahead.filled():
@@ -445,6 +457,7 @@ class BagPlayNode(Node):
             self.report.pass_done()
         finally:
             ahead.close()
+        self._at_end, self._steps = True, 0
         while self.clock.paused and not self._stop_asked:      # paused at the end: rosbag2 stays until resumed
             self._check()
             self._spin.wait(SLICE_S)
@@ -458,9 +471,13 @@ class BagPlayNode(Node):
                 return
             due = self.clock.due(t_ns)
             if due is None:                                  # paused
-                self._spin.wait(SLICE_S)
+                if self._steps and self._credit_allows(topic):   # a step asked for before this message was read
+                    self._steps -= 1
+                    self.play_next()
+                else:
+                    self._spin.wait(SLICE_S)
                 continue
-            if self.dt and topic == t.TOPIC_IMU and not self.credit.allows(self.k):
+            if not self._credit_allows(topic):
                 self._gate.blocked(self.k, lambda: self._gate.describe_window(self.k))
                 continue
             left = due - time.monotonic()
@@ -586,7 +603,14 @@ class BagPlayNode(Node):
 
 
 def main(args=None):
-    return run_node(BagPlayNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
+    status = run_node(BagPlayNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
+    if stop_requested():
+        # stopped by a signal: rclpy is shut down and nothing of ours is open; the interpreter's own
+        # finalisation (freeing scipy and the rest) takes 0.4-1.7 s on a loaded machine, too long after Ctrl-C
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
 
 
 if __name__ == "__main__":
