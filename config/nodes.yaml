@@ -81,13 +81,29 @@ bag_recorder:
 
 bag_play:
   ros__parameters:
-    # bag: run.mcap                 # required: a recorded run (graph or batch bag)
+    # bag: run.mcap                 # required: a recorded run (graph or batch bag); docs/bag_play.md
     topics: [/ssins/scenario, /ssins/imu, /ssins/gimbal/angles, /ssins/truth/fix, /ssins/truth/velocity, /ssins/truth/attitude]
+    exclude_topics: [""]         # [""]: none
+    regex: ""                    # also play the topics whose whole name matches (topics: [""] -> only these)
+    exclude_regex: ""
     pacing: rate                 # rate: bag time x rate against wall time; lockstep: credit window
     rate: 1.0                    # 0: as fast as possible (no flow control)
+    loop: false
+    start_offset_s: 0.0          # after the bag's first message
+    playback_duration_s: -1.0    # < 0: no limit
+    playback_until_s: -1.0       # bag time; < 0: no limit
+    playback_until_ns: -1
+    delay_s: 0.0                 # before each pass (wall s)
+    clock_hz: 100.0              # /clock per wall second (rate pacing) or per bag second; 0: none
+    start_paused: false          # ~/resume, ~/toggle_paused, ~/play_next (std_srvs/Trigger) or the space key
+    keyboard_controls: true
+    qos_profile_overrides_path: ""
+    read_ahead_queue_size: 1000
+    restamp: false               # true: header stamps = the play clock (bag time)
+    wait_for_subscribers: [""]   # rate pacing: these nodes subscribed before the first message
+    min_subscribers: 1           # rate pacing: matched subscribers per played data topic before it (0: no wait)
     consumers: [mechanization, error_monitor, bag_recorder]
     window_samples: 200
-    clock_period_s: 0.1          # /clock period in bag (sim) time
     start_timeout_s: 30.0
     finish_timeout_s: 60.0
 

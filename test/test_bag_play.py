@@ -276,12 +276,24 @@ def test_qos_overrides_file_in_rosbag2_format(tmp_path):
             load_qos_overrides(str(f))
 
 
+def test_nodes_yaml_documents_every_bag_play_parameter_with_its_default():
+    from pathlib import Path
+
+    from space_stable_ins.nodes.bag_play import OWN_PARAMS
+    doc = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "nodes.yaml").read_text())
+    documented = doc["bag_play"]["ros__parameters"]
+    declared = {p.name: p.default for p in OWN_PARAMS if p.name != "bag"}
+    assert set(documented) == set(declared)
+    for name, default in declared.items():
+        assert type(documented[name]) is type(default) and documented[name] == default, name
+
+
 # --------------------------------------------------------------------------- with DDS
 
 class Listener:
     """A node of the test's context that records what bag play publishes: (topic, stamp ns, wall time)."""
 
-    def __init__(self, ctx, topics, name="listener"):
+    def __init__(self, ctx, topics, name="listener", more=None):
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import Header
         self.node = rclpy.create_node(name, context=ctx)
@@ -297,14 +309,9 @@ class Listener:
         self.subs.append(self.node.create_subscription(
             Header, tc.TOPIC_END, lambda m: (self.end.append(m), self.end_at.append(time.monotonic())),
             tc.qos_for(tc.TOPIC_END)))
-        self._spinner = None
-
-    @property
-    def spinner(self):
-        """Made at first use, after every subscription (the test's own ones too)."""
-        if self._spinner is None:
-            self._spinner = Spinner(self.node)
-        return self._spinner
+        if more is not None:              # the test's own subscriptions, before the executor takes the node
+            more(self)
+        self.spinner = Spinner(self.node)
 
     def add(self, topic, cls, qos=tc.DATA_QOS):
         def cb(data):
@@ -450,7 +457,9 @@ def test_start_offset_duration_until_and_read_ahead(ros_env, ros_context, tmp_pa
     until = play(ros_env, tmp_path, bag, "--topics", IMU, "--playback-until-nsec", "80000000", "--rate", "4",
                  "-m", "/ssins/imu:=/w2", name="until")
     for proc in (both, until):
-        assert proc.wait(40.0) == 0, proc.describe()
+        assert lis.until(lambda: not proc.alive(), 40.0), proc.describe()       # noqa: B023
+        assert proc.wait(1.0) == 0, proc.describe()
+    lis.until(lambda: False, 0.3)
     assert lis.stamps("/w1") == [s for s in stamps if 50_000_000 <= s <= 100_000_000]
     assert lis.stamps("/w2") == [s for s in stamps if s <= 80_000_000]
     assert re.search(r"/ssins/imu +40 +11 +29 ", both.log()), both.log()       # in bag, played, outside
@@ -556,7 +565,6 @@ def test_lockstep_announces_the_end_after_the_last_ack(ros_env, ros_context, tmp
     from space_stable_ins.nodes.lockstep import FlowAcker
     bag = tmp_path / "bag"
     stamps = write_bag(bag)
-    lis = Listener(ros_context, {}, name="tester")
     held = []
 
     def on_imu(data):
@@ -566,8 +574,13 @@ def test_lockstep_announces_the_end_after_the_last_ack(ros_env, ros_context, tmp
             held.append(ns)                   # the last sample: acked later
         else:
             acker.done(ns)
-    sub = lis.node.create_subscription(Imu, IMU, on_imu, tc.DATA_QOS, raw=True)
-    acker = FlowAcker(lis.node, inputs=[sub])
+    acker = None
+
+    def consumer(lis):
+        nonlocal acker
+        sub = lis.node.create_subscription(Imu, IMU, on_imu, tc.DATA_QOS, raw=True)
+        acker = FlowAcker(lis.node, inputs=[sub])
+    lis = Listener(ros_context, {}, name="tester", more=consumer)
     proc = play(ros_env, tmp_path, bag, "--lockstep", "--consumers", "tester", "--topics", IMU, tc.TOPIC_SCENARIO,
                 "--window-samples", "5")
     assert lis.until(lambda: held, 30.0, [proc]), proc.describe()
@@ -593,11 +606,12 @@ def test_report_of_drops_and_gaps_on_a_bag_with_a_gap(ros_env, ros_context, tmp_
 
     def on_diag(msg):
         report.extend({v.key: v.value for v in s.values} for s in msg.status if s.name == "ssins: bag play")
-    lis = Listener(ros_context, {})
-    lis.subs.append(lis.node.create_subscription(DiagnosticArray, DIAG, on_diag, tc.DATA_QOS))
+    lis = Listener(ros_context, {}, more=lambda lis: lis.subs.append(
+        lis.node.create_subscription(DiagnosticArray, DIAG, on_diag, tc.DATA_QOS)))
     proc = play(ros_env, tmp_path, bag, "--topics", IMU, DIAG, "--start-offset", "0.01", "--rate", "0",
                 "--min-subscribers", "0")
-    assert proc.wait(40.0) == 0, proc.describe()
+    assert lis.until(lambda: not proc.alive(), 40.0), proc.describe()
+    assert proc.wait(1.0) == 0, proc.describe()
     assert lis.until(lambda: report, 5.0)
     r = report[-1]
     assert (r["gaps /ssins/imu"], r["missing /ssins/imu"], r["outside window /ssins/imu"]) == ("1", "200", "1")

@@ -342,8 +342,9 @@ def test_bag_play_command_runs_the_node_with_its_exit_status(ros_env, tmp_path):
     from space_stable_ins.testing import executable as node_executable
     bag = tmp_path / "run"
     _play_bag(bag)
-    r = subprocess.run([node_executable("ssins"), "bag", "play", str(bag), "--rate", "0"], env=ros_env,
-                       capture_output=True, text=True, timeout=60)
+    # nobody listens here: --min-subscribers 0 (by default the play waits for one per data topic)
+    r = subprocess.run([node_executable("ssins"), "bag", "play", str(bag), "--rate", "0", "--min-subscribers", "0"],
+                       env=ros_env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert "finished: 83 messages (40 IMU samples)" in r.stderr + r.stdout, r.stderr
     # a bad request: the node's parameter error, status 2, one clear line, no traceback

@@ -110,6 +110,8 @@ PARAMS = OWN_PARAMS + (RUN_ID,)
 
 class BagPlayNode(Node):
 
+    WAIT_WARN_S = 3.0           # waiting for subscribers this long: say which are missing
+
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
         p = declare_all(self, OWN_PARAMS)
@@ -365,6 +367,7 @@ class BagPlayNode(Node):
         log.info(f"waiting for {want} (at most start_timeout_s = {self.start_timeout:g} s)")
         t0 = time.monotonic()
         settled_at = ready_at = None
+        said = None
         while True:
             self._check()
             now = time.monotonic()
@@ -386,7 +389,10 @@ class BagPlayNode(Node):
                     if now - settled_at >= CreditGate.START_SETTLE_S:
                         break
             if now - t0 > self.start_timeout:
-                raise NodeRuntimeError(self._nobody_line(lacking, absent, data))
+                raise NodeRuntimeError(self._nobody_line(lacking, absent))
+            if now - t0 > self.WAIT_WARN_S and (lacking or absent) and (lacking, absent) != said:
+                said = (lacking, absent)             # say early what is missing (the error comes at the timeout)
+                log.warning(f"still waiting after {now - t0:.0f} s: {self._missing_text(lacking, absent)}")
             self._spin.wait(0.05)
         log.info(f"subscribers matched after {time.monotonic() - t0:.2f} s: starting")
 
@@ -398,16 +404,20 @@ class BagPlayNode(Node):
                 seen.update((info.node_name, f"{ns}/{info.node_name}"))
         return [n for n in self.wait_names if n not in seen]
 
-    def _nobody_line(self, lacking, absent, data):
+    def _missing_text(self, lacking, absent):
         parts = []
         if lacking:
             parts.append(f"nobody subscribed to {', '.join(lacking)}" if self.min_subscribers == 1 else
                          f"fewer than {self.min_subscribers} subscribers on {', '.join(lacking)}")
         if absent:
             parts.append(f"no subscription of {', '.join(absent)} on the played topics")
-        return (f"{'; '.join(parts)} within start_timeout_s = {self.start_timeout:g} s: start the nodes that take "
-                "them, or play fewer topics (--topics / --exclude-topics), or wait only for named nodes "
-                "(--wait-for NODE), or start without waiting (--min-subscribers 0)")
+        return "; ".join(parts)
+
+    def _nobody_line(self, lacking, absent):
+        return (f"{self._missing_text(lacking, absent)} within start_timeout_s = {self.start_timeout:g} s: start "
+                "the nodes that take them, play fewer topics (--topics, --exclude-topics), wait only for named "
+                "nodes (--wait-for NODE) or do not wait (--min-subscribers 0); as node parameters: topics, "
+                "exclude_topics, wait_for_subscribers, min_subscribers")
 
     def _publish_latched(self):
         """The latched topics (the run's scenario) go out first, whatever the window (consumers need it)."""
@@ -522,16 +532,17 @@ class BagPlayNode(Node):
         self.last_stamp = stamp
 
     def _start_clock(self):
+        """At a pass's start: /clock at the window's start now; wall-paced, a steady timer then publishes the
+        play clock clock_hz times per wall second (rosbag2's), also during pauses and the next delay."""
         if self.pub_clock is None:
             return
-        if self.rate > 0:                   # wall-paced: the play clock's time, clock_hz per wall second
-            self._publish_clock(self.clock.now_ns())
-            if self._clock_timer is None:
-                self._clock_timer = self.create_timer(1.0 / self.clock_hz,
-                                                      lambda: self._publish_clock(self.clock.now_ns()),
-                                                      clock=steady_clock())
-        else:
+        if self.rate == 0:                  # not wall-paced: /clock follows the messages (_emit)
             self._next_clock = None
+            return
+        self._publish_clock(self.clock.now_ns())
+        if self._clock_timer is None:
+            self._clock_timer = self.create_timer(1.0 / self.clock_hz, lambda: self._publish_clock(self.clock.now_ns()),
+                                                  clock=steady_clock())
 
     def _publish_clock(self, ns):
         msg = Clock()
