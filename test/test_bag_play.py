@@ -146,7 +146,7 @@ def test_read_ahead_keeps_order_bounds_the_queue_and_passes_errors():
     deadline = time.monotonic() + 2.0
     while not ra.filled() and time.monotonic() < deadline:
         time.sleep(0.001)
-    assert ra._q.qsize() == 3                     # at most the queue size ahead
+    assert len(ra) == 3                           # at most the queue size ahead
     got = []
     while len(got) < 5:
         item = ra.get()
@@ -185,7 +185,7 @@ def _drain(ra):
             return out
         if item is not bp.EMPTY:
             out.append(item)
-        if ra._done.is_set() and ra._q.empty():
+        if ra._done.is_set() and not len(ra):
             return out
     return out
 

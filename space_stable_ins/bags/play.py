@@ -8,11 +8,11 @@ the docstring says so.
 
 from __future__ import annotations
 
-import queue
 import re
 import threading
 import time
 from array import array
+from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
@@ -146,15 +146,20 @@ EMPTY = object()            # ReadAhead.get: nothing read yet
 
 class ReadAhead:
     """rosbag2's read-ahead queue: a thread reads the messages of ``source()`` into a queue of at most
-    ``size``, so that reading the storage never delays a message that is due.  :meth:`get` returns
-    the next item, :data:`EMPTY` when the queue ran empty (counted in ``starved``), None at the end;
-    it raises what the reader raised."""
+    ``size``, so that reading the storage never delays a message that is due.  As rosbag2 it refills
+    in bursts, once the queue is down to 90 % (fewer hand-overs of Python's GIL between the threads).
+    :meth:`get` returns the next item, :data:`EMPTY` when the queue ran empty (counted in ``starved``),
+    None at the end; it raises what the reader raised."""
+
+    LOW = 0.9
 
     def __init__(self, source: Callable[[], Iterable], size: int) -> None:
         self.size = int(size)
-        self._q: queue.Queue = queue.Queue(maxsize=self.size)
+        self._burst = max(1, self.size - int(self.size * self.LOW))
+        self._items: deque = deque()
         self._source = source
         self._stop = threading.Event()
+        self._room = threading.Event()
         self._done = threading.Event()
         self._error: BaseException | None = None
         self.starved = 0
@@ -168,15 +173,15 @@ class ReadAhead:
     def _run(self) -> None:
         it = iter(self._source())
         try:
+            chunk = []
             for item in it:
-                while not self._stop.is_set():
-                    try:
-                        self._q.put(item, timeout=0.05)
-                        break
-                    except queue.Full:
-                        pass
+                chunk.append(item)
+                if len(chunk) >= self._burst:
+                    self._push(chunk)
+                    chunk = []
                 if self._stop.is_set():
                     break
+            self._push(chunk)
         except BaseException as exc:        # noqa: BLE001 - handed to the player's thread
             self._error = exc
         finally:
@@ -185,28 +190,41 @@ class ReadAhead:
                 close()
             self._done.set()
 
+    def _push(self, chunk: list) -> None:
+        while not self._stop.is_set() and len(self._items) + len(chunk) > self.size:
+            self._room.clear()
+            if len(self._items) + len(chunk) <= self.size:
+                break
+            self._room.wait(0.05)
+        self._items.extend(chunk)
+
     def filled(self) -> bool:
         """The queue is full or the reader has read everything (rosbag2 waits for this before playing)."""
-        return self._q.full() or self._done.is_set()
+        return len(self._items) + self._burst > self.size or self._done.is_set()
+
+    def __len__(self) -> int:
+        return len(self._items)
 
     def get(self) -> object:
         try:
-            item = self._q.get_nowait()
-            self._was_empty = False
-            return item
-        except queue.Empty:
-            pass
-        if self._done.is_set() and self._q.empty():
-            if self._error is not None:
-                raise self._error
-            return None
-        if not self._was_empty:
-            self.starved += 1
-            self._was_empty = True
-        return EMPTY
+            item = self._items.popleft()
+        except IndexError:
+            if self._done.is_set() and not self._items:
+                if self._error is not None:
+                    raise self._error from None
+                return None
+            if not self._was_empty:
+                self.starved += 1
+                self._was_empty = True
+            return EMPTY
+        self._was_empty = False
+        if len(self._items) + self._burst <= self.size:
+            self._room.set()
+        return item
 
     def close(self) -> None:
         self._stop.set()
+        self._room.set()
         self._thread.join(timeout=2.0)
 
 

@@ -62,6 +62,7 @@ NEVER_PLAYED = {t.TOPIC_ACK: "flow control", t.TOPIC_END: "flow control (bag pla
 DEFAULT_CLOCK_HZ = 100.0
 END_LINGER_S = 2.0          # after the end message: wait this long at most for its subscribers to take it
 QUIET_S, SPIN_S = 2e-3, 5e-4    # rate pacing: no callbacks this close to a due time; then busy-wait the last bit
+DRAIN_S = 2e-3              # between messages, run the ready callbacks at most this often
 
 
 def _topic_list(v):
@@ -191,6 +192,7 @@ class BagPlayNode(Node):
         self.lateness = flow.LatenessStats(1e-3)
         self._pending = None             # the message waiting for its time
         self._steps = 0                  # steps asked for while no message was pending
+        self._drained_at = 0.0
         self._at_end = False             # the pass has no message left
         self._stop_asked = False
         self._next_clock = None
@@ -496,7 +498,10 @@ class BagPlayNode(Node):
             self._spin.wait(left - QUIET_S)
         if self.dt:
             self._gate.running()
-        self._spin.drain()
+        now = time.monotonic()
+        if now - self._drained_at >= DRAIN_S:           # acks, services, timers; not per message (0.2 ms each)
+            self._drained_at = now
+            self._spin.drain()
         if self._pending is None:           # a step (service callback) published it meanwhile
             return
         left = due - time.monotonic()
