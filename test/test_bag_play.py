@@ -357,7 +357,7 @@ def test_no_subscriber_one_line_and_exit_1_within_the_timeout(ros_env, tmp_path)
         assert time.monotonic() - t0 < 1.5 + 3.0, proc.describe()
     errors = [x for x in by_topic.log().splitlines() if "ERROR" in x]
     assert len(errors) == 1 and "Traceback" not in by_topic.log(), by_topic.describe()
-    assert f"nobody subscribed to {ANGLES}, {IMU}, {FIX} within start_timeout_s = 1.5 s" in errors[0]
+    assert f"nobody subscribed to {ANGLES}, {IMU}, {FIX} within 1.5 s" in errors[0]
     assert "--min-subscribers 0" in errors[0] and tc.TOPIC_SCENARIO not in errors[0]   # latched: not waited for
     assert "no subscription of ghost on the played topics" in by_name.log(), by_name.describe()
     assert "play report" not in by_topic.log()      # nothing was played

@@ -3,7 +3,8 @@
 * ``ssins bag info BAG``: topics, types, counts, time span, the stored scenario's name and run id;
 * ``ssins bag repair BAG [--out NEW] [--discard-original]``: rebuild the index of a bag whose
   recording was interrupted (:mod:`space_stable_ins.bags.repair`);
-* ``ssins bag play BAG [--topics ...] [--rate R | --lockstep]``: the ``bag_play`` node, in this process.
+* ``ssins bag play BAG [options]``: the ``bag_play`` node, in this process, with the options of
+  ``ros2 bag play`` (docs/bag_play.md).
 """
 
 import argparse

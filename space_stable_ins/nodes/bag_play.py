@@ -45,6 +45,7 @@ from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node,
 from .qos_file import load_qos_overrides
 from .roster import RunRoster
 from .spinner import SLICE_S, Spinner, steady_clock
+from .subscriber_wait import SubscriberWait
 
 NODE_NAME = t.PLAY
 #: what the downstream nodes (mechanization, error_monitor) take from a run: played by default
@@ -60,6 +61,9 @@ NEVER_PLAYED = {t.TOPIC_ACK: "flow control", t.TOPIC_END: "flow control (bag pla
 #: /clock: 100 Hz, so that a timer on sim time at the 10-Hz navigation rate fires within a tenth of
 #: its period of its due time (ros2 bag play: none unless --clock, whose bare value is 40 Hz)
 DEFAULT_CLOCK_HZ = 100.0
+WAIT_HINT = ("start the nodes that take them, play fewer topics (--topics, --exclude-topics), wait only for "
+             "named nodes (--wait-for NODE) or do not wait (--min-subscribers 0); as node parameters: topics, "
+             "exclude_topics, wait_for_subscribers, min_subscribers, start_timeout_s")
 END_LINGER_S = 2.0          # after the end message: wait this long at most for its subscribers to take it
 QUIET_S, SPIN_S = 2e-3, 5e-4    # rate pacing: no callbacks this close to a due time; then busy-wait the last bit
 DRAIN_S = 2e-3              # between messages, run the ready callbacks at most this often
@@ -110,8 +114,6 @@ PARAMS = OWN_PARAMS + (RUN_ID,)
 
 
 class BagPlayNode(Node):
-
-    WAIT_WARN_S = 3.0           # waiting for subscribers this long: say which are missing
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
@@ -183,7 +185,8 @@ class BagPlayNode(Node):
         self.roster = RunRoster(self, run_id, watch=watch, on_foreign=self._foreign.append)
         self.report = PlayReport(counts, list(self.topics), not_played)
         self.clock = PlayClock(self.window.start_ns, self.rate, paused=p["start_paused"])
-        self.keyboard = Keyboard() if p["keyboard_controls"] else None
+        self._keyboard_wanted = p["keyboard_controls"]
+        self.keyboard = None             # made by run (it changes the terminal's settings)
         self._control_services = create_services(self, self)
         self.roster.announce()
         self.played = dict.fromkeys(self.topics, 0)
@@ -314,6 +317,7 @@ class BagPlayNode(Node):
 
     def run(self):
         self._spin = Spinner(self)
+        self.keyboard = Keyboard() if self._keyboard_wanted else None
         self._gate = CreditGate(self, self._spin, self.credit, list(self.pubs.values()), self.start_timeout,
                                 self.finish_timeout, self._check)
         if self.keyboard is not None and self.keyboard.active:
@@ -355,71 +359,13 @@ class BagPlayNode(Node):
             self._spin.wait(left)
 
     def _wait_for_subscribers(self):
-        """Rate pacing: until every played data topic has ``min_subscribers`` matched subscriptions, every
-        node of ``wait_for_subscribers`` one on a played topic, and every subscription seen is matched."""
-        data = {x: pub for x, pub in self.pubs.items() if x not in self.latched}
+        """Rate pacing: the subscriber wait on the played data topics (not the latched scenario)."""
+        data = [pub for x, pub in self.pubs.items() if x not in self.latched]
         if not self.min_subscribers and not self.wait_names:
             self._gate.settle_matches()
             return
-        log = self.get_logger()
-        want = (f"{self.min_subscribers} matched subscriber{'s' if self.min_subscribers != 1 else ''} on each of "
-                f"{[p.topic_name for p in data.values()]}" if self.min_subscribers else "")
-        if self.wait_names:
-            want += (" and " if want else "") + f"the nodes {self.wait_names}"
-        log.info(f"waiting for {want} (at most start_timeout_s = {self.start_timeout:g} s)")
-        t0 = time.monotonic()
-        settled_at = ready_at = None
-        said = None
-        while True:
-            self._check()
-            now = time.monotonic()
-            lacking = [p.topic_name for p in data.values() if p.get_subscription_count() < self.min_subscribers]
-            unmatched = [p.topic_name for p in data.values()
-                         if p.get_subscription_count() < self.count_subscribers(p.topic_name)]
-            absent = self._absent_nodes(data.values())
-            if lacking or absent:
-                settled_at = ready_at = None
-            else:
-                ready_at = ready_at or now
-                if unmatched and now - ready_at <= CreditGate.MATCH_SETTLE_S:
-                    settled_at = None
-                else:
-                    if unmatched:
-                        log.warning(f"starting with unmatched subscriptions on {unmatched} (incompatible QoS?)")
-                        break
-                    settled_at = settled_at or now
-                    if now - settled_at >= CreditGate.START_SETTLE_S:
-                        break
-            if now - t0 > self.start_timeout:
-                raise NodeRuntimeError(self._nobody_line(lacking, absent))
-            if now - t0 > self.WAIT_WARN_S and (lacking or absent) and (lacking, absent) != said:
-                said = (lacking, absent)             # say early what is missing (the error comes at the timeout)
-                log.warning(f"still waiting after {now - t0:.0f} s: {self._missing_text(lacking, absent)}")
-            self._spin.wait(0.05)
-        log.info(f"subscribers matched after {time.monotonic() - t0:.2f} s: starting")
-
-    def _absent_nodes(self, pubs):
-        seen = set()
-        for pub in pubs:
-            for info in self.get_subscriptions_info_by_topic(pub.topic_name):
-                ns = info.node_namespace.rstrip("/")
-                seen.update((info.node_name, f"{ns}/{info.node_name}"))
-        return [n for n in self.wait_names if n not in seen]
-
-    def _missing_text(self, lacking, absent):
-        parts = []
-        if lacking:
-            parts.append(f"nobody subscribed to {', '.join(lacking)}" if self.min_subscribers == 1 else
-                         f"fewer than {self.min_subscribers} subscribers on {', '.join(lacking)}")
-        if absent:
-            parts.append(f"no subscription of {', '.join(absent)} on the played topics")
-        return "; ".join(parts)
-
-    def _nobody_line(self, lacking, absent):
-        return (f"{self._missing_text(lacking, absent)} within start_timeout_s = {self.start_timeout:g} s: start "
-                "the nodes that take them, play fewer topics (--topics, --exclude-topics), wait only for named "
-                "nodes (--wait-for NODE) or do not wait (--min-subscribers 0); as node parameters: topics, "
-                "exclude_topics, wait_for_subscribers, min_subscribers")
+        SubscriberWait(self, self._spin, data, self.min_subscribers, self.wait_names, self.start_timeout,
+                       self._check, hint=WAIT_HINT).wait()
 
     def _publish_latched(self):
         """The latched topics (the run's scenario) go out first, whatever the window (consumers need it)."""
