@@ -325,15 +325,31 @@ class Listener:
         return spin_until(self.spinner, predicate, timeout, procs)
 
 
-def play(ros_env, tmp_path, bag, *argv, stdin=None, name="play"):
-    """``ssins bag play BAG ARGV...`` as a process (its output in tmp_path)."""
-    log = tmp_path / f"{name}.log"
-    if stdin is None:
-        return NodeProcess.console("ssins", ["bag", "play", str(bag), *argv], ros_env, log, name=name)
-    with open(log, "wb") as out:                  # a terminal on stdin (keys)
-        popen = subprocess.Popen([executable("ssins"), "bag", "play", str(bag), *argv], env=ros_env, stdin=stdin,
-                                 stdout=out, stderr=subprocess.STDOUT)
-    return popen, log
+@pytest.fixture
+def play(ros_env, tmp_path):
+    """``play(bag, *argv, stdin=None, name="play")``: ``ssins bag play BAG ARGV...`` as a process (its output
+    in tmp_path; with ``stdin``, a terminal for the keys: (Popen, log path)); all stopped at teardown."""
+    procs = []
+
+    def start(bag, *argv, stdin=None, name="play"):
+        log = tmp_path / f"{name}.log"
+        if stdin is None:
+            proc = NodeProcess.console("ssins", ["bag", "play", str(bag), *argv], ros_env, log, name=name)
+            procs.append(proc)
+            return proc
+        with open(log, "wb") as out:
+            popen = subprocess.Popen([executable("ssins"), "bag", "play", str(bag), *argv], env=ros_env,
+                                     stdin=stdin, stdout=out, stderr=subprocess.STDOUT)
+        procs.append(popen)
+        return popen, log
+
+    yield start
+    for proc in procs:
+        if isinstance(proc, NodeProcess):
+            proc.stop()
+        elif proc.poll() is None:
+            proc.kill()
+            proc.wait(5.0)
 
 
 def wait_log(proc, needle, timeout=30.0):
@@ -343,12 +359,12 @@ def wait_log(proc, needle, timeout=30.0):
     return needle in proc.log()
 
 
-def test_no_subscriber_one_line_and_exit_1_within_the_timeout(ros_env, tmp_path):
+def test_no_subscriber_one_line_and_exit_1_within_the_timeout(play, tmp_path):
     """Default: at least one subscriber per played data topic; --wait-for names nodes instead."""
     bag = tmp_path / "bag"
     write_bag(bag)
-    by_topic = play(ros_env, tmp_path, bag, "--wait-timeout", "1.5", name="default")
-    by_name = play(ros_env, tmp_path, bag, "--topics", IMU, "--wait-for", "ghost", "--min-subscribers", "0",
+    by_topic = play(bag, "--wait-timeout", "1.5", name="default")
+    by_name = play(bag, "--topics", IMU, "--wait-for", "ghost", "--min-subscribers", "0",
                    "--wait-timeout", "1.5", name="named")
     for proc in (by_topic, by_name):
         assert wait_log(proc, "waiting for"), proc.describe()
@@ -363,13 +379,13 @@ def test_no_subscriber_one_line_and_exit_1_within_the_timeout(ros_env, tmp_path)
     assert "play report" not in by_topic.log()      # nothing was played
 
 
-def test_a_late_subscriber_loses_nothing(ros_env, ros_context, tmp_path):
+def test_a_late_subscriber_loses_nothing(play, ros_context, tmp_path):
     """The first samples of a rate-2 play went out before the subscriber matched and were lost: now the
     play waits for it."""
     from sensor_msgs.msg import Imu
     bag = tmp_path / "bag"
     stamps = write_bag(bag, n=60)
-    proc = play(ros_env, tmp_path, bag, "--topics", IMU, "--rate", "2")
+    proc = play(bag, "--topics", IMU, "--rate", "2")
     assert wait_log(proc, "waiting for"), proc.describe()
     time.sleep(0.5)
     assert proc.alive() and not [x for x in proc.log().splitlines() if "play report" in x]
@@ -382,14 +398,14 @@ def test_a_late_subscriber_loses_nothing(ros_env, ros_context, tmp_path):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_inside_a_long_gap_stops_the_play_within_a_second(sig, ros_env, ros_context, tmp_path):
+def test_a_signal_inside_a_long_gap_stops_the_play_within_a_second(sig, play, ros_context, tmp_path):
     """A /diagnostics message stamped in wall time 1.8e9 s after the others: the play waits for it, and a
     stop signal ends the wait (130 / 143) within a second (it used to be ignored for minutes)."""
     from diagnostic_msgs.msg import DiagnosticArray
     bag = tmp_path / "bag"
     write_bag(bag, n=10, diagnostics=[10**9, 1_797_435_495_499_000_000])
     lis = Listener(ros_context, {DIAG: DiagnosticArray})
-    proc = play(ros_env, tmp_path, bag, "--topics", DIAG, "--rate", "1")
+    proc = play(bag, "--topics", DIAG, "--rate", "1")
     # the first /diagnostics (bag time 1 s) arrives (the listener's own one aside), then the gap
     assert lis.until(lambda: 10**9 in lis.stamps(DIAG), 30.0, [proc]), proc.describe()
     time.sleep(0.3)
@@ -411,7 +427,7 @@ def call(node, spinner, srv_type, name, request=None, timeout=10.0):
     return future.result()
 
 
-def test_selection_remap_qos_override_restamp_and_no_clock(ros_env, ros_context, tmp_path):
+def test_selection_remap_qos_override_restamp_and_no_clock(play, ros_context, tmp_path):
     """--regex / --exclude-topics pick the topics (rosbag2's rule), --remap renames one, the QoS file sets
     its publisher's QoS, --restamp puts the play clock (the bag time) in its header stamps, --clock 0
     publishes no /clock; --start-paused and ~/resume start it."""
@@ -425,7 +441,7 @@ def test_selection_remap_qos_override_restamp_and_no_clock(ros_env, ros_context,
     qos = tmp_path / "qos.yaml"
     qos.write_text("/ssins/imu: {history: keep_all, durability: transient_local}\n")
     lis = Listener(ros_context, {"/replayed/imu": Imu, IMU: Imu, "/extra/a": String, "/extra/b": String})
-    proc = play(ros_env, tmp_path, bag, "--regex", "/ssins/imu|/extra/.*", "--exclude-topics", "/extra/b",
+    proc = play(bag, "--regex", "/ssins/imu|/extra/.*", "--exclude-topics", "/extra/b",
                 "--remap", "/ssins/imu:=/replayed/imu", "--qos-profile-overrides-path", str(qos), "--restamp",
                 "--clock", "0", "--rate", "0", "--start-paused")
     assert wait_log(proc, "subscribers matched"), proc.describe()
@@ -444,17 +460,17 @@ def test_selection_remap_qos_override_restamp_and_no_clock(ros_env, ros_context,
     assert "/ssins/imu -> /replayed/imu" in log and "/extra/b" in log and "filtered out" in log
 
 
-def test_start_offset_duration_until_and_read_ahead(ros_env, ros_context, tmp_path):
+def test_start_offset_duration_until_and_read_ahead(play, ros_context, tmp_path):
     """The window as rosbag2: start = first message + offset; end = the later of start + duration and
     until (inclusive); a read-ahead queue of 1 still plays everything in order."""
     from sensor_msgs.msg import Imu
     bag = tmp_path / "bag"
     stamps = write_bag(bag)                   # the scenario at 0, IMU at 5, 10, ... 200 ms
     lis = Listener(ros_context, {"/w1": Imu, "/w2": Imu})
-    both = play(ros_env, tmp_path, bag, "--topics", IMU, "--start-offset", "0.05", "--playback-duration", "0.05",
+    both = play(bag, "--topics", IMU, "--start-offset", "0.05", "--playback-duration", "0.05",
                 "--playback-until", "0.08", "--rate", "0", "--read-ahead-queue-size", "1", "-m", "/ssins/imu:=/w1",
                 name="window")
-    until = play(ros_env, tmp_path, bag, "--topics", IMU, "--playback-until-nsec", "80000000", "--rate", "4",
+    until = play(bag, "--topics", IMU, "--playback-until-nsec", "80000000", "--rate", "4",
                  "-m", "/ssins/imu:=/w2", name="until")
     for proc in (both, until):
         assert lis.until(lambda: not proc.alive(), 40.0), proc.describe()       # noqa: B023
@@ -466,7 +482,7 @@ def test_start_offset_duration_until_and_read_ahead(ros_env, ros_context, tmp_pa
 
 
 @pytest.mark.parametrize("how", ["signal", "service"])
-def test_loop_with_delay_and_clock_rate_ends_the_stream_when_stopped(how, ros_env, ros_context, tmp_path):
+def test_loop_with_delay_and_clock_rate_ends_the_stream_when_stopped(how, play, ros_context, tmp_path):
     """--loop plays the window again after --delay, /clock at --clock HZ of wall time carries the play
     clock (back to the start at each pass); the end of stream comes only when the loop is stopped."""
     from sensor_msgs.msg import Imu
@@ -474,7 +490,7 @@ def test_loop_with_delay_and_clock_rate_ends_the_stream_when_stopped(how, ros_en
     bag = tmp_path / "bag"
     stamps = write_bag(bag)                   # 0.2 s of IMU
     lis = Listener(ros_context, {IMU: Imu})
-    proc = play(ros_env, tmp_path, bag, "--topics", IMU, "--loop", "--delay", "0.4", "--clock", "50")
+    proc = play(bag, "--topics", IMU, "--loop", "--delay", "0.4", "--clock", "50")
     n = len(stamps)
     assert lis.until(lambda: len(lis.got) >= 3 * n, 30.0, [proc]), proc.describe()
     assert lis.end == []
@@ -500,7 +516,7 @@ def test_loop_with_delay_and_clock_rate_ends_the_stream_when_stopped(how, ros_en
     assert 30 <= rate <= 55, rate                                          # 50 Hz of wall time (loaded machine)
 
 
-def test_pause_step_and_resume_by_service(ros_env, ros_context, tmp_path):
+def test_pause_step_and_resume_by_service(play, ros_context, tmp_path):
     """--start-paused: nothing until ~/play_next (one message per call, in order), ~/is_paused says so,
     ~/toggle_paused resumes; at the end the stream's end is announced with the last IMU stamp."""
     from sensor_msgs.msg import Imu
@@ -508,7 +524,7 @@ def test_pause_step_and_resume_by_service(ros_env, ros_context, tmp_path):
     bag = tmp_path / "bag"
     stamps = write_bag(bag)
     lis = Listener(ros_context, {IMU: Imu})
-    proc = play(ros_env, tmp_path, bag, "--topics", IMU, "--start-paused")
+    proc = play(bag, "--topics", IMU, "--start-paused")
     assert wait_log(proc, "subscribers matched"), proc.describe()
     time.sleep(0.5)
     assert lis.got == []
@@ -527,7 +543,7 @@ def test_pause_step_and_resume_by_service(ros_env, ros_context, tmp_path):
     assert lis.stamps(IMU) == stamps and stamp_ns(lis.end[0].stamp) == stamps[-1]
 
 
-def test_keys_on_a_terminal_step_and_resume(ros_env, ros_context, tmp_path):
+def test_keys_on_a_terminal_step_and_resume(play, ros_context, tmp_path):
     """The right arrow plays the next message, space resumes (rosbag2's keys); the terminal's settings
     are restored at the end."""
     import termios
@@ -538,7 +554,7 @@ def test_keys_on_a_terminal_step_and_resume(ros_env, ros_context, tmp_path):
     master, slave = pty.openpty()
     before = termios.tcgetattr(slave)
     try:
-        popen, log = play(ros_env, tmp_path, bag, "--topics", IMU, "--start-paused", stdin=slave)
+        popen, log = play(bag, "--topics", IMU, "--start-paused", stdin=slave)
         deadline = time.monotonic() + 30.0
         while "subscribers matched" not in log.read_text() and time.monotonic() < deadline:
             lis.until(lambda: False, 0.05)
@@ -557,7 +573,7 @@ def test_keys_on_a_terminal_step_and_resume(ros_env, ros_context, tmp_path):
         os.close(slave)
 
 
-def test_lockstep_announces_the_end_after_the_last_ack(ros_env, ros_context, tmp_path):
+def test_lockstep_announces_the_end_after_the_last_ack(play, ros_context, tmp_path):
     """Lockstep: /ssins/flow/end (latched, stamp = the last IMU stamp, frame_id = the node) comes only
     once the consumer acked the last sample."""
     from sensor_msgs.msg import Imu
@@ -581,7 +597,7 @@ def test_lockstep_announces_the_end_after_the_last_ack(ros_env, ros_context, tmp
         sub = lis.node.create_subscription(Imu, IMU, on_imu, tc.DATA_QOS, raw=True)
         acker = FlowAcker(lis.node, inputs=[sub])
     lis = Listener(ros_context, {}, name="tester", more=consumer)
-    proc = play(ros_env, tmp_path, bag, "--lockstep", "--consumers", "tester", "--topics", IMU, tc.TOPIC_SCENARIO,
+    proc = play(bag, "--lockstep", "--consumers", "tester", "--topics", IMU, tc.TOPIC_SCENARIO,
                 "--window-samples", "5")
     assert lis.until(lambda: held, 30.0, [proc]), proc.describe()
     lis.until(lambda: False, 0.5)
@@ -595,7 +611,7 @@ def test_lockstep_announces_the_end_after_the_last_ack(ros_env, ros_context, tmp
     assert lis.end_at[0] > t_ack
 
 
-def test_report_of_drops_and_gaps_on_a_bag_with_a_gap(ros_env, ros_context, tmp_path):
+def test_report_of_drops_and_gaps_on_a_bag_with_a_gap(play, ros_context, tmp_path):
     """The report: per topic the messages in the bag, played, outside the window, the topic's period,
     its gaps and missing messages, the largest interval; the topics not played and why."""
     from diagnostic_msgs.msg import DiagnosticArray
@@ -608,7 +624,7 @@ def test_report_of_drops_and_gaps_on_a_bag_with_a_gap(ros_env, ros_context, tmp_
         report.extend({v.key: v.value for v in s.values} for s in msg.status if s.name == "ssins: bag play")
     lis = Listener(ros_context, {}, more=lambda lis: lis.subs.append(
         lis.node.create_subscription(DiagnosticArray, DIAG, on_diag, tc.DATA_QOS)))
-    proc = play(ros_env, tmp_path, bag, "--topics", IMU, DIAG, "--start-offset", "0.01", "--rate", "0",
+    proc = play(bag, "--topics", IMU, DIAG, "--start-offset", "0.01", "--rate", "0",
                 "--min-subscribers", "0")
     assert lis.until(lambda: not proc.alive(), 40.0), proc.describe()
     assert proc.wait(1.0) == 0, proc.describe()
