@@ -32,7 +32,7 @@ DT_NS = 5_000_000           # 200 Hz
 IMU, ANGLES, FIX, DIAG = tc.TOPIC_IMU, tc.TOPIC_GIMBAL_ANGLES, tc.TOPIC_TRUTH_FIX, tc.TOPIC_DIAGNOSTICS
 
 
-def write_bag(path, n=40, gap_after=None, gap_ns=0, diagnostics=(), extra=(), log_offset_ns=0):
+def write_bag(path, n=40, gap_after=None, gap_ns=0, diagnostics=(), extra=(), log_offset_ns=0, velocity=False):
     """A closed bag: the scenario at 0, n IMU samples and gimbal angles stamped (k+1) dt (a gap of
     ``gap_ns`` more after sample ``gap_after``), a truth fix every 20 samples, /diagnostics at the bag
     times ``diagnostics``, ``extra`` std_msgs/String topics with one message per IMU sample.  Log times =
@@ -51,6 +51,8 @@ def write_bag(path, n=40, gap_after=None, gap_ns=0, diagnostics=(), extra=(), lo
             (DIAG, "diagnostic_msgs/msg/DiagnosticArray"))}
         for x in extra:
             c[x] = w.add_topic(x, "std_msgs/msg/String")
+        if velocity:
+            c[tc.TOPIC_TRUTH_VELOCITY] = w.add_topic(tc.TOPIC_TRUTH_VELOCITY, "geometry_msgs/msg/Vector3Stamped")
         w.write(c[tc.TOPIC_SCENARIO], log_offset_ns, cdr(T["std_msgs/msg/String"](data=SCENARIO_YAML)))
         for k in range(n):
             ns = (k + 1) * DT_NS + (gap_ns if gap_after is not None and k > gap_after else 0)
@@ -71,6 +73,9 @@ def write_bag(path, n=40, gap_after=None, gap_ns=0, diagnostics=(), extra=(), lo
                 w.write(c[FIX], log, cdr(T["sensor_msgs/msg/NavSatFix"](
                     header=h, status=status, latitude=40.0, longitude=116.3, altitude=float(k),
                     position_covariance=cov, position_covariance_type=2)))
+                if velocity:
+                    w.write(c[tc.TOPIC_TRUTH_VELOCITY], log, cdr(T["geometry_msgs/msg/Vector3Stamped"](
+                        header=h, vector=v)))
         for ns in diagnostics:
             stamp = T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
             w.write(c[DIAG], ns, cdr(T["diagnostic_msgs/msg/DiagnosticArray"](
@@ -380,18 +385,22 @@ def test_no_subscriber_one_line_and_exit_1_within_the_timeout(play, tmp_path):
 
 
 def test_a_late_subscriber_loses_nothing(play, ros_context, tmp_path):
-    """The first samples of a rate-2 play went out before the subscriber matched and were lost: now the
-    play waits for it."""
-    from sensor_msgs.msg import Imu
+    """The first samples of a rate-2 play went out before the subscribers matched and were lost: now the
+    play waits for them; with the default topics, for what mechanization and error_monitor take (IMU,
+    gimbal angles, truth fix), not for the truth velocity no node of the graph takes."""
+    from geometry_msgs.msg import Vector3Stamped
+    from sensor_msgs.msg import Imu, NavSatFix
     bag = tmp_path / "bag"
-    stamps = write_bag(bag, n=60)
-    proc = play(bag, "--topics", IMU, "--rate", "2")
+    stamps = write_bag(bag, n=60, velocity=True)
+    proc = play(bag, "--rate", "2")
     assert wait_log(proc, "waiting for"), proc.describe()
+    assert tc.TOPIC_TRUTH_VELOCITY in proc.log()                     # played ...
     time.sleep(0.5)
-    assert proc.alive() and not [x for x in proc.log().splitlines() if "play report" in x]
-    lis = Listener(ros_context, {IMU: Imu})
+    assert proc.alive() and "play report" not in proc.log()
+    lis = Listener(ros_context, {IMU: Imu, ANGLES: Vector3Stamped, FIX: NavSatFix})     # ... not waited for
     assert lis.until(lambda: lis.end, 20.0, [proc]), proc.describe()
-    assert lis.stamps(IMU) == stamps                         # every sample, in order
+    assert lis.stamps(IMU) == stamps and lis.stamps(ANGLES) == stamps   # every sample, in order
+    assert lis.stamps(FIX) == stamps[19::20]
     assert stamp_ns(lis.end[0].stamp) == stamps[-1] and lis.end[0].frame_id == "bag_play"
     assert proc.wait(10.0) == 0, proc.describe()
     assert "subscribers matched after" in proc.log()

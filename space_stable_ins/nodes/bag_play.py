@@ -51,7 +51,8 @@ NODE_NAME = t.PLAY
 #: what the downstream nodes (mechanization, error_monitor) take from a run: played by default
 DEFAULT_TOPICS = [t.TOPIC_SCENARIO, t.TOPIC_IMU, t.TOPIC_GIMBAL_ANGLES, t.TOPIC_TRUTH_FIX,
                   t.TOPIC_TRUTH_VELOCITY, t.TOPIC_TRUTH_ATTITUDE]
-#: of the default topics, those a bag may lack
+#: of the default topics, those a bag may lack; no node of the graph takes them, so with the default list
+#: the subscriber wait leaves them out (a hand-started mechanization + error_monitor is enough)
 OPTIONAL_TOPICS = {t.TOPIC_SCENARIO, t.TOPIC_TRUTH_VELOCITY, t.TOPIC_TRUTH_ATTITUDE}
 DEFAULT_CONSUMERS = [t.MECHANIZATION, t.MONITOR, t.RECORDER]
 PACINGS = ("rate", "lockstep")
@@ -127,6 +128,7 @@ class BagPlayNode(Node):
         self.restamp = p["restamp"]
         self.read_ahead = p["read_ahead_queue_size"]
         self.wait_names = [x for x in p["wait_for_subscribers"] if x]
+        self.unwaited = OPTIONAL_TOPICS if p["topics"] == DEFAULT_TOPICS else set()
         self.min_subscribers = p["min_subscribers"]
         self.consumers = p["consumers"]
         self.start_timeout = p["start_timeout_s"]
@@ -359,8 +361,9 @@ class BagPlayNode(Node):
             self._spin.wait(left)
 
     def _wait_for_subscribers(self):
-        """Rate pacing: the subscriber wait on the played data topics (not the latched scenario)."""
-        data = [pub for x, pub in self.pubs.items() if x not in self.latched]
+        """Rate pacing: the subscriber wait on the played data topics (not the latched scenario; with the
+        default list, not the optional truth topics)."""
+        data = [pub for x, pub in self.pubs.items() if x not in self.latched and x not in self.unwaited]
         if not self.min_subscribers and not self.wait_names:
             self._gate.settle_matches()
             return
