@@ -437,20 +437,21 @@ def call(node, spinner, srv_type, name, request=None, timeout=10.0):
 
 
 def test_selection_remap_qos_override_restamp_and_no_clock(play, ros_context, tmp_path):
-    """--regex / --exclude-topics pick the topics (rosbag2's rule), --remap renames one, the QoS file sets
-    its publisher's QoS, --restamp puts the play clock (the bag time) in its header stamps, --clock 0
-    publishes no /clock; --start-paused and ~/resume start it."""
+    """--regex / --exclude-topics / --exclude-regex pick the topics (rosbag2's rule), --remap renames one,
+    the QoS file sets its publisher's QoS, --restamp puts the play clock (the bag time) in its header
+    stamps, --clock 0 publishes no /clock; --start-paused and ~/resume start it."""
     from rclpy.qos import DurabilityPolicy
     from sensor_msgs.msg import Imu
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
     bag = tmp_path / "bag"
     offset = 1000 * 10**9                     # bag (log) times 1000 s after the header stamps
-    stamps = write_bag(bag, extra=("/extra/a", "/extra/b"), log_offset_ns=offset)
+    stamps = write_bag(bag, extra=("/extra/a", "/extra/b", "/extra/c"), log_offset_ns=offset)
     qos = tmp_path / "qos.yaml"
     qos.write_text("/ssins/imu: {history: keep_all, durability: transient_local}\n")
-    lis = Listener(ros_context, {"/replayed/imu": Imu, IMU: Imu, "/extra/a": String, "/extra/b": String})
-    proc = play(bag, "--regex", "/ssins/imu|/extra/.*", "--exclude-topics", "/extra/b",
+    lis = Listener(ros_context, {"/replayed/imu": Imu, IMU: Imu, "/extra/a": String, "/extra/b": String,
+                                 "/extra/c": String})
+    proc = play(bag, "--regex", "/ssins/imu|/extra/.*", "--exclude-topics", "/extra/b", "-x", ".*/c",
                 "--remap", "/ssins/imu:=/replayed/imu", "--qos-profile-overrides-path", str(qos), "--restamp",
                 "--clock", "0", "--rate", "0", "--start-paused")
     assert wait_log(proc, "subscribers matched"), proc.describe()
@@ -464,7 +465,7 @@ def test_selection_remap_qos_override_restamp_and_no_clock(play, ros_context, tm
     assert proc.wait(10.0) == 0, proc.describe()
     assert lis.stamps("/replayed/imu") == [s + offset for s in stamps]
     assert len(lis.stamps("/extra/a")) == len(stamps)
-    assert lis.stamps(IMU) == [] and lis.stamps("/extra/b") == [] and lis.clock == []
+    assert lis.stamps(IMU) == [] and lis.stamps("/extra/b") == lis.stamps("/extra/c") == [] and lis.clock == []
     log = proc.log()
     assert "/ssins/imu -> /replayed/imu" in log and "/extra/b" in log and "filtered out" in log
 
@@ -527,15 +528,16 @@ def test_loop_with_delay_and_clock_rate_ends_the_stream_when_stopped(how, play, 
 
 def test_pause_step_and_resume_by_service(play, ros_context, tmp_path):
     """--start-paused: nothing until ~/play_next (one message per call, in order), ~/is_paused says so,
-    ~/toggle_paused resumes; at the end the stream's end is announced with the last IMU stamp."""
+    ~/set_paused resumes, ~/pause holds it, ~/toggle_paused goes on; at the end the stream's end is
+    announced with the last IMU stamp."""
     from sensor_msgs.msg import Imu
     from std_srvs.srv import SetBool, Trigger
     bag = tmp_path / "bag"
-    stamps = write_bag(bag)
+    stamps = write_bag(bag, n=200)            # 1 s at rate 1
     lis = Listener(ros_context, {IMU: Imu})
     proc = play(bag, "--topics", IMU, "--start-paused")
     assert wait_log(proc, "subscribers matched"), proc.describe()
-    time.sleep(0.5)
+    lis.until(lambda: False, 0.5)
     assert lis.got == []
     assert call(lis.node, lis.spinner, Trigger, "/bag_play/is_paused").success
     for i in range(3):
@@ -547,6 +549,15 @@ def test_pause_step_and_resume_by_service(play, ros_context, tmp_path):
     assert len(lis.got) == 3                                  # still paused
     r = call(lis.node, lis.spinner, SetBool, "/bag_play/set_paused", SetBool.Request(data=False))
     assert r.success and r.message == "playing"
+    assert lis.until(lambda: len(lis.got) >= 20, 5.0)
+    assert call(lis.node, lis.spinner, Trigger, "/bag_play/pause").message == "paused"
+    lis.until(lambda: False, 0.1)
+    held = len(lis.got)
+    lis.until(lambda: False, 0.4)
+    assert len(lis.got) == held < len(stamps)                 # nothing while paused
+    assert call(lis.node, lis.spinner, Trigger, "/bag_play/play_next").success
+    assert lis.until(lambda: len(lis.got) == held + 1, 5.0)  # a step from the paused point
+    assert call(lis.node, lis.spinner, Trigger, "/bag_play/toggle_paused").message == "playing"
     assert lis.until(lambda: lis.end, 20.0, [proc]), proc.describe()
     assert proc.wait(10.0) == 0, proc.describe()
     assert lis.stamps(IMU) == stamps and stamp_ns(lis.end[0].stamp) == stamps[-1]
