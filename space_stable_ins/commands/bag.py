@@ -108,7 +108,8 @@ def add_play_parser(sub):
                         "(0: as fast as possible), --lockstep uses the simulator's credit window (the consumers ack "
                         "each sample: nothing is dropped). Prints a report of drops and gaps per topic and announces "
                         "the end on /ssins/flow/end. Keys: space pause / resume, right arrow next message, up / down "
-                        "arrow rate. Exit status: the node's (0 done, 1 runtime error, 2 bad option, 130 SIGINT).")
+                        "arrow rate. Exit status: the node's (0 done, 1 runtime error, 2 bad option, 130 SIGINT). "
+                        "docs/bag_play.md: each option and how it differs from ros2 bag play.")
     pl.add_argument("bag")
     sel = pl.add_argument_group("topics (rosbag2's rule: (--topics or --regex) minus the excluded)")
     sel.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",

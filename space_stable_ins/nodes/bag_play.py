@@ -70,15 +70,16 @@ QUIET_S, SPIN_S = 2e-3, 5e-4    # rate pacing: no callbacks this close to a due 
 DRAIN_S = 2e-3              # between messages, run the ready callbacks at most this often
 
 
-def _topic_list(v):
+def _distinct_names(v):
+    """A list of distinct names (topics, nodes)."""
     return all(isinstance(x, str) for x in v) and len(set(v)) == len(v)
 
 
 OWN_PARAMS = (
     Param("bag", "", "the bag to play (a rosbag2 directory, .mcap or .db3)", bool, "the bag to play is required"),
     Param("topics", list(DEFAULT_TOPICS), "topics to play ([''] : every topic, or only those `regex` matches)",
-          _topic_list, "expected a list of distinct topic names"),
-    Param("exclude_topics", [""], "topics not to play", _topic_list, "expected a list of distinct topic names"),
+          _distinct_names, "expected a list of distinct topic names"),
+    Param("exclude_topics", [""], "topics not to play", _distinct_names, "expected a list of distinct topic names"),
     Param("regex", "", "also play the topics whose whole name matches this regular expression"),
     Param("exclude_regex", "", "do not play the topics whose whole name matches this regular expression"),
     Param("pacing", "rate", "rate: bag time x rate against wall time; lockstep: the credit window", choices=PACINGS),
@@ -99,7 +100,7 @@ OWN_PARAMS = (
     Param("read_ahead_queue_size", 1000, "messages read ahead of the player", lambda v: v >= 1, "must be >= 1"),
     Param("restamp", False, "set header stamps to the play clock (default: the recorded stamps)"),
     Param("wait_for_subscribers", [""], "rate pacing: nodes that must have subscribed before the first message",
-          _topic_list, "expected a list of distinct node names"),
+          _distinct_names, "expected a list of distinct node names"),
     Param("min_subscribers", 1, "rate pacing: matched subscribers each played data topic needs before the "
           "first message (0: do not wait)", lambda v: v >= 0, "must be >= 0"),
     Param("consumers", list(DEFAULT_CONSUMERS), "lockstep: the nodes whose acks gate the samples",
