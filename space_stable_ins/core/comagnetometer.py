@@ -38,7 +38,6 @@ from functools import lru_cache
 
 import numpy as np
 from numba import njit
-from scipy.signal import cont2discrete, ss2tf
 
 from . import units as u
 
@@ -149,6 +148,7 @@ def _discrete(bandwidth_hz, zeta, dt):
         return np.zeros((2, 2)), np.array([1.0, 0.0])
     w = natural_frequency(bandwidth_hz, zeta)
     A = np.array([[0.0, 1.0], [-w * w, -2.0 * zeta * w]])
+    from scipy.signal import cont2discrete      # here, not at import: scipy.signal costs seconds
     Ad, Bd, _, _, _ = cont2discrete((A, np.array([[0.0], [w * w]]), np.array([[1.0, 0.0]]), np.zeros((1, 1))),
                                     dt, method="zoh")
     return Ad, Bd[:, 0].copy()
@@ -159,6 +159,7 @@ def _discrete_tf(bandwidth_hz, zeta, dt):
     if math.isinf(bandwidth_hz):
         return np.array([1.0]), np.array([1.0])
     Ad, Bd = _discrete(bandwidth_hz, zeta, dt)
+    from scipy.signal import ss2tf
     num, den = ss2tf(Ad, Bd[:, None], np.array([[1.0, 0.0]]), np.zeros((1, 1)))
     return num[0, 1:], den
 

@@ -41,8 +41,6 @@ from functools import lru_cache
 
 import numpy as np
 from numba import njit
-from scipy.optimize import brentq
-from scipy.signal import cont2discrete, freqz
 
 from .comagnetometer import MODE_ANGLE, Comagnetometer
 
@@ -205,6 +203,7 @@ class AxisLoop:
 
     def response(self, f):
         """L(exp(j 2 pi f dt)) for frequencies f (Hz)."""
+        from scipy.signal import freqz
         dt, J = self.dt, self.J
         scalar = np.ndim(f) == 0
         theta = 2.0 * np.pi * np.atleast_1d(np.asarray(f, float)) * dt
@@ -348,6 +347,7 @@ def plant_and_sensor(inertia: float, viscous: float, sensor: Comagnetometer) -> 
 def _sampled_plant(inertia, viscous, sensor, dt):
     """Zero-order-hold discretisation of :func:`plant_and_sensor` (cached: a loop design varies only the
     controller): (Ad, Bd (n,), C (n,))."""
+    from scipy.signal import cont2discrete
     A, B, C = plant_and_sensor(inertia, viscous, sensor)
     Ad, Bd, Cd, _, _ = cont2discrete((A, B, C, np.zeros((1, 1))), dt, method="zoh")
     return Ad, Bd[:, 0], Cd[0]
@@ -441,6 +441,7 @@ def margins(inertia: float | tuple, viscous: float, sensor: Comagnetometer, desi
 
 
 def _margins_axis(loop, n, axis):
+    from scipy.optimize import brentq
     f = frequency_grid(loop.design, loop.dt, n)
     h = loop.response(f)
     ph = unwrapped_phase(h)
