@@ -24,6 +24,7 @@ import rclpy
 import yaml
 
 from space_stable_ins import cli
+from space_stable_ins.bags import runbag
 from space_stable_ins.core import batch, scenario
 from space_stable_ins.nodes import contract as tc
 from space_stable_ins.resources import config_path
@@ -142,11 +143,13 @@ def test_foreign_messages_during_a_run_fail_it_and_stay_out_of_the_bag(ssins_gra
         ssins_graph(SHORT, hours=0.05, hook=hook)
     node.destroy_node()
     run_dir = tmp_path / "graph1"
-    report = json.loads((run_dir / "run.mcap.counts.json").read_text())
+    report = json.loads(runbag.counts_path(run_dir / "run").read_text())
     refused = report["rejected"]["/ssins/imu"]
     assert refused.get("non-finite value (NaN/inf)", 0) >= 5 and refused.get("stamp not on the sample grid", 0) >= 10
-    assert refused.get("duplicate stamp", 0) + refused.get("out-of-order stamp", 0) >= 5, refused
-    summary = json.loads((run_dir / "run.mcap.summary.json").read_text())["graph"]
+    # the intruder's old stamps: not the simulator's sequence (checked before the order), or out of order
+    assert refused.get("duplicate stamp", 0) + refused.get("out-of-order stamp", 0) + \
+        refused.get("not from the run's publisher (publication sequence)", 0) >= 5, refused
+    summary = json.loads(runbag.summary_path(run_dir / "run").read_text())["graph"]
     assert summary["status"].startswith("FAILED") and any("intruder" in f for f in summary["foreign"]), summary
     from space_stable_ins.testing import BagData
     bag = BagData(run_dir / "run.mcap")
@@ -203,7 +206,7 @@ def test_bad_command_input_is_one_line_and_exit_2(tmp_path, capsys, argv, needle
     rc = cli.main([a.replace("{tmp}", str(tmp_path)) for a in argv])
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and len(err.strip().splitlines()) == 1, err
-    assert not any(tmp_path.glob("*.logs")), "nothing may start before the options are checked"
+    assert not any(tmp_path.glob("*/logs")), "nothing may start before the options are checked"
 
 
 @pytest.mark.parametrize("args, needle, code", [
@@ -286,7 +289,7 @@ def test_a_foreign_copy_of_the_stream_never_takes_the_run_s_place_in_the_bag(ssi
     with pytest.raises(GraphTestError, match=r"foreign"):
         ssins_graph(SHORT, hours=0.02, hook=hook)
     node.destroy_node()
-    bag = tmp_path / "graph2" / "run.mcap"
+    bag = tmp_path / "graph2" / "run"
     ours = {ns: bytes(d) for _t, ns, d in reader.iter_raw(clean.bag, {tc.TOPIC_IMU})}
     got = [(ns, bytes(d)) for _t, ns, d in reader.iter_raw(bag, {tc.TOPIC_IMU})]
     assert len(got) > 2 * SHORT["imu_rate_hz"], len(got)            # it recorded past the intrusion's start
@@ -294,4 +297,5 @@ def test_a_foreign_copy_of_the_stream_never_takes_the_run_s_place_in_the_bag(ssi
     assert different == [], f"{len(different)} IMU messages not the run's own, first at {different[:3]}"
     _, custom = reader.bag_info(bag)
     tainted = yaml.safe_load(custom[TAINTED_KEY])
+    assert runbag.tainted(bag)["topics"] == [tc.TOPIC_IMU]
     assert tainted["topics"] == [tc.TOPIC_IMU] and tainted["refused"][tc.TOPIC_IMU] > 0, tainted

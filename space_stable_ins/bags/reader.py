@@ -11,8 +11,8 @@ producers decode with their own types); bags without definitions are read
 with this package's type store (:func:`typestore.get_typestore`).
 
 Fast paths (plain mcap / sqlite3 rosbag2 storage) read the raw message bytes
-without one Python object per message (:mod:`mcapscan`, one SQL query) and
-decode them with :func:`codec.decode`; everything else (ROS 1 bags,
+without one Python object per message (:mod:`mcapfile`, one SQL query) and
+decode them with :func:`cdr.decode`; everything else (ROS 1 bags,
 message-compressed rosbag2) iterates ``AnyReader.messages``.  Either way the
 result is the same :class:`Series`.
 
@@ -33,7 +33,7 @@ from rosbags.rosbag2 import ReaderError as Reader2Error
 from rosbags.serde import SerdeError
 from rosbags.typesys import TypesysError
 
-from . import codec, mcapscan
+from . import cdr, mcapfile
 from .errors import BagFormatError, BagNotFoundError, BagTruncatedError, MessageTypeError, TopicNotFoundError
 from .typestore import COMAG_SAMPLE, IMU, VECTOR3_STAMPED, get_typestore
 
@@ -59,6 +59,7 @@ class TopicInfo:
     topic: str
     msgtype: str
     count: int
+    qos: list = field(default_factory=list)     # offered_qos_profiles (rosbags Qos), rosbag2 bags only
 
 
 @dataclass
@@ -98,7 +99,7 @@ def _describe(exc, limit=200):
     return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
+MCAP_MAGIC = mcapfile.MAGIC
 
 
 def unclosed(p):
@@ -176,7 +177,9 @@ def _open(p):
 
 def _topic_infos(p, reader):
     try:
-        return {name: TopicInfo(name, info.msgtype, info.msgcount) for name, info in reader.topics.items()}
+        return {name: TopicInfo(name, info.msgtype, info.msgcount,
+                                [q for c in info.connections for q in getattr(c.ext, "offered_qos_profiles", ())])
+                for name, info in reader.topics.items()}
     except _READ_ERRORS as exc:
         raise BagFormatError(f"{p}: cannot read the bag's topics (damaged index or metadata.yaml?): "
                              f"{_describe(exc)}") from None
@@ -216,19 +219,20 @@ def iter_messages(path, topics=None):
     return _iterate(path, topics, decode=True)
 
 
-def iter_raw(path, topics=None):
-    """``(topic, t_ns, serialized bytes)`` of the given topics (default: all), in bag order."""
-    return _iterate(path, topics, decode=False)
+def iter_raw(path, topics=None, start_ns=None, stop_ns=None):
+    """``(topic, t_ns, serialized bytes)`` of the given topics (default: all), in bag order; only
+    ``start_ns <= t_ns < stop_ns`` when given (the storage's index skips the rest)."""
+    return _iterate(path, topics, decode=False, start=start_ns, stop=stop_ns)
 
 
-def _iterate(path, topics, decode):
+def _iterate(path, topics, decode, start=None, stop=None):
     p = _bag_paths(path)
     reader = _open(p)
     try:
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
         if not conns:
             return
-        for conn, t, raw in reader.messages(connections=conns):
+        for conn, t, raw in reader.messages(connections=conns, start=start, stop=stop):
             yield conn.topic, t, reader.deserialize(raw, conn.msgtype) if decode else raw
     except _READ_ERRORS as exc:
         raise BagFormatError(f"{p}: cannot read the bag's messages (damaged?): {_describe(exc)}") from None
@@ -301,7 +305,7 @@ def _sqlite_rows(files, topic):
             raise BagFormatError(f"{f}: corrupt sqlite3 storage ({exc})") from None
     log = np.concatenate(logs) if logs else np.zeros(0, np.int64)
     lengths = np.concatenate(lens) if lens else np.zeros(0, np.int64)
-    M, lengths = codec.stack_joined(b"".join(parts), lengths)
+    M, lengths = cdr.stack_joined(b"".join(parts), lengths)
     return log, M, lengths
 
 
@@ -332,7 +336,7 @@ def read_series(path, topic, fields, *, expected_types=None, time_source="auto",
             store = get_typestore()
         if msgtype not in store.fielddefs:
             raise MessageTypeError(f"{p}: no definition for message type {msgtype}")
-        numeric = codec.numeric_fields(store, msgtype)
+        numeric = cdr.numeric_fields(store, msgtype)
         has_header = "header.stamp.sec" in numeric
         if time_source == "auto":
             time_source = "header" if has_header else "log"
@@ -344,7 +348,7 @@ def read_series(path, topic, fields, *, expected_types=None, time_source="auto",
                 raise MessageTypeError(f"{p}: topic {topic} ({msgtype}) has no numeric field {f!r}; "
                                        f"numeric fields: {', '.join(numeric)}")
         want = fields + (["header.stamp.sec", "header.stamp.nanosec"] if time_source == "header" else [])
-        layout = codec.build_layout(store, msgtype)
+        layout = cdr.build_layout(store, msgtype)
         kind, files = _storage_kind(p)
         what = f"{p}: topic {topic}"
         custom = _custom_data(reader)
@@ -353,15 +357,15 @@ def read_series(path, topic, fields, *, expected_types=None, time_source="auto",
 
             def sink(_topic, log_part, M, lengths):
                 logs.append(log_part)
-                parts.append(codec.decode(M, lengths, layout, want, what=what))
+                parts.append(cdr.decode(M, lengths, layout, want, what=what))
             for f in files:
-                mcapscan.read_mcap_topics(f, [topic], progress, sink=sink)
+                mcapfile.read_topics(f, [topic], progress, sink=sink)
             log = np.concatenate(logs) if logs else np.zeros(0, np.int64)
             vals = {w: np.concatenate([q[w] for q in parts]) if parts else
                     np.zeros(0, layout.prims[w]) for w in want}
         elif kind == "sqlite3" and layout is not None:
             log, M, lengths = _sqlite_rows(files, topic)
-            vals = codec.decode(M, lengths, layout, want, what=what)
+            vals = cdr.decode(M, lengths, layout, want, what=what)
         else:
             log, vals = _read_generic(reader, info, store, msgtype, layout, want, what, progress)
         if log.shape[0] != info.msgcount and info.msgcount:
@@ -370,7 +374,7 @@ def read_series(path, topic, fields, *, expected_types=None, time_source="auto",
         raise BagFormatError(f"{p}: cannot read topic {topic}: {_describe(exc)}") from None
     finally:
         reader.close()
-    t_ns = codec.stamps_ns(vals) if time_source == "header" else log
+    t_ns = cdr.stamps_ns(vals) if time_source == "header" else log
     values = {f: vals[f].astype(np.float64) for f in fields}
     return Series(path=str(p), topic=topic, msgtype=msgtype, t_ns=t_ns, values=values,
                   time_source=time_source, storage=kind, custom_data=custom)
@@ -388,8 +392,8 @@ def _read_generic(reader, info, store, msgtype, layout, want, what, progress):
     log = np.asarray(logs, np.int64)
     ros1 = not reader.is2
     if layout is not None:
-        M, lengths = codec.stack_messages(datas)
-        return log, codec.decode(M, lengths, layout, want, ros1=ros1, what=what)
+        M, lengths = cdr.stack_messages(datas)
+        return log, cdr.decode(M, lengths, layout, want, ros1=ros1, what=what)
     out = {w: np.empty(len(datas)) for w in want}
     for i, raw in enumerate(datas):
         msg = reader.deserialize(raw, msgtype)

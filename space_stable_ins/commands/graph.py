@@ -1,8 +1,13 @@
 """``ssins graph``: the node graph as separate supervised processes, recorded to a bag."""
 
+import os
 import sys
 
+from .. import checks
 from ..cli import CommandError
+
+#: the sensor_simulator's own bound on its real_time_factor parameter (nodes/sensor_simulator.py declares it)
+REAL_TIME_FACTOR_MAX = 1e6
 
 
 def add_parser(subparsers):
@@ -12,7 +17,8 @@ def add_parser(subparsers):
                     "bag_recorder as separate processes (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), "
                     "supervise them, print the error summary and plot the errors read back from the bag.")
     p.add_argument("--scenario", default=None,
-                   help="scenario YAML or a shipped scenario's name (default: 'default'; with --play: the bag's)")
+                   help="scenario YAML, or the name of a shipped one (default, paper_168h, ...); default: default; "
+                        "with --play: the bag's scenario")
     p.add_argument("--hours", type=float, default=None, help="duration override (h)")
     p.add_argument("--record", default=None,
                    help="bag to write (a rosbag2 directory; must not exist; default out/<scenario>-<time>)")
@@ -33,8 +39,8 @@ def add_parser(subparsers):
     p.add_argument("--imu-rate", type=float, default=None, help="IMU rate override (Hz)")
     p.add_argument("--nav-rate", type=float, default=None, help="navigation rate override (Hz)")
     p.add_argument("--plot", default=None, help="PNG of latitude/longitude error vs time (read from the bag)")
-    p.add_argument("--summary", default=None, help="summary JSON (default <record>.summary.json)")
-    p.add_argument("--log-dir", default=None, help="node logs (default <record>.logs/)")
+    p.add_argument("--summary", default=None, help="summary JSON (default <record>/summary.json)")
+    p.add_argument("--log-dir", default=None, help="node logs (default <record>/logs/)")
     p.add_argument("--force", action="store_true", help="replace an existing bag at --record")
     p.add_argument("--dds-profile", default="auto",
                    help="Fast DDS XML for the nodes: auto (FASTRTPS_DEFAULT_PROFILES_FILE if set, else tuned), "
@@ -82,9 +88,42 @@ def extra_nodes(items):
     return out
 
 
+def check_args(args):
+    """The options a run would trip on later (a plot path after the run, a DDS profile in every node),
+    checked before :func:`graph.runner.run_graph` starts anything; InputError / CommandError, exit 2."""
+    from ..graph.domain import DomainError, explicit_domain
+    for name in ("hours", "imu_rate", "nav_rate", "stall_timeout"):
+        if getattr(args, name) is not None:
+            checks.positive(getattr(args, name), "--" + name.replace("_", "-"))
+    checks.positive(args.real_time_factor, "--real-time-factor", REAL_TIME_FACTOR_MAX,
+                    "the sensor_simulator's limit")
+    try:
+        explicit_domain(args.domain_id)
+    except DomainError as exc:
+        raise CommandError(str(exc)) from None
+    if args.record is not None:
+        checks.output_dir(args.record, "--record")
+    for option, value in (("--summary", args.summary), ("--plot", args.plot)):
+        if value is not None:
+            checks.output_file(value, option)
+    if args.log_dir is not None:
+        checks.output_dir(args.log_dir, "--log-dir")
+    if args.play is not None:
+        checks.input_path(args.play, "--play")
+    if args.dds_profile not in ("auto", "tuned", "none"):
+        checks.xml_file(args.dds_profile, "--dds-profile")
+    elif args.dds_profile == "auto" and os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
+        checks.xml_file(os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"], "FASTRTPS_DEFAULT_PROFILES_FILE")
+    if args.scenario is not None:
+        from ..core import scenario
+        checks.graph_disk(scenario.load(args.scenario), args.record or "out", args.hours, args.imu_rate)
+
+
 def options_from_args(args, **extra):
     from ..graph.runner import GraphOptions
-    return GraphOptions(scenario_file=args.scenario, record=args.record, hours=args.hours,
+    from ..resources import scenario_path
+    scenario_file = None if args.scenario is None else str(scenario_path(args.scenario))
+    return GraphOptions(scenario_file=scenario_file, record=args.record, hours=args.hours,
                         storage=args.storage, domain_id=args.domain_id, imu_rate=args.imu_rate,
                         nav_rate=args.nav_rate, plot=args.plot, summary=args.summary,
                         log_dir=args.log_dir, force=args.force, stall_timeout=args.stall_timeout,
@@ -107,4 +146,5 @@ def execute(opts, out=None):
 
 
 def run(args):
+    check_args(args)
     return execute(options_from_args(args))

@@ -5,11 +5,14 @@
 import signal
 import time
 
+from ..bags import runbag
+from ..bags.writer import holds_bag
 from ..core import units
 from ..nodes import contract as t
 from ..nodes.process import EXIT_INCOMPLETE
 from ..report.graph_run import GraphResult, read_back, summary_ready, timing, write_summary
 from .launch import graph_env, node_specs, run_members
+from .shm import clean_dead_segments
 from .options import PLAY, RECORDER, REPLAY, SIMULATOR, with_replay
 from .supervisor import Supervisor, describe_exit, machine_cpu_seconds
 from .watch import Watch
@@ -197,14 +200,20 @@ class RunSupervision:
             why = rec.last_error()
             res.bag_error = f"bag_recorder ended with {describe_exit(rec.returncode)}" + (f": {why}" if why else "")
             res.failure = res.failure or res.bag_error
-        if res.interrupted and not res.record.exists():
+        if res.interrupted and not (res.record.is_dir() and holds_bag(res.record)):
             res.bag_error = "none recorded: the run was interrupted before bag_recorder opened the bag"
         elif rec is not None:
             read_back(self.opts, res)
+        taint = runbag.tainted(self.opts.play) if self.opts.play else None
+        if taint:           # its foreign messages were refused when it was recorded: say so
+            res.warnings.append(f"the played bag {self.opts.play} is tainted: foreign messages were seen on "
+                                f"{', '.join(taint['topics'])} while it was recorded")
         for name, code in res.exit_codes.items():
             if code == EXIT_INCOMPLETE and not any(x.startswith(f"{name}") for x in res.incomplete):
                 res.incomplete.append(f"{name}: ended with exit status {EXIT_INCOMPLETE} (input samples missing)")
         timing(res, self.t_sim_done, self.cpu_done, self.machine_done, self.cpu_hist)
+        if any(c is not None and c < 0 for c in res.exit_codes.values()):      # killed: their DDS files stay
+            res.shm_removed = clean_dead_segments(self.t0_wall - 1.0)
         res.ok = res.failure is None
         write_summary(res)
         return res

@@ -25,6 +25,7 @@ import yaml
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from ..bags import cdr
 from ..bags.errors import BagError
 from ..bags.runbag import FOREIGN_KEY, REJECTED_KEY, RUN_ID_KEY, SCENARIO_KEY, TAINTED_KEY, counts_path
 from ..bags.typestore import leading_stamp
@@ -36,7 +37,6 @@ from .lockstep import FlowAcker
 from .params import (RUN_ID, RUN_MEMBERS, RUN_PARAMS, NodeParameterError, Param, check_unknown_parameters,
                      declare, declare_all, explicit_parameters)
 from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node, stop_requested, stop_signal_name
-from .provenance import OwnStream
 from .roster import RunRoster
 from .spinner import Spinner, steady_clock
 
@@ -54,8 +54,8 @@ DEFAULT_WAIT_FOR = [x for x in DEFAULT_TOPICS
                     if x not in (t.TOPIC_SCENARIO, t.TOPIC_REPLAY_GYRO, t.TOPIC_RUN) + t.PLATFORM_TOPICS]
 #: taken even when not recorded: the acks follow the IMU stream, the checks and the final ack the scenario
 TAKEN_TOPICS = (t.TOPIC_IMU, t.TOPIC_SCENARIO)
-#: numeric payload of the checked types: (float64 offset rule, count) after the header
-_PAYLOAD = {t.IMU: ("rest", None), t.VECTOR3_STAMPED: ("rest", None), t.NAVSATFIX: ("fix", 12)}
+#: the checked types: their float64 fields follow each other (offsets from bags/cdr.py)
+_PAYLOAD = (t.IMU, t.VECTOR3_STAMPED, t.NAVSATFIX)
 OWN_PARAMS = (
     Param("output", "", "the bag to write (a rosbag2 directory)", bool, "the bag path is required"),
     Param("storage", "mcap", "rosbag2 storage", choices=STORAGES),
@@ -93,20 +93,10 @@ def message_class(msgtype):
 
 def finite_payload(msgtype, data):
     """Whether the float64 fields of a serialized Imu / Vector3Stamped / NavSatFix are all finite."""
-    rule = _PAYLOAD.get(msgtype)
-    if rule is None:
+    if msgtype not in _PAYLOAD:
         return True
     try:
-        n = int.from_bytes(data[12:16], "little" if data[1] == 1 else "big")
-        pos = 16 + n                                    # after header.frame_id
-        count = None
-        if rule[0] == "fix":                            # NavSatStatus: int8, uint16
-            pos = pos + 1
-            pos = 4 + ((pos - 4 + 1) & ~1) + 2
-            count = rule[1]
-        pos = 4 + ((pos - 4 + 7) & ~7)                  # 8-byte alignment relative to the CDR body
-        if count is None:
-            count = (len(data) - pos) // 8
+        pos, count = cdr.float64_span(msgtype, cdr.frame_id_bytes(data))
         v = np.frombuffer(data, "<f8" if data[1] == 1 else ">f8", count=count, offset=pos)
     except (ValueError, IndexError):
         return False
@@ -162,7 +152,8 @@ class BagRecorder(Node):
         self._next_discovery = 0.0
         # the run's own messages only: the sample grid and the end are set from /ssins/scenario
         self.guard = InputGuard(self, verb="refused a message (not the run's own, not recorded)")
-        self.own_stream = OwnStream()
+        self.own_stream = self.guard.own_stream
+        self.guard.on_foreign_message = self._mark_tainted
         for topic, frame in t.TOPIC_FRAMES.items():
             self.guard.expect_frame(topic, frame)
         self._tracked = {x: 0 for x in complete if x}
@@ -248,23 +239,18 @@ class BagRecorder(Node):
         return out
 
     def _accept_sample(self, topic, msgtype, data, seq=None):
-        """The stamp (ns) of a message on a sample-stamped topic if it is the run's own, else None (refused):
-        the publisher's sequence first (nodes/provenance.py), so that a foreign copy of the next stamp can
-        never make the run's own message look like a duplicate."""
+        """The stamp (ns) of a message on a sample-stamped topic if it is the run's own, else None (refused:
+        unreadable, NaN/inf, frame, grid, then whose it is by the publisher's sequence, then the order)."""
         try:
             ns = cdr_stamp_ns(data)
             frame = cdr_frame_id(data).decode("utf-8", "replace")
         except (ValueError, IndexError, struct.error):       # a runt message
             self.guard.drop(topic, "unreadable message")
             return None
-        if not self.own_stream.own(topic, seq, ns):
-            self.guard.drop(topic, "not from the run's publisher (publication sequence)")
-            self._mark_tainted()
-            return None
         if not finite_payload(msgtype, data):
             self.guard.drop(topic, "non-finite value (NaN/inf)")
             return None
-        return ns if self.guard.check_parts(topic, ns, frame) else None
+        return ns if self.guard.check_parts(topic, ns, frame, seq=seq) else None
 
     def _sample_cb(self, conn, topic, msgtype):
         is_imu = topic == t.TOPIC_IMU
@@ -356,11 +342,13 @@ class BagRecorder(Node):
             self.acker.done(ns)
 
     def _mark_tainted(self):
-        """The bag's custom data says which topics saw foreign messages, over which span (none recorded)."""
+        """The bag's custom data says which topics had foreign messages over which span (runbag.TAINTED_KEY);
+        those were refused: what is recorded is the run's own."""
+        spans = self.own_stream.foreign_span.values()
         self.bag.set_custom_data(TAINTED_KEY, yaml.safe_dump({
-            "topics": sorted(self.own_stream.foreign), "refused": dict(self.own_stream.foreign),
-            "span_s": {x: [a * 1e-9, b * 1e-9] for x, (a, b) in self.own_stream.foreign_span.items()},
-            "recorded": "only the run's own messages (the foreign ones were refused)"}))
+            "topics": sorted(self.own_stream.foreign), "first_ns": min(a for a, _ in spans),
+            "last_ns": max(b for _, b in spans), "refused": dict(self.own_stream.foreign),
+            "reason": "foreign messages on the run's topics (publication sequence); refused, not recorded"}))
         if self.own_stream.foreign and not self.roster.foreign:
             self.roster.foreign["foreign messages on " + ", ".join(sorted(self.own_stream.foreign))] = time.time()
             self._on_foreign(None)
@@ -451,7 +439,12 @@ class BagRecorder(Node):
         now = time.monotonic()
         if now - self._last_flush >= self.flush_s - self.poll_s:
             self._last_flush = now
-            if not self.bag.flush() and not getattr(self, "_flush_warned", False):
+            try:
+                flushed = self.bag.flush()
+            except BagError as exc:     # a full disk, say (one line naming the file and the errno)
+                self.write_error = f"flushing the bag failed: {exc}"
+                raise Stopped() from None
+            if not flushed and not getattr(self, "_flush_warned", False):
                 self._flush_warned = True
                 self.get_logger().warning("this rosbags version gives no flush: the bag is not crash-safe")
 
@@ -507,10 +500,10 @@ class BagRecorder(Node):
             self.bag.set_custom_data(REJECTED_KEY, yaml.safe_dump(self.rejected))
         try:
             counts = self.bag.close()
-        except (BagError, OSError) as exc:
-            self.write_error = self.write_error or f"closing {self.bag.path} failed: {_describe_os_error(exc)} " \
-                "(what was flushed is kept: `ssins bag repair` rebuilds its index)"
-            return None if self.write_error == reported else self.write_error
+        except (BagError, OSError) as exc:  # the bag stays as last flushed: `ssins bag repair` rebuilds its index
+            self.write_error = self.write_error or (str(exc) if isinstance(exc, BagError) else
+                                                    f"closing {self.bag.path} failed: {_describe_os_error(exc)}")
+            counts = self.bag.counts
         out = {"bag": str(self.bag.path), "storage": self.bag.storage, "counts": counts,
                "total": int(sum(counts.values())), "rejected": self.rejected,
                "foreign": list(self.roster.foreign), "run_id": self.roster.run_id}

@@ -31,6 +31,7 @@ from scipy.linalg import expm
 from ..core import earth, units
 from ..core.batch import nominal_C_pi
 from ..core.batch_mc import gravity_gradient
+from ..core.scenario import Scenario
 from ..core.transform import skew
 
 N_STATES = 37
@@ -142,10 +143,8 @@ def _van_loan(A, Q, dt):
     return Phi, Phi @ E[:n, n:]
 
 
-def propagate(scn, t, draw="normal"):
-    """1-sigma latitude / east envelopes (nmile) of the linear model at the uniform times ``t`` (s)."""
-    t = np.asarray(t, float)
-    t0 = time.perf_counter()
+def _state_covariances(scn, t, draw):
+    """(Phi, generator of the state covariance P after each step) at the uniform times ``t`` (s)."""
     dt = float(t[0])
     if not np.allclose(np.diff(t), dt, rtol=1e-9, atol=1e-6):
         raise ValueError("covariance.propagate needs uniform times dt, 2 dt, ...")
@@ -157,16 +156,31 @@ def propagate(scn, t, draw="normal"):
         Phi, q = _van_loan(A, Qk, dt)
         Qd.append(q)
     Qd = np.array(Qd)
+
+    def steps(P=P):
+        w = earth.OMEGA_IE
+        for k in range(len(t)):
+            th = w * (k + 0.5) * dt
+            Q = np.tensordot([f(th) for f in _TRIG], Qd, axes=1)
+            P = Phi @ P @ Phi.T + Q
+            yield P
+
+    return Phi, steps()
+
+
+def _lat_east(scn):
+    """H: e-frame position error (m) -> (latitude, east) error (m) at the start point."""
     traj = scn.trajectory
-    C_en = earth.C_en(traj.L0, traj.lam0)
-    H = C_en[:2]
-    out = np.empty((len(t), 2, 2))
-    w = earth.OMEGA_IE
-    for k in range(len(t)):
-        th = w * (k + 0.5) * dt
-        Q = np.tensordot([f(th) for f in _TRIG], Qd, axes=1)
-        P = Phi @ P @ Phi.T + Q
-        out[k] = H @ P[R_, R_] @ H.T
+    return earth.C_en(traj.L0, traj.lam0)[:2]
+
+
+def propagate(scn: Scenario, t: np.ndarray, draw: str = "normal") -> dict:
+    """1-sigma latitude / east envelopes (nmile) of the linear model at the uniform times ``t`` (s)."""
+    t = np.asarray(t, float)
+    t0 = time.perf_counter()
+    _, steps = _state_covariances(scn, t, draw)
+    H = _lat_east(scn)
+    out = np.array([H @ P[R_, R_] @ H.T for P in steps])
     lat_var = np.maximum(out[:, 0, 0], 0.0)
     lon_var = np.maximum(out[:, 1, 1], 0.0)
     return {"t_s": t, "lat_sigma": units.to_nmile(np.sqrt(lat_var)), "lon_sigma": units.to_nmile(np.sqrt(lon_var)),
@@ -175,8 +189,29 @@ def propagate(scn, t, draw="normal"):
             "seconds": time.perf_counter() - t0}
 
 
-def compare(mc_result, cov, skip_h=1.0):
-    """Monte Carlo 1-sigma vs covariance 1-sigma, in units of the Monte Carlo's sampling error of a sigma."""
+def joint_epoch_covariance(scn: Scenario, t: np.ndarray, epochs: list, draw: str = "normal") -> np.ndarray:
+    """Joint covariance (nmile^2, 2K x 2K; order latitude, east per epoch) of the errors at ``t[epochs]``
+    (K ascending indices into the uniform times ``t``): Cov(x_j, x_i) = Phi^(j - i) P_i for i <= j, since
+    the process noise after t_i is independent of x(t_i)."""
+    epochs = list(epochs)
+    Phi, steps = _state_covariances(scn, np.asarray(t, float), draw)
+    kept = [P for k, P in zip(range(epochs[-1] + 1), steps) if k in epochs]
+    H = np.zeros((2, N_STATES))
+    H[:, R_] = units.to_nmile(_lat_east(scn))
+    out = np.zeros((2 * len(epochs), 2 * len(epochs)))
+    for i, (ki, Pi) in enumerate(zip(epochs, kept)):
+        for j in range(i, len(epochs)):
+            block = H @ np.linalg.matrix_power(Phi, epochs[j] - ki) @ Pi @ H.T
+            out[2 * j:2 * j + 2, 2 * i:2 * i + 2] = block
+            out[2 * i:2 * i + 2, 2 * j:2 * j + 2] = block.T
+    return out
+
+
+def compare(mc_result: dict, cov: dict, lat: np.ndarray | None = None, lon: np.ndarray | None = None,
+            skip_h: float = 1.0) -> dict:
+    """Monte Carlo 1-sigma vs covariance 1-sigma over time, in units of the sampling error of a sigma
+    (diagnostics: their maximum over ~1,000 correlated times is no test), and, given the runs' errors
+    ``lat``, ``lon`` (N, n) nmile, the verdict of studies.agreement (known false-alarm rate)."""
     n = mc_result["runs"]
     se = 1.0 / np.sqrt(2.0 * max(n - 1, 1))          # relative standard error of a sample std (normal)
     t = np.asarray(mc_result["t_s"])
@@ -193,19 +228,25 @@ def compare(mc_result, cov, skip_h=1.0):
         out[f"{key}_final_ratio"] = float(ratio[-1])
         mean = np.asarray(mc_result["stats"][f"{key}_mean"])[keep]
         out[f"{key}_max_abs_mean_in_se"] = float(np.max(np.abs(mean) / (cv / np.sqrt(n))))
-    out["agree_within_3se"] = bool(max(out["lat_max_abs_dev_in_se"], out["lon_max_abs_dev_in_se"]) <= 3.0)
+    if lat is not None:
+        from . import agreement
+        out["agreement"] = agreement.check(t, lat, lon, cov)
     return out
 
 
-def format_comparison(c):
-    return (f"covariance ({c['covariance_seconds']:.2f} s) vs Monte Carlo ({c['runs']} runs, sampling error of a "
+def format_comparison(c: dict) -> str:
+    text = (f"covariance ({c['covariance_seconds']:.2f} s) vs Monte Carlo ({c['runs']} runs, sampling error of a "
             f"sigma {100 * c['relative_sampling_error_of_sigma']:.1f} %): sigma ratio MC/cov latitude "
-            f"{c['lat_ratio_min']:.3f}..{c['lat_ratio_max']:.3f} (max |dev| {c['lat_max_abs_dev_in_se']:.2f} SE), "
-            f"east {c['lon_ratio_min']:.3f}..{c['lon_ratio_max']:.3f} (max |dev| {c['lon_max_abs_dev_in_se']:.2f} SE)"
-            f" -> {'agree' if c['agree_within_3se'] else 'DISAGREE'} within 3 SE")
+            f"{c['lat_ratio_min']:.3f}..{c['lat_ratio_max']:.3f}, east "
+            f"{c['lon_ratio_min']:.3f}..{c['lon_ratio_max']:.3f} over time")
+    if "agreement" in c:
+        from . import agreement
+        text += "\n" + agreement.format_verdict(c["agreement"])
+    return text
 
 
-def run_covariance(scn, hours=None, step_s=None, draw="normal"):
+def run_covariance(scn: Scenario, hours: float | None = None, step_s: float | None = None,
+                   draw: str = "normal") -> tuple:
     """Covariance study of a scenario (kind "covariance")."""
     if hours is not None:
         scn = scn.with_changes(duration_h=float(hours))
@@ -219,6 +260,7 @@ def run_covariance(scn, hours=None, step_s=None, draw="normal"):
              "lon_sigma_nmi": float(cov["lon_sigma"][min(i, len(t) - 1)]),
              "radial_rms_nmi": float(cov["radial_rms"][min(i, len(t) - 1)])} for i in marks]
     return {"kind": "covariance", "scenario": scn.name, "hours": scn.duration / units.HOUR, "draw": draw,
+            "errors": scn.raw.get("errors") or {},
             "seconds": cov["seconds"], "t_s": t.tolist(),
             "lat_sigma": cov["lat_sigma"].tolist(), "lon_sigma": cov["lon_sigma"].tolist(),
             "radial_rms": cov["radial_rms"].tolist(), "rows": rows, "plots": []}, cov

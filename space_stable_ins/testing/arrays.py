@@ -78,16 +78,16 @@ def _arrays(values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 def _decoded(msgtype: str, log_ns: np.ndarray, datas: list[bytes], what: str) -> tuple[np.ndarray, dict]:
     """(stamps s, {field: array}) of the serialized messages of one topic (the package's bulk codec)."""
-    from ..bags import codec
+    from ..bags import cdr
     from ..bags.typestore import get_typestore
-    layout = codec.build_layout(get_typestore(), msgtype) if msgtype else None
+    layout = cdr.build_layout(get_typestore(), msgtype) if msgtype else None
     if layout is None:
         return None, None
-    M, lengths = codec.stack_messages(datas)
+    M, lengths = cdr.stack_messages(datas)
     names = layout.numeric_fields()
-    vals = codec.decode(M, lengths, layout, names, what=what)
+    vals = cdr.decode(M, lengths, layout, names, what=what)
     if "header.stamp.sec" in vals:
-        ns = codec.stamps_ns(vals)
+        ns = cdr.stamps_ns(vals)
     else:
         ns = log_ns
     vals = {k: v for k, v in vals.items() if not k.startswith("header.stamp.")}

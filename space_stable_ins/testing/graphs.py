@@ -94,6 +94,7 @@ def graph_options(directory: str | Path, scenario: Any = "default", hours: float
                   timeout: float | None = None, window: int | None = None, inprocess: bool | None = None,
                   **options: Any) -> Any:
     """The GraphOptions of a test's run (see :func:`run_graph`)."""
+    from ..bags import runbag
     from ..graph.options import GraphOptions
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
@@ -107,11 +108,11 @@ def graph_options(directory: str | Path, scenario: Any = "default", hours: float
         sim["window_samples"] = int(window)
     if not sim:
         del params["sensor_simulator"]
-    record = directory / ("run.mcap" if storage == "mcap" else "run.db3")
+    record = directory / "run"        # one run is one folder: the bag, its sidecars, logs/ (bags/runbag.py)
     return GraphOptions(scenario_file=scenario_file(scenario, directory), record=str(record), hours=hours,
                         pacing=pacing, storage=storage, executables=dict(replace or {}),
                         extra_nodes=dict(extra_nodes or {}), node_params=params or None, quiet=quiet,
-                        log_dir=str(directory / "logs"), lockstep_on=list(lockstep_on or []),
+                        log_dir=str(runbag.logs_dir(record)), lockstep_on=list(lockstep_on or []),
                         inprocess=inprocess is not False and options.get("hook") is None, **options)
 
 
