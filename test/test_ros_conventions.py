@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import rclpy
 import yaml
@@ -18,6 +19,7 @@ from space_stable_ins.bags import reader, runbag
 from space_stable_ins.graph import domain
 from space_stable_ins.graph.options import GraphOptions, prepare
 from space_stable_ins.nodes import contract as tc
+from space_stable_ins.nodes.adapters import stamp_ns
 from space_stable_ins.nodes.spinner import Spinner
 from space_stable_ins.resources import config_path
 
@@ -185,3 +187,54 @@ def test_a_bad_param_is_one_line_before_any_node_starts(tmp_path, param, needle,
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and err.count("\n") == 1, err
     assert time.monotonic() - t0 < 20 and not (tmp_path / "run").exists()
+
+
+def test_a_rate_2_play_on_a_busy_machine_gives_the_bags_fixes_or_is_not_ok(ssins_graph, ssins_node, ros_context,
+                                                                              ros_env, tmp_path):
+    """Standalone mechanization and error_monitor fed by ``ssins bag play BAG --rate 2`` while two busy
+    loops load both cores: the fixes they publish equal the bag's own, or the mechanization's exit says
+    the run is incomplete (3) and counts what it filled; never exit 0 with different fixes."""
+    from sensor_msgs.msg import NavSatFix
+
+    from space_stable_ins.graph.supervisor import NodeProcess
+
+    run = ssins_graph(SHORT)
+    node = rclpy.create_node("fix_listener", context=ros_context)
+    got = []
+    node.create_subscription(NavSatFix, tc.TOPIC_NAV_FIX,
+                             lambda m: got.append((stamp_ns(m.header.stamp), m.latitude, m.longitude, m.altitude)),
+                             tc.DATA_QOS)
+    spinner = Spinner(node)
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        mech = ssins_node("mechanization")
+        monitor = ssins_node("error_monitor")
+        play = NodeProcess.console("ssins", ["bag", "play", str(run.bag), "--rate", "2"], ros_env,
+                                   tmp_path / "play.log", name="bag_play")
+        try:
+            deadline = time.monotonic() + 120.0
+            while mech.alive() and time.monotonic() < deadline:
+                spinner.spin_for(0.1)
+            spinner.spin_for(0.5)                       # the last fixes in flight
+            assert play.wait(30.0) == 0, play.describe()
+        finally:
+            play.stop()
+    finally:
+        for proc in busy:
+            proc.kill()
+            proc.wait(5.0)
+        spinner.shutdown()
+        node.destroy_node()
+    mech_exit = mech.wait(5.0)
+    assert monitor.wait(30.0) in (0, 3), monitor.describe()
+    assert "Traceback" not in mech.log() + monitor.log()
+    nav = run.nav
+    expected = list(zip(np.round(nav.t * 1e9).astype(np.int64), nav["latitude"], nav["longitude"], nav["altitude"]))
+    if mech_exit == 0:
+        assert len(got) == len(expected) == run.scenario.n_nav, (len(got), len(expected))
+        worst = max(max(abs(a - b) for a, b in zip(g[1:], e[1:])) for g, e in zip(got, expected))
+        assert max(abs(g[0] - int(e[0])) for g, e in zip(got, expected)) < 1000      # the same stamps
+        assert worst < 1e-9, f"exit 0 with fixes off the bag's by {worst:g}"
+    else:
+        assert mech_exit == 3, mech.describe()
+        assert "filled" in mech.log() or "missing" in mech.log(), mech.describe()

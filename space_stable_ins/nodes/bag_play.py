@@ -328,13 +328,13 @@ class BagPlayNode(Node):
         if self.keyboard is not None and self.keyboard.active:
             self.get_logger().info("keys: space pause / resume, right arrow next message, up / down arrow rate "
                                    f"+/- {RATE_STEP:g}")
+        self._publish_latched()         # before any wait: consumers started alone wait for the scenario first
         if self.pacing == "lockstep":
             self._gate.wait_for_consumers()
         else:
             self._wait_for_subscribers()
         self._wall0 = time.monotonic()
         try:
-            self._publish_latched()
             while not self._stop_asked:
                 self.clock.hold(self.window.start_ns)      # /clock stands at the start during the delay
                 self._sleep(self.delay)
