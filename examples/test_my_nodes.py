@@ -11,6 +11,7 @@ installed package (entry point ``pytest11``, no conftest).  Each test shows one 
     pytest -n 2 examples/          (or without -n; -s prints the failure messages the tests provoke)
 """
 
+import os
 import sys
 from pathlib import Path
 
@@ -25,7 +26,7 @@ SLOW_LISTENER = [sys.executable, str(HERE / "slow_imu_listener.py")]
 INTEGRITY = [sys.executable, str(HERE / "my_integrity_monitor.py")]
 MY_MECH = [sys.executable, str(HERE / "my_mechanization.py")]
 HOURS = 0.003                   # 10.8 s of simulated time: 2,160 IMU samples at 200 Hz, 108 fixes at 10 Hz
-SEEDS = range(8)
+SEEDS = range(int(os.environ.get("MC_SEEDS", "8")))     # MC_SEEDS=32 pytest ...: a sharper pooled NEES
 
 
 def test_a_slow_plain_node_in_lockstep_misses_no_sample(ssins_graph):
@@ -94,7 +95,7 @@ def test_monte_carlo_run(ssins_graph, ssins_pool, seed):
 @pytest.mark.ssins_pooled
 def test_pooled_nees_over_the_seeds(ssins_pool):
     runs = ssins_pool("integrity").runs(len(SEEDS))
-    honest = assert_nees(runs, "/my/fix")               # chi-square bounds at 95 %, 8 runs x 2 dof
+    honest = assert_nees(runs, "/my/fix")               # chi-square bounds at 95 %, 2 dof per run
     assert 0.5 < honest.variance_ratio < 2.0
     with pytest.raises(AssertionError, match="overconfident") as failure:
         assert_nees(runs, "/my/fix_overconfident")

@@ -150,7 +150,7 @@ def ssins_graph(ros_domain, tmp_path):
     graph on the test's domain and returns a :class:`space_stable_ins.testing.GraphRun` (``.topic(name)``,
     ``.nav``, ``.truth``, ``.errors``, ``.counts``, ``.summary``, ``.result``).  ``scenario``: a path, a
     shipped scenario's name, a dict of overrides or a Scenario.  The project's nodes run in this process
-    (one executor: about a second for 0.003 h), your nodes as processes; ``lockstep_on`` makes the
+    (one executor: bench/bench_plugin.py measures a run), your nodes as processes; ``lockstep_on`` makes the
     simulator wait for your node's output topic.  A failed run raises one line naming the node, its exit
     code and its log tail; everything is torn down, also when the test fails."""
     from .testing import run_graph

@@ -5,15 +5,22 @@ naming the node, its exit code and its log tail; every test an ordinary pytest i
 -k); the fixtures' docstrings in ``pytest --fixtures``; no warnings; the shipped examples (examples/, copied
 outside the project) pass.  The pytest runs here use this environment's installed package (run from a
 temporary directory: a fresh venv per test run would cost minutes of pip; docs/testing.md says how the
-fresh-venv check was made)."""
+fresh-venv check was made).
+
+Cost: the user's suite below and the shipped examples run as ONE pytest session (``-n 2``, module-scoped
+fixture ``outside_suite``), the examples' Monte Carlo with ``MC_SEEDS=3``: about 20 graph runs, the most
+expensive fixture of the project's suite (its first test pays it)."""
 
 import json
+import os
 import re
 import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -95,34 +102,55 @@ def test_a_replaced_node_that_never_acks(ssins_graph):
 '''
 
 
-def _run_suite(pytester, *args):
-    return pytester.runpytest_subprocess("-p", "no:cacheprovider", "-W", "error", *args, timeout=900)
+MC_SEEDS = 3         # the examples' Monte Carlo here (8 by default): the 2x overconfident filter is still caught
 
 
-def test_plugin_from_the_entry_point_in_a_suite_without_conftest(pytester, monkeypatch):
-    """Outside test/, no conftest, under xdist (-n 2): the fixtures come from the installed entry point; each
-    worker has one domain for all its tests; failures come within the tests' timeouts, naming the node."""
+@pytest.fixture(scope="module")
+def outside_suite(tmp_path_factory):
+    """The user's suite (test_user.py) and a copy of examples/ in one directory outside the project, no
+    conftest, run once under xdist (-n 2) with -W error and a JUnit file; the captured output of each test in
+    the JUnit file (the failure messages the examples print)."""
     from importlib.metadata import entry_points
     assert any(ep.value == "space_stable_ins.pytest_plugin" for ep in entry_points(group="pytest11"))
-    out = Path(pytester.path) / "out"
+    suite = tmp_path_factory.mktemp("outside") / "my_nav_tests"
+    shutil.copytree(ROOT / "examples", suite, ignore=shutil.ignore_patterns("__pycache__"))
+    (suite / "test_user.py").write_text(USER_SUITE)
+    out = suite.parent / "out"
     out.mkdir()
-    monkeypatch.setenv("SSINS_PLUGIN_TEST_OUT", str(out))
-    pytester.makepyfile(test_user=USER_SUITE)
-    assert not list(Path(pytester.path).glob("conftest.py"))
-    junit = Path(pytester.path) / "junit.xml"
-    res = _run_suite(pytester, "-n", "2", f"--junitxml={junit}")
-    res.assert_outcomes(passed=8)
-    assert "warning" not in res.stdout.str().lower()
+    assert not list(suite.glob("conftest.py"))
+    junit = suite.parent / "junit.xml"
+    env = dict(os.environ, SSINS_PLUGIN_TEST_OUT=str(out), MC_SEEDS=str(MC_SEEDS))
+    r = _pytest(suite, env, "-n", "2", f"--junitxml={junit}", "-o", "junit_logging=system-out")
+    cases = {(c.get("classname"), c.get("name")): c for c in ET.parse(junit).iter("testcase")}
+    return {"run": r, "dir": suite, "env": env, "out": out, "cases": cases}
+
+
+def _pytest(suite, env, *args):
+    return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-W", "error", *args,
+                           str(suite)], cwd=suite.parent, env=env, capture_output=True, text=True, timeout=1800)
+
+
+def _failed(case):
+    return [x.tag for x in case if x.tag in ("failure", "error", "skipped")]
+
+
+def test_plugin_from_the_entry_point_in_a_suite_without_conftest(outside_suite):
+    """Outside test/, no conftest, under xdist (-n 2): the fixtures come from the installed entry point; each
+    worker has one domain for all its tests; failures come within the tests' timeouts, naming the node."""
+    r, out, cases = outside_suite["run"], outside_suite["out"], outside_suite["cases"]
+    assert "warning" not in r.stdout.lower(), r.stdout[-3000:]
     # ordinary items: one JUnit test case each, unique ids
-    names = [(c.get("classname"), c.get("name")) for c in ET.parse(junit).iter("testcase")]
-    assert len(names) == 8 == len(set(names)) and ("test_user", "test_graph[1]") in names
+    mine = {name: c for (cls, name), c in cases.items() if cls.rsplit(".", 1)[-1] == "test_user"}
+    assert len(mine) == 8 and "test_graph[1]" in mine
+    assert len(cases) == len(list(ET.parse(outside_suite["dir"].parent / "junit.xml").iter("testcase")))
+    assert not {n: _failed(c) for n, c in mine.items() if _failed(c)}, r.stdout[-5000:]
     # one domain per worker process, the same for all its tests; each run its own id
     domains = {int(p.stem.split("-")[1]): json.loads(p.read_text()) for p in out.glob("domain-*.json")}
     runs = [json.loads(p.read_text()) for p in sorted(out.glob("run?.json"))]
     assert len(runs) == 2 and runs[0]["run_id"] != runs[1]["run_id"]
     assert [r["scenario_seed"] for r in runs] == [3, 4]
-    for r in runs:
-        assert r["domain"] == r["fixture_domain"] == domains.get(r["pid"], r["domain"])
+    for run in runs:
+        assert run["domain"] == run["fixture_domain"] == domains.get(run["pid"], run["domain"])
     if runs[0]["pid"] != runs[1]["pid"]:
         assert runs[0]["domain"] != runs[1]["domain"]
     notes = {p.stem: json.loads(p.read_text()) for p in out.glob("*.json") if p.stem[:3] not in ("dom", "run")}
@@ -148,9 +176,15 @@ def test_plugin_from_the_entry_point_in_a_suite_without_conftest(pytester, monke
     # within the test's timeout (+ start and teardown), not the 30-s default
     for note, timeout in ((silent, 5), (mute, 5), (acks, 4)):
         assert note["elapsed"] < timeout + 20, note
-    # -k selects as in any suite
-    res = _run_suite(pytester, "-k", "never_starts or fixtures")
-    res.assert_outcomes(passed=2, deselected=6)
+
+
+def test_k_selects_as_in_any_suite(outside_suite):
+    r = _pytest(outside_suite["dir"], outside_suite["env"], "--collect-only", "-k", "never_starts or fixtures")
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    picked = [x.rsplit("/", 1)[-1] for x in re.findall(r"^(\S+::\S+)$", r.stdout, re.M)]
+    assert picked == ["test_user.py::test_fixtures_without_conftest", "test_user.py::test_a_node_that_never_starts"]
+    assert re.search(rf"\b2/{len(outside_suite['cases'])} tests collected \({len(outside_suite['cases']) - 2} "
+                     r"deselected\)", r.stdout), r.stdout[-2000:]
 
 
 def test_the_fixtures_say_what_they_do():
@@ -164,16 +198,17 @@ def test_the_fixtures_say_what_they_do():
         assert m and "no docstring" not in m.group(2), (name, section[:3000])
 
 
-def test_the_shipped_example_suite_passes(tmp_path):
+def test_the_shipped_example_suite_passes(outside_suite):
     """examples/ copied outside the project: every example passes, the failures it provokes are clear."""
-    suite = tmp_path / "my_nav_tests"
-    shutil.copytree(ROOT / "examples", suite, ignore=shutil.ignore_patterns("__pycache__"))
-    assert not list(suite.glob("conftest.py"))
-    r = subprocess.run([sys.executable, "-m", "pytest", "-n", "2", "-q", "-s", "-p", "no:cacheprovider", "-W", "error",
-                        str(suite)], cwd=tmp_path, capture_output=True, text=True, timeout=1800)
-    assert r.returncode == 0, r.stdout[-5000:] + r.stderr[-3000:]
-    assert re.search(r"\b14 passed\b", r.stdout), r.stdout[-3000:]
+    r, cases = outside_suite["run"], outside_suite["cases"]
+    examples = {name: c for (cls, name), c in cases.items() if cls.rsplit(".", 1)[-1] == "test_my_nodes"}
+    assert len(examples) == 6 + MC_SEEDS, sorted(examples)
+    assert not {n: _failed(c) for n, c in examples.items() if _failed(c)}, r.stdout[-5000:] + r.stderr[-3000:]
+    assert r.returncode == 0 and re.search(rf"\b{len(cases)} passed\b", r.stdout), r.stdout[-3000:]
+
+    def printed(name):
+        return "".join(x.text or "" for x in examples[name].iter("system-out"))
     assert re.search(r"the deliberate bias is caught with:\n  navigation error of /ssins/error/position beyond the "
-                     r"budget .* worst 2\.\d+x the budget", r.stdout), r.stdout[-3000:]
+                     r"budget .* worst 2\.\d+x the budget", printed("test_a_deliberate_bias_is_caught"))
     assert re.search(r"the 2x overconfident covariance is caught with:\n  NEES of /my/fix_overconfident .* above "
-                     r"its 95 % bounds .* overconfident", r.stdout), r.stdout[-3000:]
+                     r"its 95 % bounds .* overconfident", printed("test_pooled_nees_over_the_seeds"))
