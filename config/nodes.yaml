@@ -20,6 +20,11 @@
     nav_rate_hz: 0.0      # > 0 overrides the navigation rate (Hz); imu_rate must be a whole multiple
     run_id: ""            # set by `ssins graph`: the run's id; nodes of another run are reported as foreign
     run_members: [""]     # set by `ssins graph`: users' plain nodes of the run (never foreign)
+    # header.frame_id of what the nodes publish and expect (REP-105 names, REP-145 sensor frame); set
+    # them here for every node at once: a message in another frame is dropped and counted
+    sensor_frame_id: stable_element   # IMU, gimbal angles and commands, replay drift, fixes (p-frame)
+    ned_frame_id: ned                 # velocities and attitudes (local north-east-down)
+    error_frame_id: north_east_up     # position errors: x north, y east, z up (m)
 
 sensor_simulator:
   ros__parameters:

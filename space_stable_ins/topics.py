@@ -72,13 +72,18 @@ SAMPLE_STAMPED_TOPICS = (TOPIC_IMU, TOPIC_GIMBAL_ANGLES, TOPIC_GIMBAL_COMMAND) +
                          TOPIC_TRUTH_ATTITUDE, TOPIC_ERROR_POSITION, TOPIC_ERROR_ANALYTIC,
                          TOPIC_REPLAY_GYRO, TOPIC_CLOCK)
 
-#: frame_id of the messages on each sample-stamped topic (nodes and the recorder drop other frames)
-TOPIC_FRAMES = {topic: FRAME_STABLE_ELEMENT for topic in (
-    TOPIC_IMU, TOPIC_GIMBAL_ANGLES, TOPIC_GIMBAL_COMMAND, TOPIC_NAV_FIX, TOPIC_TRUTH_FIX, TOPIC_REPLAY_GYRO)
-    + PLATFORM_TOPICS}
-TOPIC_FRAMES.update({TOPIC_NAV_VELOCITY: FRAME_NED, TOPIC_NAV_ATTITUDE: FRAME_NED, TOPIC_TRUTH_VELOCITY: FRAME_NED,
-                     TOPIC_TRUTH_ATTITUDE: FRAME_NED, TOPIC_ERROR_POSITION: FRAME_ERROR,
-                     TOPIC_ERROR_ANALYTIC: FRAME_ERROR})
+def topic_frames(sensor: str = FRAME_STABLE_ELEMENT, ned: str = FRAME_NED, error: str = FRAME_ERROR) -> dict:
+    """frame_id of the messages on each sample-stamped topic (nodes and the recorder drop other frames):
+    ``sensor`` the stable element (p-frame), ``ned`` local north-east-down, ``error`` north-east-up."""
+    frames = {topic: sensor for topic in (TOPIC_IMU, TOPIC_GIMBAL_ANGLES, TOPIC_GIMBAL_COMMAND, TOPIC_NAV_FIX,
+                                          TOPIC_TRUTH_FIX, TOPIC_REPLAY_GYRO) + PLATFORM_TOPICS}
+    frames.update({TOPIC_NAV_VELOCITY: ned, TOPIC_NAV_ATTITUDE: ned, TOPIC_TRUTH_VELOCITY: ned,
+                   TOPIC_TRUTH_ATTITUDE: ned, TOPIC_ERROR_POSITION: error, TOPIC_ERROR_ANALYTIC: error})
+    return frames
+
+
+#: the default frames (the node parameters sensor_frame_id, ned_frame_id, error_frame_id change them)
+TOPIC_FRAMES = topic_frames()
 
 #: the node names of the graph and who may publish each data topic (a run's own publishers)
 SIMULATOR, CONTROLLER, MECHANIZATION, MONITOR = "sensor_simulator", "gimbal_controller", "mechanization", \

@@ -238,3 +238,18 @@ def test_a_rate_2_play_on_a_busy_machine_gives_the_bags_fixes_or_is_not_ok(ssins
     else:
         assert mech_exit == 3, mech.describe()
         assert "filled" in mech.log() or "missing" in mech.log(), mech.describe()
+
+
+def test_frame_ids_are_parameters(ssins_graph):
+    """REP-105 style frame names set on every node: the run is OK and every message carries them."""
+    from space_stable_ins.nodes.adapters import cdr_frame_id
+    frames = {"sensor_frame_id": "imu_link", "ned_frame_id": "local_ned", "error_frame_id": "nav_error"}
+    nodes = ("sensor_simulator", "gimbal_controller", "mechanization", "error_monitor", "bag_recorder")
+    run = ssins_graph(SHORT, params={name: frames for name in nodes})
+    assert run.result.status == "OK", run.result.status
+    wanted = tc.topic_frames("imu_link", "local_ned", "nav_error")
+    seen = {}
+    for topic, _, data in reader.iter_raw(run.bag, set(wanted)):
+        seen.setdefault(topic, set()).add(cdr_frame_id(data).decode())
+    assert seen and all(seen[x] == {wanted[x]} for x in seen), seen
+    assert {tc.TOPIC_IMU, tc.TOPIC_NAV_FIX, tc.TOPIC_NAV_VELOCITY, tc.TOPIC_ERROR_POSITION} <= set(seen), sorted(seen)

@@ -30,8 +30,8 @@ from . import contract as t
 from .adapters import cdr_frame_id, cdr_stamp_ns, index_of_ns
 from .guard import InputGuard
 from .lockstep import FlowAcker
-from .params import (RUN_ID, RUN_MEMBERS, RUN_PARAMS, NodeParameterError, Param, check_unknown_parameters,
-                     declare, declare_all, explicit_parameters)
+from .params import (FRAME_PARAMS, RUN_ID, RUN_MEMBERS, RUN_PARAMS, NodeParameterError, Param, check_unknown_parameters,
+                     declare, declare_all, declare_frames, explicit_parameters)
 from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node, stop_requested, stop_signal_name
 from .roster import RunRoster
 from .spinner import Spinner, steady_clock
@@ -75,7 +75,7 @@ OWN_PARAMS = (
     Param("record_nodes", [""], "nodes (e.g. a user's, beside the graph) whose published topics are recorded too, "
           "as they appear"),
 )
-PARAMS = OWN_PARAMS + RUN_PARAMS
+PARAMS = OWN_PARAMS + FRAME_PARAMS + RUN_PARAMS
 
 
 def message_class(msgtype):
@@ -103,6 +103,7 @@ class BagRecorder(Node):
         if "use_sim_time" not in explicit_parameters(NODE_NAME, process_args()):
             self.set_parameters([Parameter("use_sim_time", value=True)])
         p = declare_all(self, OWN_PARAMS)
+        frames = declare_frames(self)
         self.ack_every = p["ack_every"]
         self.drain_s = p["drain_s"]
         self.final_timeout = p["final_timeout_s"]
@@ -125,7 +126,7 @@ class BagRecorder(Node):
         self.guard = InputGuard(self, verb="refused a message (not the run's own, not recorded)")
         self.own_stream = self.guard.own_stream
         self.guard.on_foreign_message = self._mark_tainted
-        for topic, frame in t.TOPIC_FRAMES.items():
+        for topic, frame in frames.by_topic.items():
             self.guard.expect_frame(topic, frame)
         self._tracked = {x: 0 for x in complete if x}
         self._subs = {}

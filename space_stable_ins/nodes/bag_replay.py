@@ -24,7 +24,8 @@ from ..core import units
 from . import adapters as ad
 from . import contract as t
 from .diagnostics import diagnostic_array
-from .params import RUN_ID, RUN_PARAMS, SCENARIO_PARAMS, NodeParameterError, Param, declare, declare_all, load_scenario
+from .params import (FRAME_PARAMS, RUN_ID, RUN_PARAMS, SCENARIO_PARAMS, NodeParameterError, Param, declare, declare_all,
+                     declare_frames, load_scenario)
 from .process import EXIT_OK, NodeRuntimeError, run_node
 from .roster import RunRoster
 from .spinner import Spinner
@@ -48,7 +49,7 @@ OWN_PARAMS = (
           "must be > 0"),
     Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
 )
-PARAMS = SCENARIO_PARAMS + OWN_PARAMS + RUN_PARAMS
+PARAMS = SCENARIO_PARAMS + OWN_PARAMS + FRAME_PARAMS + RUN_PARAMS
 
 
 class BagReplayNode(Node):
@@ -59,6 +60,7 @@ class BagReplayNode(Node):
         self.dt = 1.0 / scn.imu_rate
         self.n = scn.n_samples                          # as the sensor simulator
         p = declare_all(self, OWN_PARAMS)
+        self.frames = declare_frames(self)
         bag, topic, level = p["bag"], p["topic"], p["level_deg_h"]
         self.window = p["window_samples"]
         self.sim_name = p["simulator_node"]
@@ -82,7 +84,7 @@ class BagReplayNode(Node):
         self.roster = RunRoster(self, declare(self, RUN_ID), watch=[t.TOPIC_REPLAY_GYRO])
         self.roster.announce()
         self._msg = Imu()
-        self._msg.header.frame_id = t.FRAME_STABLE_ELEMENT
+        self._msg.header.frame_id = self.frames.sensor
         self._msg.orientation_covariance = [-1.0] + [0.0] * 8
         self._msg.linear_acceleration_covariance = [-1.0] + [0.0] * 8
         self.k = 0                          # next sample to publish

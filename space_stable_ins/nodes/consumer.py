@@ -146,18 +146,21 @@ class ConsumerIO:
 
 
 def consumer_io(node: Any, scn: Scenario, inputs: dict[Any, str], acked: list[Any], ack_every: int = 1,
-                max_ahead: int = MAX_AHEAD_SAMPLES, waits_for: str = "") -> ConsumerIO:
+                max_ahead: int = MAX_AHEAD_SAMPLES, frames: dict[str, str] | None = None,
+                waits_for: str = "") -> ConsumerIO:
     """Call it after the node's publishers exist.
 
-    ``inputs``: {subscription: contract topic} (the frame_id each must carry); ``acked``: the
+    ``inputs``: {subscription: contract topic} (the frame_id each must carry: ``frames``, default
+    contract.TOPIC_FRAMES, else the node's params.Frames.by_topic); ``acked``: the
     subscriptions whose publishers must be matched before the hello ack.  The :class:`InputGuard`
     has the scenario's sample grid and end, the :class:`RunRoster` is announced and watches the
     inputs' publishers.
     """
     guard = InputGuard(node, dt=1.0 / scn.imu_rate, n_samples=scn.n_samples, max_ahead=max_ahead)
+    frames = contract.TOPIC_FRAMES if frames is None else frames
     for sub, topic in inputs.items():
-        if topic in contract.TOPIC_FRAMES:
-            guard.expect_frame(sub.topic_name, contract.TOPIC_FRAMES[topic])
+        if topic in frames:
+            guard.expect_frame(sub.topic_name, frames[topic])
     acker = FlowAcker(node, inputs=acked, ack_every=ack_every)
     roster = RunRoster(node, params_mod.declare(node, params_mod.RUN_ID),
                        watch=[sub.topic_name for sub in inputs])

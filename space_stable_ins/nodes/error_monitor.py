@@ -20,7 +20,7 @@ from . import adapters as ad
 from . import contract as t
 from .consumer import CONSUMER_SCENARIO_PARAMS, StreamEnd, consumer_io, stream_scenario
 from .diagnostics import diagnostic_array
-from .params import RUN_PARAMS, NodeParameterError, Param, declare_all
+from .params import FRAME_PARAMS, RUN_PARAMS, NodeParameterError, Param, declare_all, declare_frames
 from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, run_node
 
 NODE_NAME = "error_monitor"
@@ -30,7 +30,7 @@ OWN_PARAMS = (
           lambda v: v > 0, "must be > 0"),
     Param("summary_file", "", "JSON file the running summary is written to (empty: none)"),
 )
-PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + RUN_PARAMS
+PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + FRAME_PARAMS + RUN_PARAMS
 
 
 class ErrorMonitorNode(Node):
@@ -38,6 +38,7 @@ class ErrorMonitorNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
         p = declare_all(self, OWN_PARAMS)           # checked before waiting for a stream's scenario
+        self.frames = declare_frames(self)
         self.period = p["summary_period_s"]
         self.summary_file = p["summary_file"]
         if self.summary_file:
@@ -55,14 +56,15 @@ class ErrorMonitorNode(Node):
         self.sub_truth = self.create_subscription(NavSatFix, t.TOPIC_TRUTH_FIX, self._on_truth, q)
         io = consumer_io(
             self, scn, {self.sub_nav: t.TOPIC_NAV_FIX, self.sub_truth: t.TOPIC_TRUTH_FIX},
-            [self.sub_nav, self.sub_truth], waits_for=f"{self.sub_nav.topic_name} (from mechanization) and "
+            [self.sub_nav, self.sub_truth], frames=self.frames.by_topic,
+            waits_for=f"{self.sub_nav.topic_name} (from mechanization) and "
             f"{self.sub_truth.topic_name} (from sensor_simulator or bag play)")
         self.guard, self.acker, self.roster, self.waiting = io.guard, io.acker, io.roster, io.waiting
         self.end = StreamEnd(self, self._on_end)
         self._err = Vector3Stamped()
-        self._err.header.frame_id = t.FRAME_ERROR
+        self._err.header.frame_id = self.frames.error
         self._ana = Vector3Stamped()
-        self._ana.header.frame_id = t.FRAME_ERROR
+        self._ana.header.frame_id = self.frames.error
         self._nav = {}          # sample index -> (stamp, llh rad)
         self._truth = {}
         self._last = -1         # last processed index

@@ -22,7 +22,7 @@ from . import contract as t
 from . import flow
 from .consumer import CONSUMER_SCENARIO_PARAMS, StreamEnd, consumer_io, stream_scenario
 from .diagnostics import diagnostic_array
-from .params import RUN_PARAMS, NodeParameterError, Param, declare_all
+from .params import FRAME_PARAMS, RUN_PARAMS, NodeParameterError, Param, declare_all, declare_frames
 from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, NodeRuntimeError, run_node
 
 NODE_NAME = "gimbal_controller"
@@ -37,7 +37,7 @@ OWN_PARAMS = (
           lambda v: 0 < v < 90, "must be in (0, 90) deg"),
     Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
 )
-PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + RUN_PARAMS
+PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + FRAME_PARAMS + RUN_PARAMS
 
 
 class GimbalControllerNode(Node):
@@ -45,6 +45,7 @@ class GimbalControllerNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
         p = declare_all(self, OWN_PARAMS)           # checked before waiting for a stream's scenario
+        self.frames = declare_frames(self)
         gains = ServoGains(inertia=p["servo_inertia"], bandwidth_hz=p["servo_bandwidth_hz"], zeta=p["servo_zeta"],
                            integral_ratio=p["servo_integral_ratio"])
         try:
@@ -73,12 +74,13 @@ class GimbalControllerNode(Node):
         self.sub_angles = self.create_subscription(Vector3Stamped, topic_lock, self._on_angles, q)
         io = consumer_io(
             self, scn, {self.sub_in: topic_in, self.sub_angles: topic_lock}, [self.sub_in],
-            ack_every=ack_every, waits_for=f"{self.sub_in.topic_name} ({what} from sensor_simulator "
+            ack_every=ack_every, frames=self.frames.by_topic,
+            waits_for=f"{self.sub_in.topic_name} ({what} from sensor_simulator "
             "or bag play)")
         self.guard, self.acker, self.roster, self.waiting = io.guard, io.acker, io.roster, io.waiting
         self.end = StreamEnd(self, self._on_end)
         self._cmd = Vector3Stamped()
-        self._cmd.header.frame_id = t.FRAME_STABLE_ELEMENT
+        self._cmd.header.frame_id = self.frames.sensor
         self._cmd_writer = ad.CdrWriter(self._cmd, ["vector"])
         self.gaps = flow.StampGaps()           # samples missed (realtime pacing: a consumer never blocks)
         self.commands = 0

@@ -32,7 +32,7 @@ from . import adapters as ad
 from . import contract as t
 from .consumer import CONSUMER_SCENARIO_PARAMS, StreamEnd, consumer_io, stream_scenario
 from .diagnostics import diagnostic_array
-from .params import RUN_PARAMS, Param, declare_all
+from .params import FRAME_PARAMS, RUN_PARAMS, Param, declare_all, declare_frames
 from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, run_node
 from .spinner import steady_clock
 
@@ -44,7 +44,7 @@ OWN_PARAMS = (
           lambda v: v >= 1, "must be >= 1"),
     Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
 )
-PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + RUN_PARAMS
+PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + FRAME_PARAMS + RUN_PARAMS
 
 
 def horizontal_sigma(t, drift_norm, arw_norm):
@@ -64,6 +64,7 @@ class MechanizationNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
         p = declare_all(self, OWN_PARAMS)           # checked before waiting for a stream's scenario
+        self.frames = declare_frames(self)
         scn = stream_scenario(self)
         self.scn = scn
         self.dt = 1.0 / scn.imu_rate
@@ -83,16 +84,17 @@ class MechanizationNode(Node):
                                                    self._on_angles, q)
         io = consumer_io(
             self, scn, {self.sub_imu: t.TOPIC_IMU, self.sub_angles: t.TOPIC_GIMBAL_ANGLES}, [self.sub_imu],
-            max_ahead=self.max_gap, waits_for=f"{self.sub_imu.topic_name} (sensor_msgs/Imu from sensor_simulator "
+            max_ahead=self.max_gap, frames=self.frames.by_topic,
+            waits_for=f"{self.sub_imu.topic_name} (sensor_msgs/Imu from sensor_simulator "
             f"or bag play) and {self.sub_angles.topic_name}")
         self.guard, self.acker, self.roster, self.waiting = io.guard, io.acker, io.roster, io.waiting
         self.end = StreamEnd(self, self._on_end)
         self._fix = NavSatFix()
-        self._fix.header.frame_id = t.FRAME_STABLE_ELEMENT
+        self._fix.header.frame_id = self.frames.sensor
         self._vel = Vector3Stamped()
-        self._vel.header.frame_id = t.FRAME_NED
+        self._vel.header.frame_id = self.frames.ned
         self._att = Vector3Stamped()
-        self._att.header.frame_id = t.FRAME_NED
+        self._att.header.frame_id = self.frames.ned
         self._next = 0                      # index of the next expected sample
         self._last_f = np.zeros(3)
         self._last_w = np.zeros(3)

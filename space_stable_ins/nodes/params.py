@@ -13,6 +13,7 @@ import yaml
 
 from ..core import scenario as scenario_mod
 from ..resources import config_path
+from ..topics import FRAME_ERROR, FRAME_NED, FRAME_STABLE_ELEMENT, topic_frames
 
 
 class NodeParameterError(ValueError):
@@ -111,6 +112,42 @@ RUN_ID = Param("run_id", "", "the run's identity (the launcher sets it; empty: s
 RUN_MEMBERS = Param("run_members", [""], "nodes of this run that do not announce themselves on /ssins/run (users' "
                     "plain nodes the launcher started; the launcher sets it)")
 RUN_PARAMS = (RUN_ID, RUN_MEMBERS)
+
+
+def _frame_name(value: str) -> bool:
+    return bool(value) and not any(c.isspace() for c in value)
+
+
+_FRAME_WHAT = "must be a frame name (not empty, no spaces)"
+#: header.frame_id of what every node publishes and expects; set the same on every node (``/**:`` in a
+#: parameter file): a message in another frame is dropped and counted
+FRAME_PARAMS = (
+    Param("sensor_frame_id", FRAME_STABLE_ELEMENT, "frame_id of the IMU, gimbal angles and commands, replay drift "
+          "and fixes: the stable element (the paper's p-frame; REP-145 sensor frame)", _frame_name, _FRAME_WHAT),
+    Param("ned_frame_id", FRAME_NED, "frame_id of velocities and attitudes (local north-east-down, REP-103's _ned "
+          "convention)", _frame_name, _FRAME_WHAT),
+    Param("error_frame_id", FRAME_ERROR, "frame_id of the position errors (x north, y east, z up, m)", _frame_name,
+          _FRAME_WHAT),
+)
+
+
+@dataclass(frozen=True)
+class Frames:
+    """The frame ids a node uses (:data:`FRAME_PARAMS`); ``by_topic``: what each sample-stamped topic carries."""
+
+    sensor: str
+    ned: str
+    error: str
+
+    @property
+    def by_topic(self) -> dict[str, str]:
+        return topic_frames(self.sensor, self.ned, self.error)
+
+
+def declare_frames(node: Any) -> Frames:
+    """Declare :data:`FRAME_PARAMS` on ``node``; its :class:`Frames`."""
+    p = declare_all(node, FRAME_PARAMS)
+    return Frames(p["sensor_frame_id"], p["ned_frame_id"], p["error_frame_id"])
 
 
 def scenario_changes(p: dict[str, Any]) -> dict[str, float]:

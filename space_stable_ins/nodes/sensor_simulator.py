@@ -34,7 +34,8 @@ from . import flow
 from .diagnostics import diagnostic_array
 from .guard import InputGuard
 from .lockstep import CreditGate
-from .params import RUN_ID, RUN_PARAMS, SCENARIO_PARAMS, NodeParameterError, Param, declare, declare_all, load_scenario
+from .params import (FRAME_PARAMS, RUN_ID, RUN_PARAMS, SCENARIO_PARAMS, NodeParameterError, Param, declare, declare_all,
+                     declare_frames, load_scenario)
 from .process import EXIT_OK, NodeRuntimeError, run_node
 from .roster import RunRoster
 from .spinner import Spinner
@@ -75,7 +76,7 @@ OWN_PARAMS = (
     Param("plant_friction", ServoPlant.friction, "single-inertia plant: viscous friction, N m s/rad",
           lambda v: v >= 0, "must be >= 0"),
 )
-PARAMS = SCENARIO_PARAMS + OWN_PARAMS + RUN_PARAMS
+PARAMS = SCENARIO_PARAMS + OWN_PARAMS + FRAME_PARAMS + RUN_PARAMS
 
 
 class SensorSimulatorNode(Node):
@@ -88,6 +89,7 @@ class SensorSimulatorNode(Node):
         self.spn = spn
         self.n = scn.n_samples
         p = declare_all(self, OWN_PARAMS)
+        self.frames = frames = declare_frames(self)
         self.pacing = p["pacing"]
         self.rtf = p["real_time_factor"]
         self.start_handshake = p["start_handshake"]
@@ -147,7 +149,7 @@ class SensorSimulatorNode(Node):
                            if self.use_replay else None)
         for sub in (self.sub_cmd, self.sub_replay):
             if sub is not None:
-                self.guard.expect_frame(sub.topic_name, t.FRAME_STABLE_ELEMENT)
+                self.guard.expect_frame(sub.topic_name, frames.sensor)
         self._foreign = []
         watch = [t.TOPIC_IMU, t.TOPIC_ACK, t.TOPIC_GIMBAL_COMMAND] + ([t.TOPIC_REPLAY_GYRO] if self.use_replay
                                                                       else [])
@@ -156,20 +158,20 @@ class SensorSimulatorNode(Node):
 
         gyro_var, accel_var = scn.errors.sample_variances(self.dt)
         self._imu = Imu()
-        self._imu.header.frame_id = t.FRAME_STABLE_ELEMENT
+        self._imu.header.frame_id = frames.sensor
         self._imu.orientation_covariance = [-1.0] + [0.0] * 8
         self._imu.angular_velocity_covariance = np.diag(gyro_var).reshape(9).tolist()
         self._imu.linear_acceleration_covariance = np.diag(accel_var).reshape(9).tolist()
         self._imu_writer = CdrWriter(self._imu, ["angular_velocity", "linear_acceleration"])
         self._ang = Vector3Stamped()
-        self._ang.header.frame_id = t.FRAME_STABLE_ELEMENT
+        self._ang.header.frame_id = frames.sensor
         self._ang_writer = CdrWriter(self._ang, ["vector"])
         self._fix = NavSatFix()
-        self._fix.header.frame_id = t.FRAME_STABLE_ELEMENT
+        self._fix.header.frame_id = frames.sensor
         self._vel = Vector3Stamped()
-        self._vel.header.frame_id = t.FRAME_NED
+        self._vel.header.frame_id = frames.ned
         self._att = Vector3Stamped()
-        self._att.header.frame_id = t.FRAME_NED
+        self._att.header.frame_id = frames.ned
         self._clock_msg = Clock()
 
         self.k = 0
