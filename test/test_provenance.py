@@ -40,3 +40,17 @@ def test_an_irregular_own_stream_stays_its_own():
     assert s.own("/a", 10, 20 * DT) and s.own("/a", 11, 40 * DT) and s.own("/a", 12, 80 * DT)
     assert not s.own("/a", 40, 81 * DT)          # far ahead in sequence, one step in stamp: not ours
     assert s.own("/a", 13, 100 * DT)
+
+
+def test_a_bad_message_of_the_run_s_publisher_does_not_lock_its_stream_out():
+    """A NaN sample, then an out-of-order stamp, from the run's own publisher: both are its own (dropped
+    for their content, not as foreign), and the stream goes on (it was refused for good before)."""
+    s = OwnStream()
+    for seq in range(1, 101):
+        assert s.own("/ssins/imu", seq, seq * DT)
+    assert s.own("/ssins/imu", 101, 101 * DT)          # NaN: the guard drops it for its content
+    assert s.own("/ssins/imu", 102, 50 * DT)           # out of order: dropped by the order check
+    assert all(s.own("/ssins/imu", seq, (seq - 2) * DT) for seq in range(103, 130))     # 101 again, on
+    assert not s.foreign
+    assert s.own("/ssins/imu", 135, 133 * DT)          # five lost: the stamp moved on with the sequence
+    assert not s.own("/ssins/imu", 140, 134 * DT)      # far ahead in sequence, one step in stamp: not ours

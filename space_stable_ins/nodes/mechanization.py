@@ -125,9 +125,9 @@ class MechanizationNode(Node):
         except (struct.error, ValueError):
             return self.guard.drop(topic, "unreadable message")
         f, w = np.array(f), np.array(w)
-        if not self.guard.finite(topic, f, w) or self.guard.stamp(topic, ns, frame) is None:
+        if not self.guard.own(topic, info.get("publication_sequence_number"), ns):    # first: whose, then what
             return
-        if not self.guard.own(topic, info.get("publication_sequence_number"), ns):        # a foreign copy of the stream
+        if not self.guard.finite(topic, f, w) or self.guard.stamp(topic, ns, frame) is None:
             return
         k = ad.index_of_ns(ns, self.dt)
         if k < self._next:
