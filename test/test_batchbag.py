@@ -15,7 +15,8 @@ from space_stable_ins.bags import rawdata as rawbag
 from space_stable_ins.bags import replay as replay_bag
 from space_stable_ins.bags.cdr import StampedEncoder
 from space_stable_ins.bags.typestore import get_typestore
-from space_stable_ins.core import analytic, batch, scenario
+from space_stable_ins.core import batch, scenario, units
+from space_stable_ins.studies import covariance
 
 SCENARIO = {
     "name": "batchbag",
@@ -41,11 +42,16 @@ def test_batch_bags_use_the_node_contract():
     assert c.qos_for(c.TOPIC_NAV_FIX) is c.DATA_QOS and c.qos_for(c.TOPIC_SCENARIO) is c.LATCHED_QOS
 
 
-def test_fix_covariance_equals_the_mechanization_node():
-    from space_stable_ins.nodes import mechanization as mech_node
-    for t, d, a in ((0.0, 1e-9, 0.0), (3600.0, 4.8e-10, 3e-9), (604800.0, 1e-10, 1e-8)):
-        assert analytic.fix_sigma_h(t, d, a) == pytest.approx(mech_node.horizontal_sigma(t, d, a), rel=1e-15)
-    assert analytic.SIGMA_UP_M == mech_node.SIGMA_UP
+def test_fix_covariance_is_the_error_models():
+    """The batch bag's fix covariance is core.covariance.FixCovariance of the run's scenario (as the
+    mechanization node publishes it, test_nodes.py), the vehicle's motion left out: the model at rest."""
+    res = batch.run(scenario.from_mapping(dict(SCENARIO, duration_h=0.02, output_interval_s=1.0)))
+    fix = batchbag.result_messages(res)[runbag.TOPIC_NAV_FIX]
+    at_rest = scenario.from_mapping(dict(SCENARIO, duration_h=0.02, motion={}))
+    cov = covariance.propagate(at_rest, res.t)                      # the covariance analysis, 1-s steps
+    np.testing.assert_allclose(np.sqrt(fix["position_covariance[4]"]), cov["lat_sigma"] * units.NMILE, rtol=1e-9)
+    np.testing.assert_allclose(np.sqrt(fix["position_covariance[0]"]), cov["lon_sigma"] * units.NMILE, rtol=1e-9)
+    assert np.all(fix["position_covariance[8]"] == 1.0) and fix["position_covariance_type"] == 2
 
 
 @pytest.mark.parametrize("frame", ["", "a", "ned", "stable_element", "x" * 8, "frame_of_nine"])

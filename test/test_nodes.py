@@ -21,7 +21,8 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import Imu, NavSatFix  # noqa: E402
 from std_msgs.msg import Header, String  # noqa: E402
 
-from space_stable_ins.core import batch, scenario, sensors, units  # noqa: E402
+from space_stable_ins.bags import batchbag  # noqa: E402
+from space_stable_ins.core import batch, scenario, units  # noqa: E402
 from space_stable_ins.core.servo import ServoController, ServoGains  # noqa: E402
 from space_stable_ins.core.simulator import NavComputerCore, SensorSimulatorCore  # noqa: E402
 from space_stable_ins.nodes import adapters as ad  # noqa: E402
@@ -29,7 +30,6 @@ from space_stable_ins.nodes import contract as tc  # noqa: E402
 from space_stable_ins.nodes.spinner import Spinner  # noqa: E402
 from space_stable_ins.nodes.lockstep import FlowAcker  # noqa: E402
 from space_stable_ins.nodes.params import default_scenario_file  # noqa: E402
-from space_stable_ins.nodes.mechanization import horizontal_sigma  # noqa: E402
 
 IMU_DT = 1.0 / 200.0
 
@@ -241,8 +241,9 @@ def test_mechanization_matches_core_and_survives_bad_input(ros_context, ssins_no
     assert len(expected) == n_steps
     fixes, vels, atts = col[tc.TOPIC_NAV_FIX], col[tc.TOPIC_NAV_VELOCITY], col[tc.TOPIC_NAV_ATTITUDE]
     assert len(fixes) == len(vels) == len(atts) == n_steps, mech.describe()
-    drift = float(np.linalg.norm(sensors.drift_rate(scn.errors)))
-    arw = float(np.linalg.norm(scn.errors.gyro.white))
+    # the fix covariance: the batch bag's of the same scenario (one output per navigation step) at the same times
+    batch_fix = batchbag.result_messages(batch.run(scn.with_changes(output_interval_s=0.1)))[tc.TOPIC_NAV_FIX]
+    batch_cov = np.column_stack([batch_fix[f"position_covariance[{i}]"] for i in (0, 4, 8)])
     for fix, vel, att, (out, euler) in zip(fixes, vels, atts, expected):
         assert ad.stamp_to_sec(fix.header.stamp) == pytest.approx(out.t, abs=1e-9)
         assert fix.latitude == pytest.approx(math.degrees(out.llh[0]), abs=1e-9)
@@ -250,10 +251,9 @@ def test_mechanization_matches_core_and_survives_bad_input(ros_context, ssins_no
         assert fix.altitude == pytest.approx(out.llh[2], abs=1e-6)
         assert fix.header.frame_id == "stable_element"
         assert fix.position_covariance_type == NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
-        sig = horizontal_sigma(out.t, drift, arw)
-        assert sig == pytest.approx(6.371e6 * (drift * out.t + arw * math.sqrt(out.t)))
-        np.testing.assert_allclose(np.asarray(fix.position_covariance)[[0, 4, 8]], [sig ** 2, sig ** 2, 1.0],
-                                   rtol=1e-12)
+        k = int(round(out.t * scn.nav_rate)) - 1
+        np.testing.assert_array_equal(np.asarray(fix.position_covariance)[[0, 4, 8]], batch_cov[k])
+        assert fix.position_covariance[0] > 0 and fix.position_covariance[8] == 1.0
         np.testing.assert_allclose(ad.vec(vel.vector), out.v_n, atol=1e-12)
         assert vel.header.frame_id == "ned"
         np.testing.assert_allclose(ad.vec(att.vector), euler, atol=1e-9)

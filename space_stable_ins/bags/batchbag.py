@@ -18,7 +18,8 @@ from types import SimpleNamespace
 import numpy as np
 import yaml
 
-from ..core import analytic, batch, sensors, units
+from ..core import batch, units
+from ..core.covariance import FixCovariance
 from . import runbag as rb
 from .cdr import StampedEncoder
 from .writer import BagWriter
@@ -39,22 +40,19 @@ def result_messages(res):
     scn = res.scenario
     nav_llh, true_llh = res.nav_llh, res.true_llh
     north, east, up = batch.position_errors_m(nav_llh.T, true_llh.T)
-    err = scn.errors
-    sig = analytic.fix_sigma_h(res.t, float(np.linalg.norm(sensors.drift_rate(err))),
-                               float(np.linalg.norm(err.gyro.white)))
-    var_h = sig * sig
+    var_east, var_north, var_up = FixCovariance(scn).variances(np.asarray(res.t, float))   # as the node's
 
-    def fix(llh, var_h, var_up):
+    def fix(llh, var_east, var_north, var_up):
         return {"status.status": STATUS_FIX, "status.service": 0,
                 "latitude": np.degrees(llh[:, 0]), "longitude": np.degrees(llh[:, 1]), "altitude": llh[:, 2],
-                "position_covariance[0]": var_h, "position_covariance[4]": var_h,
+                "position_covariance[0]": var_east, "position_covariance[4]": var_north,
                 "position_covariance[8]": var_up, "position_covariance_type": COVARIANCE_TYPE_DIAGONAL_KNOWN}
 
     def vec(xyz):
         return np.asarray(xyz, float).reshape(-1, 3)
 
-    out = {rb.TOPIC_NAV_FIX: fix(nav_llh, var_h, analytic.SIGMA_UP_M ** 2),
-           rb.TOPIC_TRUTH_FIX: fix(true_llh, 0.0, 0.0),
+    out = {rb.TOPIC_NAV_FIX: fix(nav_llh, var_east, var_north, var_up),
+           rb.TOPIC_TRUTH_FIX: fix(true_llh, 0.0, 0.0, 0.0),
            rb.TOPIC_NAV_VELOCITY: vec(res.nav_v_n),
            rb.TOPIC_TRUTH_VELOCITY: vec(res.true_v_n),
            rb.TOPIC_ERROR_POSITION: np.column_stack([north, east, up]),

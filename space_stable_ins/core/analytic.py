@@ -76,17 +76,3 @@ def table1_law(term, t, L):
     if term not in unit:
         raise KeyError(f"unknown Table-1 term {term!r}; use one of {sorted(unit)}")
     return divergent_error(t, L, **unit[term])
-
-
-R_FIX_ENVELOPE = 6.371e6     # m, mean Earth radius: the fix covariance envelope only
-SIGMA_UP_M = 1.0             # m, depth-aided vertical channel
-
-
-def fix_sigma_h(t, drift_norm, arw_norm, R=R_FIX_ENVELOPE):
-    """Horizontal 1-sigma (m) the navigation fix reports: R |drift| t + R ARW sqrt(t).
-
-    ``drift_norm``: |Eq. (13) drift| (rad/s); ``arw_norm``: |white rate noise| (rad/sqrt(s)).
-    The covariance of /ssins/nav/fix (graph and batch bags).
-    """
-    t = np.asarray(t, float)
-    return R * drift_norm * t + R * arw_norm * np.sqrt(np.maximum(t, 0.0))

@@ -25,8 +25,7 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu, NavSatFix
 
 from ..core import mechanization as mech
-from ..core import sensors
-from ..core.analytic import fix_sigma_h
+from ..core.covariance import FixCovariance
 from ..core.simulator import C_bp_from_angles, NavComputerCore
 from . import adapters as ad
 from . import contract as t
@@ -37,7 +36,6 @@ from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, run_node
 from .spinner import steady_clock
 
 NODE_NAME = "mechanization"
-SIGMA_UP = 1.0              # m, depth-aided vertical channel
 ATTITUDE_WAIT_S = 5.0       # wall seconds a step waits for its gimbal angles before giving up
 OWN_PARAMS = (
     Param("max_gap_samples", 200, "largest gap in the sample stamps filled by holding the last sample",
@@ -45,11 +43,6 @@ OWN_PARAMS = (
     Param("diagnostics_period_s", 60.0, "sim seconds between /diagnostics", lambda v: v > 0, "must be > 0"),
 )
 PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + RUN_PARAMS
-
-
-def horizontal_sigma(t, drift_norm, arw_norm):
-    """The fix covariance envelope (m): core.analytic.fix_sigma_h, as a float."""
-    return float(fix_sigma_h(t, drift_norm, arw_norm))
 
 
 def attitude_from_state(x, t, gimbal_angles_rad):
@@ -71,8 +64,9 @@ class MechanizationNode(Node):
         self.max_gap = p["max_gap_samples"]
         self.diag_period = p["diagnostics_period_s"]
         self.nav = NavComputerCore(scn)
-        self.drift_norm = float(np.linalg.norm(sensors.drift_rate(scn.errors)))
-        self.arw_norm = float(np.linalg.norm(scn.errors.gyro.white))
+        t0 = time.perf_counter()
+        self.fix_cov = FixCovariance(scn, until_s=0.0)   # the error model's 1-sigma, extended as the run goes
+        cov_s = time.perf_counter() - t0
         q = t.DATA_QOS
         self.pub_fix = self.create_publisher(NavSatFix, t.TOPIC_NAV_FIX, q)
         self.pub_vel = self.create_publisher(Vector3Stamped, t.TOPIC_NAV_VELOCITY, q)
@@ -110,8 +104,9 @@ class MechanizationNode(Node):
         self._next_diag = self.diag_period
         self.get_logger().info(
             f"navigation computer: {scn.imu_rate:g} Hz samples, {scn.nav_rate:g} Hz steps, input "
-            f"{self.sub_imu.topic_name}; fix sigma_h = R ({self.drift_norm:.3g} rad/s) t + "
-            f"R ({self.arw_norm:.3g} rad/sqrt(s)) sqrt(t)")
+            f"{self.sub_imu.topic_name}; fix covariance: the error model's 1-sigma (core/covariance.py, "
+            f"{len(self.fix_cov.t)} table times in {cov_s:.2f} s)"
+            + "".join(f"; approximation: {a}" for a in self.fix_cov.approximations))
 
     # ------------------------------------------------------------------ input
     def _on_imu(self, data, info):
@@ -185,7 +180,7 @@ class MechanizationNode(Node):
         stamp = ad.ns_to_stamp(ns, Time())
         self.steps += 1
         self._t = out.t
-        self.publish_step(stamp, out, horizontal_sigma(out.t, self.drift_norm, self.arw_norm))
+        self.publish_step(stamp, out, self.fix_cov.variances(out.t))
         # the attitude needs the gimbal angles of the same stamp (another topic: they may come later)
         if self.sub_angles.get_publisher_count() == 0 and k not in self._angles:
             self._no_angles += 1
@@ -201,12 +196,13 @@ class MechanizationNode(Node):
             self._next_diag = (math.floor(out.t / self.diag_period + 1e-9) + 1) * self.diag_period
             self.publish_diagnostics()
 
-    def publish_step(self, stamp, out, sigma_h):
+    def publish_step(self, stamp, out, variances_m2):
         """Output hook: one navigation step (``out``: core.simulator NavOutput, llh in rad/m, v_n in m/s NED)
-        as a NavSatFix with its covariance (sigma_h m east and north, SIGMA_UP up) and a velocity."""
+        as a NavSatFix with its diagonal covariance (``variances_m2``: east, north, up in m^2, the
+        core.covariance.FixCovariance of the scenario at ``out.t``) and a velocity."""
         for m in (self._fix, self._vel):
             m.header.stamp = stamp
-        ad.fill_fix(self._fix, out.llh, (sigma_h * sigma_h, sigma_h * sigma_h, SIGMA_UP ** 2))
+        ad.fill_fix(self._fix, out.llh, variances_m2)
         ad.set_vec(self._vel.vector, out.v_n)
         self.pub_fix.publish(self._fix)
         self.pub_vel.publish(self._vel)
@@ -273,10 +269,14 @@ class MechanizationNode(Node):
         vals = {"nav_steps": self.steps, "sim_time_s": self._t, "samples_processed": self._next,
                 "samples_filled": self.samples_filled, "largest_gap_samples": self.largest_gap,
                 "attitude_missing": self.attitude_missing,
-                "sigma_h_m": horizontal_sigma(self._t, self.drift_norm, self.arw_norm)}
+                **self._fix_sigmas()}
         vals.update(self.guard.diagnostic_values())
         vals.update(self.roster.diagnostic_values())
         return vals
+
+    def _fix_sigmas(self):
+        east, north, up = self.fix_cov.variances(self._t)
+        return {"fix_sigma_north_m": math.sqrt(north), "fix_sigma_east_m": math.sqrt(east), "fix_sigma_up_m": math.sqrt(up)}
 
     def publish_diagnostics(self):
         bad = self.guard.total + self.samples_filled + self.attitude_missing
