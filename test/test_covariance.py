@@ -94,6 +94,8 @@ def test_fix_covariance_is_the_covariance_analysis(name):
     extended on demand."""
     scn = scenario.load(config_path(f"{name}.yaml")).with_changes(duration_h=168.0)
     fc = core_cov.FixCovariance(scn)
+    assert len(fc.t) == 1                                           # nothing computed before it is asked
+    fc.extend(scn.duration)                                         # the whole week ahead
     for t_s in (0.1, 0.5, 1.0, 60.0, 3600.0, 24 * units.HOUR, 168 * units.HOUR,         # table times
                 60.5, 630.0, 3630.0, 24 * units.HOUR + 25.0, 168 * units.HOUR - 7.5):
         cov = covariance.propagate(scn, np.array([t_s]))        # one step from 0 to t_s: no interpolation
@@ -103,10 +105,13 @@ def test_fix_covariance_is_the_covariance_analysis(name):
         assert np.sqrt(east) == pytest.approx(cov["lon_sigma"][0] * units.NMILE, rel=tol, abs=1e-9), t_s
         assert up == core_cov.SIGMA_UP_M ** 2 == 1.0
     t = np.linspace(0.0, 168 * units.HOUR, 1001)
-    short = core_cov.FixCovariance(scn, until_s=0.0)                # the node's: extended on demand
-    assert short.t[-1] == pytest.approx(core_cov.FIX_SEGMENTS[-1][1])
-    for a, b in zip(short.variances(t[:500]) + short.variances(t), fc.variances(t[:500]) + fc.variances(t)):
-        np.testing.assert_array_equal(a, b)
+    lazy = core_cov.FixCovariance(scn)                              # the node's: grown as the run asks
+    lazy.variances(0.1)
+    assert lazy.t[-1] == pytest.approx(core_cov.FIX_SEGMENTS[0][1])  # the first segment only
+    asked = [lazy.variances(t_s) for t_s in t[:500]] + [lazy.variances(t)]
+    ahead = [fc.variances(t_s) for t_s in t[:500]] + [fc.variances(t)]
+    for a, b in zip(asked, ahead):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=0)
     assert len(fc.t) == 1 + 600 + 240 + 150 + 10050 and not fc.approximations
 
 

@@ -21,8 +21,8 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import Imu, NavSatFix  # noqa: E402
 from std_msgs.msg import Header, String  # noqa: E402
 
-from space_stable_ins.bags import batchbag  # noqa: E402
 from space_stable_ins.core import batch, scenario, units  # noqa: E402
+from space_stable_ins.core.covariance import FixCovariance  # noqa: E402
 from space_stable_ins.core.servo import ServoController, ServoGains  # noqa: E402
 from space_stable_ins.core.simulator import NavComputerCore, SensorSimulatorCore  # noqa: E402
 from space_stable_ins.nodes import adapters as ad  # noqa: E402
@@ -241,9 +241,9 @@ def test_mechanization_matches_core_and_survives_bad_input(ros_context, ssins_no
     assert len(expected) == n_steps
     fixes, vels, atts = col[tc.TOPIC_NAV_FIX], col[tc.TOPIC_NAV_VELOCITY], col[tc.TOPIC_NAV_ATTITUDE]
     assert len(fixes) == len(vels) == len(atts) == n_steps, mech.describe()
-    # the fix covariance: the batch bag's of the same scenario (one output per navigation step) at the same times
-    batch_fix = batchbag.result_messages(batch.run(scn.with_changes(output_interval_s=0.1)))[tc.TOPIC_NAV_FIX]
-    batch_cov = np.column_stack([batch_fix[f"position_covariance[{i}]"] for i in (0, 4, 8)])
+    # the fix covariance: core.covariance.FixCovariance of the scenario at the same times (the whole table
+    # computed ahead here; the node's grows on demand: the same values, test_covariance.py)
+    fix_cov = FixCovariance(scn)
     for fix, vel, att, (out, euler) in zip(fixes, vels, atts, expected):
         assert ad.stamp_to_sec(fix.header.stamp) == pytest.approx(out.t, abs=1e-9)
         assert fix.latitude == pytest.approx(math.degrees(out.llh[0]), abs=1e-9)
@@ -251,9 +251,9 @@ def test_mechanization_matches_core_and_survives_bad_input(ros_context, ssins_no
         assert fix.altitude == pytest.approx(out.llh[2], abs=1e-6)
         assert fix.header.frame_id == "stable_element"
         assert fix.position_covariance_type == NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
-        k = int(round(out.t * scn.nav_rate)) - 1
-        np.testing.assert_array_equal(np.asarray(fix.position_covariance)[[0, 4, 8]], batch_cov[k])
+        np.testing.assert_array_equal(np.asarray(fix.position_covariance)[[0, 4, 8]], fix_cov.variances(out.t))
         assert fix.position_covariance[0] > 0 and fix.position_covariance[8] == 1.0
+        assert not np.any(np.asarray(fix.position_covariance)[[1, 2, 3, 5, 6, 7]])
         np.testing.assert_allclose(ad.vec(vel.vector), out.v_n, atol=1e-12)
         assert vel.header.frame_id == "ned"
         np.testing.assert_allclose(ad.vec(att.vector), euler, atol=1e-9)
@@ -264,6 +264,7 @@ def test_mechanization_matches_core_and_survives_bad_input(ros_context, ssins_no
     assert "/ssins/imu: dropped message: non-finite value (NaN/inf)" in log, log
     assert "/ssins/imu: dropped message: out-of-order stamp" in log, log
     assert "gap in the sample stamps" in log, log
+    assert "fix covariance: the error model's 1-sigma" in log, log
     acks = [a for a in col[tc.TOPIC_ACK] if a.frame_id == "mechanization"]
     assert ad.sample_index(acks[-1].stamp, IMU_DT) == 219
     node.destroy_node()

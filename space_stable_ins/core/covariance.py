@@ -260,13 +260,13 @@ def sigmas_and_correlation(cov: np.ndarray) -> tuple:
     return np.sqrt(a), np.sqrt(b), np.clip(rho, -1.0, 1.0)      # clip: round-off only (checked above)
 
 
-SIGMA_UP_M = 1.0           # m, 1-sigma of the depth-aided vertical channel: the depth gauge, which the model takes as exact
+SIGMA_UP_M = 1.0           # m, 1-sigma of the depth-aided vertical channel (the model takes the depth gauge as exact)
 # The fix table's grid: (step s, until s) segments, then FIX_STEP_S.  sigma grows as t^2 at first, so the steps
 # grow with t (linear interpolation of t^4 errs by 0.75 (step / t)^2 in sigma); the first step is at most the
 # navigation step, so every fix of the first minute is a table point.
 FIX_SEGMENTS = ((1.0, 60.0), (1.0, 300.0), (10.0, 1800.0))
 FIX_STEP_S = 60.0          # s (Schuler period 84 min)
-FIX_EXTEND_S = 3600.0      # s, sim time the table grows by when asked beyond its end (60 steps)
+FIX_EXTEND_S = 3600.0      # s, sim time the table grows by past the segments when asked beyond its end
 
 
 class FixCovariance:
@@ -275,13 +275,14 @@ class FixCovariance:
     North = sigma_lat^2, east = sigma_east^2 of the covariance analysis (draw "normal": a constant term is
     an unknown constant of 1-sigma its value, as the Monte Carlo draws it); up = :data:`SIGMA_UP_M`^2.  A
     table on :data:`FIX_SEGMENTS` then every :data:`FIX_STEP_S`, linear in the variances between its
-    points (error < 0.4 % of sigma, measured); computed to ``until_s`` (default: the scenario's duration;
-    0: the segments only) and extended on demand by :data:`FIX_EXTEND_S` at a time, to the same values.
+    points (error < 0.4 % of sigma, measured).  The table grows as it is asked (a segment at a time, then
+    :data:`FIX_EXTEND_S` at a time): a node pays for the sim time it reaches, not for the scenario's duration,
+    and the values are those of a table computed ahead.
     What the linear model cannot represent is approximated and named in :attr:`approximations`: a moving
     vehicle (the model at rest at the start point), per-axis bias-instability time constants (the largest).
     """
 
-    def __init__(self, scn, until_s: float | None = None):
+    def __init__(self, scn):
         self.approximations = []
         traj = scn.trajectory
         if not traj.stationary:
@@ -292,12 +293,10 @@ class FixCovariance:
                 self.approximations.append(f"{name} bias instability: the largest of the per-axis time constants")
         self._prop = Propagator(scn, "normal", largest_tau=True)
         self._H = lat_east_matrix(scn)
+        (step, until), *rest = FIX_SEGMENTS
+        self._segments = [(min(step, 1.0 / scn.nav_rate), until), *rest]     # not yet computed
         self.t = np.zeros(1)
         self.var_north, self.var_east = self._variances([self._prop.P])
-        for k, (step, until) in enumerate(FIX_SEGMENTS):
-            step = min(step, 1.0 / scn.nav_rate) if k == 0 else step
-            self._append(step, int(round((until - self._prop.t) / step)))
-        self.extend(scn.duration if until_s is None else until_s)
 
     def _variances(self, states) -> tuple:
         north, east, _ = sigmas_and_correlation(np.array([self._H @ P[R_, R_] @ self._H.T for P in states]))
@@ -310,17 +309,21 @@ class FixCovariance:
         self.var_north = np.concatenate([self.var_north, north])
         self.var_east = np.concatenate([self.var_east, east])
 
-    def extend(self, until_s: float) -> None:
-        """Propagate the table to cover ``until_s`` (s)."""
-        n = int(np.ceil((until_s - self.t[-1]) / FIX_STEP_S - 1e-9))
-        if n > 0:
+    def extend(self, until_s: float, ahead_s: float = 0.0) -> None:
+        """Propagate the table to cover ``until_s`` (s): whole segments, then steps of :data:`FIX_STEP_S` to
+        ``until_s + ahead_s``."""
+        while self._segments and self.t[-1] < until_s:
+            step, end = self._segments.pop(0)
+            self._append(step, int(round((end - self._prop.t) / step)))
+        if self.t[-1] < until_s:
+            n = int(np.ceil((until_s + ahead_s - self.t[-1]) / FIX_STEP_S - 1e-9))
             self._append(FIX_STEP_S, n)
 
     def variances(self, t) -> tuple:
         """(east, north, up) variances (m^2) at the times ``t`` (s, scalar or array): a NavSatFix's diagonal."""
         t_max = float(np.max(t))
         if t_max > self.t[-1]:
-            self.extend(t_max + FIX_EXTEND_S)
+            self.extend(t_max, FIX_EXTEND_S)
         east = np.interp(t, self.t, self.var_east)
         north = np.interp(t, self.t, self.var_north)
         return east, north, SIGMA_UP_M ** 2 + 0.0 * east

@@ -64,9 +64,7 @@ class MechanizationNode(Node):
         self.max_gap = p["max_gap_samples"]
         self.diag_period = p["diagnostics_period_s"]
         self.nav = NavComputerCore(scn)
-        t0 = time.perf_counter()
-        self.fix_cov = FixCovariance(scn, until_s=0.0)   # the error model's 1-sigma, extended as the run goes
-        cov_s = time.perf_counter() - t0
+        self.fix_cov = FixCovariance(scn)       # the error model's 1-sigma, computed as the run reaches it
         q = t.DATA_QOS
         self.pub_fix = self.create_publisher(NavSatFix, t.TOPIC_NAV_FIX, q)
         self.pub_vel = self.create_publisher(Vector3Stamped, t.TOPIC_NAV_VELOCITY, q)
@@ -104,8 +102,7 @@ class MechanizationNode(Node):
         self._next_diag = self.diag_period
         self.get_logger().info(
             f"navigation computer: {scn.imu_rate:g} Hz samples, {scn.nav_rate:g} Hz steps, input "
-            f"{self.sub_imu.topic_name}; fix covariance: the error model's 1-sigma (core/covariance.py, "
-            f"{len(self.fix_cov.t)} table times in {cov_s:.2f} s)"
+            f"{self.sub_imu.topic_name}; fix covariance: the error model's 1-sigma (core/covariance.py)"
             + "".join(f"; approximation: {a}" for a in self.fix_cov.approximations))
 
     # ------------------------------------------------------------------ input
@@ -276,7 +273,8 @@ class MechanizationNode(Node):
 
     def _fix_sigmas(self):
         east, north, up = self.fix_cov.variances(self._t)
-        return {"fix_sigma_north_m": math.sqrt(north), "fix_sigma_east_m": math.sqrt(east), "fix_sigma_up_m": math.sqrt(up)}
+        return {"fix_sigma_north_m": math.sqrt(north), "fix_sigma_east_m": math.sqrt(east),
+                "fix_sigma_up_m": math.sqrt(up)}
 
     def publish_diagnostics(self):
         bad = self.guard.total + self.samples_filled + self.attitude_missing
