@@ -4,8 +4,8 @@ that die, never start, never publish or publish nothing fail the test within the
 naming the node, its exit code and its log tail; every test an ordinary pytest item (unique JUnit ids,
 -k); the fixtures' docstrings in ``pytest --fixtures``; no warnings; the shipped examples (examples/, copied
 outside the project) pass.  The pytest runs here use this environment's installed package (run from a
-temporary directory: a fresh venv per test run would cost minutes of pip; docs/testing.md says how the
-fresh-venv check was made).
+temporary directory: a fresh venv per test run would cost minutes of pip; docs/testing.md says how to make the
+fresh-venv check).
 
 Cost: the user's suite below and the shipped examples run as ONE pytest session (``-n 2``, module-scoped
 fixture ``outside_suite``), the examples' Monte Carlo with ``MC_SEEDS=3``: about 20 graph runs, the most
