@@ -37,7 +37,7 @@ import sys
 
 import numpy as np
 
-from space_stable_ins.bags.codec import StampedF64Encoder
+from space_stable_ins.bags.cdr import StampedEncoder
 from space_stable_ins.bags.typestore import IMU, get_typestore
 from space_stable_ins.bags.writer import BagWriter
 
@@ -57,7 +57,7 @@ for k in range(n):
 gyro = np.array([0.02, -0.01, 0.03]) * deg_h + 0.005 * deg_h * t[:, None] / 3600 + wander \
     + rng.normal(0, 0.05 * deg_h, (n, 3))
 store = get_typestore()
-enc = StampedF64Encoder(store, IMU, "xsens_imu")
+enc = StampedEncoder(store, IMU, "xsens_imu")
 col = {f: i for i, f in enumerate(enc.fields)}
 values = np.zeros((n, len(enc.fields)))
 values[:, col["orientation.w"]] = 1.0

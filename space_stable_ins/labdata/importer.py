@@ -22,7 +22,7 @@ import numpy as np
 import yaml
 
 from ..bags import typestore as tsm
-from ..bags.codec import StampedF64Encoder
+from ..bags.cdr import StampedEncoder
 from ..bags.errors import BagWriteError
 from ..bags.writer import BagWriter, check_new_bag_path, is_bag_dir
 from ..core import rawchecks
@@ -263,7 +263,7 @@ def plan_columns(o: ImportOptions, src) -> tuple:
                                      offset=_per_axis(o.offset, a)))
         cols.append(i)
     store = tsm.get_typestore()
-    numeric = set(StampedF64Encoder(store, msgtype, "x").fields)
+    numeric = set(StampedEncoder(store, msgtype, "x").fields)
     for f, ref in o.fields.items():
         if f not in numeric or f in axis_fields.values():
             raise ImportOptionError(f"--field {f}: not a numeric field of {msgtype} other than the axes")
@@ -279,7 +279,7 @@ def plan_columns(o: ImportOptions, src) -> tuple:
 
 def _template(o, enc, cals):
     """One message's values with nothing measured: NaN; Imu: no orientation, no acceleration."""
-    v = np.full(enc.k, np.nan)
+    v = np.full(len(enc.fields), np.nan)
     if o.msgtype == "imu":
         v[:] = 0.0
         for f in enc.fields:
@@ -374,7 +374,7 @@ def _stream(res, src, selected, tcol, tunit_ns, progress, bag, conn):
     o, checker, cals = res.options, res.checker, res.columns
     store = tsm.get_typestore()
     msgtype, _, default_frame = MSGTYPES[o.msgtype]
-    enc = StampedF64Encoder(store, msgtype, o.frame_id if o.frame_id is not None else default_frame)
+    enc = StampedEncoder(store, msgtype, o.frame_id if o.frame_id is not None else default_frame)
     template, idx = _template(o, enc, cals)
 
     def write(chunk):
