@@ -368,10 +368,7 @@ def run_case(argv: list, root: Path, cwd: Path, observe: bool = False) -> tuple:
 
 #: cases that still fail in code outside the command line (label -> where); each must keep failing, so that
 #: a fix elsewhere is noticed and the case joins the others
-KNOWN_ELSEWHERE = {
-    "bag repair ARG '{in}/binmeta'": "bags/repair.py _existing_custom reads metadata.yaml as UTF-8",
-    "bag repair ARG '{in}/latin1meta'": "bags/repair.py _existing_custom reads metadata.yaml as UTF-8",
-}
+KNOWN_ELSEWHERE: dict[str, str] = {}
 
 
 @pytest.fixture(scope="module")

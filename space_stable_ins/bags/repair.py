@@ -429,7 +429,7 @@ def _existing_custom(bag, standalone):
     if meta_file is not None and meta_file.exists():
         try:
             return _custom_from_yaml(meta_file.read_text(encoding="utf-8"))
-        except OSError:
+        except (OSError, UnicodeDecodeError):       # unreadable: rebuilt from the bag's own records
             return {}
     return {}
 

@@ -243,6 +243,8 @@ def run_import(args) -> int:
         topic=args.topic, frame_id=args.frame_id, storage=args.format, compress=args.compress,
         actions={c: getattr(args, f"on_{c}") for c in rawchecks.CLASSES}, gap_factor=args.gap_factor,
         rate_tolerance=args.rate_tolerance, force=args.force, dry_run=args.dry_run)
+    if args.out is None and not args.dry_run:       # before any output: one line, as every bad option
+        raise CommandError("give --out BAG (or --dry-run)")
     if not args.quiet:
         print(f"importing {args.file}" + (f" -> {args.out}" if args.out and not args.dry_run else " (dry run)"),
               file=sys.stderr)

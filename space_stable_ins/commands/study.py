@@ -68,6 +68,10 @@ def run_bandwidth(args: argparse.Namespace) -> None:
         checks.output_dir(args.plots, "--plots")
     scn = scenario.load(args.scenario or config_path("platform_sea_state.yaml"))
     checks.batch_memory(scn, hours=args.hours if args.method == "full" else args.window_s / 3600.0)
+    if args.method != "full":           # the window method then navigates --hours at the navigation rate
+        rate = bandwidth.StudyOptions.nav_rate_hz
+        checks.batch_memory(scn.with_changes(platform=None, imu_rate_hz=rate, nav_rate_hz=rate), hours=args.hours,
+                            what=f"the navigation of {args.hours:g} h at {rate:g} Hz")
     options = bandwidth.StudyOptions(bandwidths=bandwidths, modes=modes,
                                      window_s=args.window_s, hours=args.hours, full=args.method == "full",
                                      computation_delay_samples=args.computation_delay, workers=args.workers)
