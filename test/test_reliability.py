@@ -145,14 +145,15 @@ def test_foreign_messages_during_a_run_fail_it_and_stay_out_of_the_bag(ssins_gra
     run_dir = tmp_path / "graph1"
     report = json.loads(runbag.counts_path(run_dir / "run").read_text())
     refused = report["rejected"]["/ssins/imu"]
-    assert refused.get("non-finite value (NaN/inf)", 0) >= 5 and refused.get("stamp not on the sample grid", 0) >= 10
-    # the intruder's old stamps: not the simulator's sequence (checked before the order), or out of order
-    assert refused.get("duplicate stamp", 0) + refused.get("out-of-order stamp", 0) + \
-        refused.get("not from the run's publisher (publication sequence)", 0) >= 5, refused
+    # whose message first (the intruder's sequence is not the simulator's), then what is wrong with it
+    reasons = {"not from the run's publisher (publication sequence)", "non-finite value (NaN/inf)",
+               "stamp not on the sample grid", "stamp not after t = 0", "duplicate stamp", "out-of-order stamp"}
+    assert set(refused) <= reasons and sum(refused.values()) >= 20, refused
+    assert refused.get("not from the run's publisher (publication sequence)", 0) >= 5, refused
     summary = json.loads(runbag.summary_path(run_dir / "run").read_text())["graph"]
     assert summary["status"].startswith("FAILED") and any("intruder" in f for f in summary["foreign"]), summary
     from space_stable_ins.testing import BagData
-    bag = BagData(run_dir / "run.mcap")
+    bag = BagData(run_dir / "run")
     imu = bag.topic("/ssins/imu", ["angular_velocity.x"])
     k = np.rint(imu.t * 100.0).astype(int)
     assert np.array_equal(k, np.arange(1, len(k) + 1)) and np.all(np.isfinite(imu["angular_velocity.x"]))
@@ -186,7 +187,8 @@ def test_sigterm_and_sigint_exit_143_and_130_with_one_failed_line(tmp_path, ros_
         if when == "recording":
             assert (bag / "metadata.yaml").exists(), text       # the bag was closed
         else:       # closed, or never opened, and the report says which
-            assert (bag / "metadata.yaml").exists() or ("none recorded" in text and not bag.exists()), text
+            assert (bag / "metadata.yaml").exists() or ("none recorded" in text and not list(bag.glob("*.mcap"))), \
+                text
 
 
 @pytest.mark.parametrize("argv, needle", [

@@ -9,9 +9,11 @@ the final line is ``OK``, ``OK with warnings: ...``, ``INCOMPLETE: ...`` or ``FA
 """
 
 import contextlib
+import shutil
 import signal
 import sys
 import threading
+from pathlib import Path
 
 from ..report.graph_run import GraphResult, format_report, write_summary
 from .domain import DomainError, lease_domain, new_run_id
@@ -40,6 +42,7 @@ def run_graph(opts: GraphOptions, out=None) -> GraphResult:
         try:
             lease = lease_domain(opts.domain_id, probe_s=opts.probe_s)
         except DomainError as exc:
+            _remove_if_empty(record)            # refused before any work: leave nothing behind
             raise GraphError(str(exc)) from None
         try:
             if interrupted:
@@ -52,6 +55,12 @@ def run_graph(opts: GraphOptions, out=None) -> GraphResult:
                                   new_run_id(scn.raw), say, interrupted).run()
         finally:
             lease.release()
+
+
+def _remove_if_empty(folder: Path) -> None:
+    """Remove the run folder ``prepare`` made if nothing but empty directories is in it."""
+    if folder.is_dir() and not any(p.is_file() or p.is_symlink() for p in folder.rglob("*")):
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 @contextlib.contextmanager
