@@ -2,9 +2,10 @@
 
 Fixtures: ``ros_domain``, ``ros_env``, ``ros_context``, ``ssins_node``, ``spin_until``, ``ssins_graph``,
 ``ssins_stepped``, ``ssins_reference``, ``ssins_pool``, ``ssins_bag`` (``pytest --fixtures`` shows each one's
-docstring).  One ROS domain per test process (per pytest-xdist worker), leased at its first use and held for
-the session.  Suites that use none of the fixtures are not touched: nothing runs at import or collection but
-the registration of the ``ssins_pooled`` marker (a test of pooled statistics runs after the tests it pools).
+docstring).  A few ROS domains per test process (per pytest-xdist worker), leased at the first use, held
+for the session and taken in turn by its tests.  Suites that use none of the fixtures are not touched:
+nothing runs at import or collection but the registration of the ``ssins_pooled`` marker (a test of
+pooled statistics runs after the tests it pools).
 """
 
 import gc
@@ -38,11 +39,37 @@ def pytest_runtest_makereport(item, call):
     return report
 
 
+#: domains a test process holds and takes in turn: a test's processes (and their DDS participants, which
+#: linger a little after a kill) are never on the next test's domain
+WORKER_DOMAINS = 3
+
+
+class WorkerDomains:
+    """The domains of one test process: :meth:`next` gives them in turn; ``int()`` the first."""
+
+    def __init__(self, domains: list) -> None:
+        self.domains = domains
+        self._turn = 0
+
+    def next(self) -> int:
+        domain = self.domains[self._turn % len(self.domains)]
+        self._turn += 1
+        return domain
+
+    def __int__(self) -> int:
+        return self.domains[0]
+
+    def __index__(self) -> int:
+        return self.domains[0]
+
+
 @pytest.fixture(scope="session")
 def ssins_worker_domain(tmp_path_factory):
-    """The ROS domain of this test process (one per pytest-xdist worker, zero cross-talk between workers):
-    chosen free (a lock file and a probe for other nodes), held until the session ends.  Before its probe
-    (the process's first DDS participant) it points Fast DDS at the graph's profile (20-ms heartbeats:
+    """The ROS domains of this test process (each pytest-xdist worker its own, zero cross-talk between
+    workers): :data:`WORKER_DOMAINS` chosen free (a lock file and a probe for other nodes), held until
+    the session ends; each test takes the next (``ros_domain``), so no test runs on the domain the one
+    before it used.  ``int()`` of it is the first (``ssins_reference`` runs there).  Before its probe (the
+    process's first DDS participant) it points Fast DDS at the graph's profile (20-ms heartbeats:
     graph/launch.py FAST_DDS_PROFILE) unless FASTRTPS_DEFAULT_PROFILES_FILE is set."""
     from .graph.domain import lease_domain
     from .graph.launch import FAST_DDS_PROFILE
@@ -53,22 +80,25 @@ def ssins_worker_domain(tmp_path_factory):
         profile = tmp_path_factory.mktemp("ssins-dds") / "fastdds_graph.xml"
         profile.write_text(FAST_DDS_PROFILE)
         os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile)
-    lease = lease_domain(None, environ={}, probe_s=0.5)
-    yield lease.domain
-    lease.release()
+    leases = [lease_domain(None, environ={}, probe_s=0.5) for _ in range(WORKER_DOMAINS)]
+    yield WorkerDomains([lease.domain for lease in leases])
+    for lease in leases:
+        lease.release()
 
 
 @pytest.fixture
 def ros_domain(ssins_worker_domain):
-    """This test's ROS_DOMAIN_ID (the test process's domain, ``ssins_worker_domain``) in os.environ, with
-    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (discovery never leaves the machine); os.environ is restored after
-    the test.  Everything a test starts through these fixtures is gone before the next test."""
+    """This test's ROS_DOMAIN_ID (the next of the test process's domains, ``ssins_worker_domain``) in
+    os.environ, with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (discovery never leaves the machine);
+    os.environ is restored after the test.  Everything a test starts through these fixtures is gone
+    before the next test."""
     from .testing import ROS_ENV
+    domain = ssins_worker_domain.next()
     saved = {k: os.environ.get(k) for k in (*_ENV_KEYS, *ROS_ENV)}
-    os.environ.update(ROS_ENV, ROS_DOMAIN_ID=str(ssins_worker_domain))
+    os.environ.update(ROS_ENV, ROS_DOMAIN_ID=str(domain))
     os.environ.pop("ROS_STATIC_PEERS", None)
     try:
-        yield ssins_worker_domain
+        yield domain
     finally:
         for k, v in saved.items():
             if v is None:
@@ -103,7 +133,13 @@ def _destroy_entities(ctx):
     (gc.get_objects still holds the unreachable ones, so they are found before any collection)."""
     from rclpy.executors import Executor
     from rclpy.node import Node
+
+    from .nodes.spinner import Spinner
     left = [o for o in gc.get_objects() if isinstance(o, (Executor, Node)) and o.context is ctx]
+    # the EventsExecutor is a pybind11 object the collector does not track: through the Spinner that holds it
+    # (left running, it kept the test's participant on the domain, seen by later tests as a foreign node)
+    for spinner in [o for o in gc.get_objects() if isinstance(o, Spinner) and o.executor.context is ctx]:
+        spinner.shutdown()
     for executor in (o for o in left if isinstance(o, Executor)):
         executor.shutdown(timeout_sec=1.0)
     for node in (o for o in left if isinstance(o, Node)):
@@ -194,8 +230,8 @@ def ssins_reference(ssins_worker_domain, tmp_path_factory):
     def get(scenario="default", **kw):
         key = repr((scenario, sorted(kw.items())))
         if key not in runs:
-            runs[key] = run_graph(tmp_path_factory.mktemp("ssins-reference"), scenario, domain_id=ssins_worker_domain,
-                                  **kw)
+            runs[key] = run_graph(tmp_path_factory.mktemp("ssins-reference"), scenario,
+                                  domain_id=int(ssins_worker_domain), **kw)
         return runs[key]
 
     return get

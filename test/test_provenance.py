@@ -43,14 +43,27 @@ def test_an_irregular_own_stream_stays_its_own():
 
 
 def test_a_bad_message_of_the_run_s_publisher_does_not_lock_its_stream_out():
-    """A NaN sample, then an out-of-order stamp, from the run's own publisher: both are its own (dropped
-    for their content, not as foreign), and the stream goes on (it was refused for good before)."""
+    """A NaN sample (refused for its content, before this check), then an out-of-order stamp, from the
+    run's own publisher: the stream goes on with the next sample (it was refused for good before)."""
     s = OwnStream()
     for seq in range(1, 101):
         assert s.own("/ssins/imu", seq, seq * DT)
-    assert s.own("/ssins/imu", 101, 101 * DT)          # NaN: the guard drops it for its content
-    assert s.own("/ssins/imu", 102, 50 * DT)           # out of order: dropped by the order check
+    s.passed_over("/ssins/imu", 101)                   # NaN: dropped by the guard for its content
+    assert s.own("/ssins/imu", 102, 50 * DT)           # an old stamp: its own (the order check refuses it)
     assert all(s.own("/ssins/imu", seq, (seq - 2) * DT) for seq in range(103, 130))     # 101 again, on
-    assert not s.foreign
     assert s.own("/ssins/imu", 135, 133 * DT)          # five lost: the stamp moved on with the sequence
     assert not s.own("/ssins/imu", 140, 134 * DT)      # far ahead in sequence, one step in stamp: not ours
+
+
+def test_a_foreign_counter_passed_over_cannot_take_the_run_s_place():
+    """Foreign messages refused for their content whose numbers happen to follow the run's: the run's
+    next message is still its own."""
+    s = OwnStream()
+    for seq in range(1, 41):
+        assert s.own("/t", seq, seq * DT)
+    for seq in (41, 42, 43):                           # a fuzzer's NaNs that happen to continue the numbers
+        s.passed_over("/t", seq)
+    assert s.own("/t", 41, 41 * DT)                    # the run's next: its own
+    assert s.own("/t", 42, 42 * DT)
+    assert s.own("/t", 43, 10 * DT) and s.own("/t", 43, 43 * DT)     # a foreign old stamp on the next number
+    assert not s.foreign

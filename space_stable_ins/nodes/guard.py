@@ -94,17 +94,20 @@ class InputGuard:
         checked before the stamp becomes the topic's last, so a stray future stamp cannot make
         the run's own messages look out of order.  ``seq``: the publication sequence number (whose
         message it is), checked before the order, so that a foreign copy of the next stamp cannot
-        make the run's own message look like a duplicate; it is checked first, so that a bad message of the
-        run's own publisher keeps its sequence (dropped for what is wrong with it, the stream goes on)."""
-        if not self.own(topic, seq, ns):
-            return False
+        make the run's own message look like a duplicate; a message refused for its content before that
+        keeps its place in the sequence (provenance.OwnStream.passed_over), so the stream goes on after it."""
         if not all_finite(*arrays):
+            self.own_stream.passed_over(topic, seq)
             return self.drop(topic, "non-finite value (NaN/inf)")
         if self.stamp(topic, ns, frame_id) is None:
+            self.own_stream.passed_over(topic, seq)
             return False
         if max_index is not None and index_of_ns(ns, self._dt) > max_index:
+            self.own_stream.passed_over(topic, seq)
             return self.drop(topic, "stamp of a sample not published yet",
                              f" (sample {index_of_ns(ns, self._dt)}, last published {max_index})")
+        if not self.own(topic, seq, ns):
+            return False
         last = self._last_ns.get(topic)
         if last is not None and ns <= last:
             return self.drop(topic, "duplicate stamp" if ns == last else "out-of-order stamp",

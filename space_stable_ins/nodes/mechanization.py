@@ -117,9 +117,11 @@ class MechanizationNode(Node):
         except (struct.error, ValueError):
             return self.guard.drop(topic, "unreadable message")
         f, w = np.array(f), np.array(w)
-        if not self.guard.own(topic, info.get("publication_sequence_number"), ns):    # first: whose, then what
-            return
+        seq = info.get("publication_sequence_number")
         if not self.guard.finite(topic, f, w) or self.guard.stamp(topic, ns, frame) is None:
+            self.guard.own_stream.passed_over(topic, seq)       # it keeps its place in the sequence
+            return
+        if not self.guard.own(topic, seq, ns):                 # a foreign copy of the stream
             return
         k = ad.index_of_ns(ns, self.dt)
         if k < self._next:

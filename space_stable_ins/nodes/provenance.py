@@ -2,25 +2,39 @@
 
 rclpy's ``MessageInfo`` carries ``publication_sequence_number``, which each publisher advances by one
 with each of its own messages on a topic.  The run's message is the next of its publisher's sequence
-(whatever its stamp or content: a bad message of the run's own publisher is dropped for what it is, and
-the stream goes on); after messages were lost on the way, the sequence may jump ahead, but then the
-stamp has moved on by at least one stamp step per lost message.  A foreign publisher, even one copying the stream's rate
-and stamps, has a sequence of its own and breaks both (a copy started mid-run has a smaller one).
-The first message of a topic is taken as the run's (a publisher present before the run fails it at
-start: the launcher's roster).
+(one with an old stamp is its own too, for the order check to refuse); after messages were lost on
+the way, the sequence may jump ahead, but then the stamp has moved on by at least one stamp step per
+lost message.  A foreign publisher, even one copying the stream's rate and stamps, has a sequence of
+its own and breaks both (a copy started mid-run has a smaller one).  The first message of a topic is
+taken as the run's (a publisher present before the run fails it at start: the launcher's roster).
+
+Messages refused before this check (their content: NaN, a stamp off the grid) or for their old stamp
+keep their place in the sequence (:meth:`OwnStream.passed_over`): a bad message of the run's own
+publisher is dropped for what it is, and its stream goes on after it.  Only the next number extends
+that chain, so a foreign counter cannot shift the run's own sequence: the run's next message is its
+own whatever was passed over.
 """
 
 from __future__ import annotations
 
 
 class OwnStream:
-    """Per topic: the last own message (sequence, newest own stamp ns) and the smallest stamp step between two."""
+    """Per topic: the last own message (sequence, stamp ns), the end of the chain of sequence numbers
+    passed over since, and the smallest stamp step between two own messages."""
 
     def __init__(self) -> None:
         self._last: dict[str, tuple[int, int]] = {}
+        self._chain: dict[str, int] = {}
         self._step: dict[str, int] = {}
         self.foreign: dict[str, int] = {}           # topic -> messages found not to be the run's own
         self.foreign_span: dict[str, list[int]] = {}    # topic -> [first, last] stamp (ns) of those
+
+    def passed_over(self, topic: str, seq: int | None) -> None:
+        """A message refused for its content before :meth:`own`: if it is the next of the chain after the
+        last own message, the chain takes its sequence number."""
+        last = self._last.get(topic)
+        if seq is not None and last is not None and seq == self._chain.get(topic, last[0]) + 1:
+            self._chain[topic] = seq
 
     def own(self, topic: str, seq: int | None, ns: int) -> bool:
         """Whether the message with publication sequence ``seq`` and stamp ``ns`` is the run's own (and then
@@ -31,17 +45,27 @@ class OwnStream:
         if last is None:
             self._last[topic] = (seq, ns)
             return True
-        d_seq, d_ns = seq - last[0], ns - last[1]
+        d_ns = ns - last[1]
         step = self._step.get(topic)
-        if d_seq == 1:                      # the publisher's next message, in order of publication
-            if d_ns > 0:
+        chain = self._chain.get(topic, last[0])
+        if seq in (last[0] + 1, chain + 1):                 # the next (after messages passed over)
+            if d_ns <= 0:               # an old stamp: the run's own, for the order check to refuse
+                self.passed_over(topic, seq)
+                return True
+            if seq == last[0] + 1:
                 self._step[topic] = d_ns if step is None else min(step, d_ns)
-            self._last[topic] = (seq, max(ns, last[1]))
+            self._take(topic, seq, ns)
             return True
+        d_seq = seq - chain
         if d_seq > 1 and step is not None and d_ns >= d_seq * step:        # messages lost on the way
-            self._last[topic] = (seq, ns)
+            self._take(topic, seq, ns)
             return True
+        self.passed_over(topic, seq)
         self.foreign[topic] = self.foreign.get(topic, 0) + 1
         span = self.foreign_span.setdefault(topic, [ns, ns])
         span[0], span[1] = min(span[0], ns), max(span[1], ns)
         return False
+
+    def _take(self, topic: str, seq: int, ns: int) -> None:
+        self._last[topic] = (seq, ns)
+        self._chain.pop(topic, None)
