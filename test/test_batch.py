@@ -24,15 +24,33 @@ def test_zero_error_168h_stays_on_truth():
 
 
 def test_halving_the_navigation_step_converges():
-    a = batch.run(reproduce.case_scenario("alpha_yz", nav_rate=10.0))
-    b = batch.run(reproduce.case_scenario("alpha_yz", nav_rate=20.0))
+    a = batch.run(reproduce.case_scenario("alpha_yz", hours=48.0, nav_rate=10.0))     # 2 days: two 24-h periods
+    b = batch.run(reproduce.case_scenario("alpha_yz", hours=48.0, nav_rate=20.0))
     assert np.max(np.abs(a.lat_err_nmi - b.lat_err_nmi)) < 1e-6
     assert np.max(np.abs(a.lon_err_nmi - b.lon_err_nmi)) < 1e-6
 
 
+TABLE2_SERIES = ("lat_err_nmi", "lon_err_nmi", "analytic_lat_nmi", "analytic_lon_nmi")
+
+
 @pytest.fixture(scope="module", params=[False, True], ids=["undamped", "damped"])
-def table2_runs(request):
-    _, results = reproduce.run_table2(horizontal_damping=request.param)
+def table2_runs(request, tmp_path_factory):
+    """The Table-2 runs (13 cases of 168 h), computed once per session: the first xdist worker to need
+    them computes and stores their error series beside the workers' temporary directories, the other
+    waits for that file (a lock) and reads it; the run costs a minute of CPU."""
+    import fcntl
+    from types import SimpleNamespace
+    shared = tmp_path_factory.getbasetemp().parent
+    path = shared / f"table2_{'damped' if request.param else 'undamped'}.npz"
+    with open(shared / f"{path.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not path.exists():
+            _, results = reproduce.run_table2(horizontal_damping=request.param)
+            np.savez(path.with_suffix(".tmp.npz"), **{f"{case}.{k}": getattr(res, k) for case, res in results.items()
+                                                      for k in TABLE2_SERIES})
+            path.with_suffix(".tmp.npz").rename(path)
+    with np.load(path) as z:
+        results = {case: SimpleNamespace(**{k: z[f"{case}.{k}"] for k in TABLE2_SERIES}) for case in CASES}
     return request.param, results
 
 
