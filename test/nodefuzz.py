@@ -133,6 +133,7 @@ def fuzz_graph(directory, env, n_per_topic=500, hours=0.003, seed=0, timeout_s=3
     finally:
         codes = {n: p.stop() for n, p in procs.items()}
         spin_until(spinner, lambda: False, 1.0)          # their final diagnostics (published on SIGINT)
+        spinner.shutdown()              # else its executor keeps the fuzzer's participant on the domain
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
         ctx.destroy()
