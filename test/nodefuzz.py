@@ -130,6 +130,9 @@ def fuzz_graph(directory, env, n_per_topic=500, hours=0.003, seed=0, timeout_s=3
                 i += 1
         spin_until(spinner, lambda: len(fixes) >= scn.n_nav, 30.0)
         sim_rc = procs["sensor_simulator"].wait(60.0)
+        deadline = time.monotonic() + 20.0      # the consumers finish at the end of stream by themselves
+        while any(procs[n].alive() for n in consumers) and time.monotonic() < deadline:
+            spinner.wait(0.05)
     finally:
         codes = {n: p.stop() for n, p in procs.items()}
         spin_until(spinner, lambda: False, 1.0)          # their final diagnostics (published on SIGINT)

@@ -19,7 +19,16 @@ def _early_stop(signum, _frame):
 def _run(module):
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, _early_stop)
-    return importlib.import_module(f"space_stable_ins.nodes.{module}").main(sys.argv)
+    status = importlib.import_module(f"space_stable_ins.nodes.{module}").main(sys.argv)
+    # the node is shut down and its files closed: leave now.  In the interpreter's teardown (rclpy, Fast
+    # DDS) the default handlers are back, and a stop signal then ended the node as killed by it (-2)
+    # instead of with its status (seen when a launcher's SIGINT met a node finishing at end of stream)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(status if isinstance(status, int) else 0)
 
 
 def sensor_simulator():

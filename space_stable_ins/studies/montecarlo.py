@@ -155,7 +155,8 @@ def run_dask(raw, n_runs, draw="normal", scheduler=None, n_workers=2, progress=N
         else:
             with _sigint_blocked():
                 cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                       dashboard_address=None, worker_dashboard_address=None, silence_logs=40)
+                                       dashboard_address=None, worker_dashboard_address=None,
+                                       silence_logs=50)   # CRITICAL: a worker losing its scheduler at Ctrl-C logs ERROR
             client = Client(cluster)
             where = f"the LocalCluster ({n_workers} workers)"
             print(f"montecarlo: Dask LocalCluster of {n_workers} worker{'s' if n_workers > 1 else ''} at "
