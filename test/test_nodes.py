@@ -262,7 +262,9 @@ def test_mechanization_matches_core_and_survives_bad_input(ros_context, ssins_no
     assert mech.alive(), mech.describe()
     log = mech.log()
     assert "/ssins/imu: dropped message: non-finite value (NaN/inf)" in log, log
-    assert "/ssins/imu: dropped message: out-of-order stamp" in log, log
+    # the old stamp of the publisher's next message: refused as not the stream's (provenance) or as out of order
+    assert "/ssins/imu: dropped message: out-of-order stamp" in log or \
+        "/ssins/imu: dropped message: not from the run's publisher" in log, log
     assert "gap in the sample stamps" in log, log
     assert "fix covariance: the error model's 1-sigma" in log, log
     acks = [a for a in col[tc.TOPIC_ACK] if a.frame_id == "mechanization"]

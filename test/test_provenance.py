@@ -49,7 +49,7 @@ def test_a_bad_message_of_the_run_s_publisher_does_not_lock_its_stream_out():
     for seq in range(1, 101):
         assert s.own("/ssins/imu", seq, seq * DT)
     s.passed_over("/ssins/imu", 101)                   # NaN: dropped by the guard for its content
-    assert s.own("/ssins/imu", 102, 50 * DT)           # an old stamp: its own (the order check refuses it)
+    assert not s.own("/ssins/imu", 102, 50 * DT)       # an old stamp: refused, but it keeps its place
     assert all(s.own("/ssins/imu", seq, (seq - 2) * DT) for seq in range(103, 130))     # 101 again, on
     assert s.own("/ssins/imu", 135, 133 * DT)          # five lost: the stamp moved on with the sequence
     assert not s.own("/ssins/imu", 140, 134 * DT)      # far ahead in sequence, one step in stamp: not ours
@@ -65,5 +65,4 @@ def test_a_foreign_counter_passed_over_cannot_take_the_run_s_place():
         s.passed_over("/t", seq)
     assert s.own("/t", 41, 41 * DT)                    # the run's next: its own
     assert s.own("/t", 42, 42 * DT)
-    assert s.own("/t", 43, 10 * DT) and s.own("/t", 43, 43 * DT)     # a foreign old stamp on the next number
-    assert not s.foreign
+    assert not s.own("/t", 43, 10 * DT) and s.own("/t", 43, 43 * DT)     # a foreign old stamp on the next number

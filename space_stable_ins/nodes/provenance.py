@@ -2,11 +2,11 @@
 
 rclpy's ``MessageInfo`` carries ``publication_sequence_number``, which each publisher advances by one
 with each of its own messages on a topic.  The run's message is the next of its publisher's sequence
-(one with an old stamp is its own too, for the order check to refuse); after messages were lost on
-the way, the sequence may jump ahead, but then the stamp has moved on by at least one stamp step per
-lost message.  A foreign publisher, even one copying the stream's rate and stamps, has a sequence of
-its own and breaks both (a copy started mid-run has a smaller one).  The first message of a topic is
-taken as the run's (a publisher present before the run fails it at start: the launcher's roster).
+with a later stamp; after messages were lost on the way, the sequence may jump ahead, but then the
+stamp has moved on by at least one stamp step per lost message.  A foreign publisher, even one copying
+the stream's rate and stamps, has a sequence of its own and breaks both (a copy started mid-run has a
+smaller one).  The first message of a topic is taken as the run's (a publisher present before the run
+fails it at start: the launcher's roster).
 
 Messages refused before this check (their content: NaN, a stamp off the grid) or for their old stamp
 keep their place in the sequence (:meth:`OwnStream.passed_over`): a bad message of the run's own
@@ -48,10 +48,7 @@ class OwnStream:
         d_ns = ns - last[1]
         step = self._step.get(topic)
         chain = self._chain.get(topic, last[0])
-        if seq in (last[0] + 1, chain + 1):                 # the next (after messages passed over)
-            if d_ns <= 0:               # an old stamp: the run's own, for the order check to refuse
-                self.passed_over(topic, seq)
-                return True
+        if d_ns > 0 and seq in (last[0] + 1, chain + 1):    # the next (after messages passed over)
             if seq == last[0] + 1:
                 self._step[topic] = d_ns if step is None else min(step, d_ns)
             self._take(topic, seq, ns)
