@@ -357,13 +357,6 @@ def play(ros_env, tmp_path):
             proc.wait(5.0)
 
 
-def wait_log(proc, needle, timeout=30.0):
-    deadline = time.monotonic() + timeout
-    while needle not in proc.log() and time.monotonic() < deadline and proc.alive():
-        time.sleep(0.02)
-    return needle in proc.log()
-
-
 def test_no_subscriber_one_line_and_exit_1_within_the_timeout(play, tmp_path):
     """Default: at least one subscriber per played data topic; --wait-for names nodes instead."""
     bag = tmp_path / "bag"
@@ -372,7 +365,7 @@ def test_no_subscriber_one_line_and_exit_1_within_the_timeout(play, tmp_path):
     by_name = play(bag, "--topics", IMU, "--wait-for", "ghost", "--min-subscribers", "0",
                    "--wait-timeout", "1.5", name="named")
     for proc in (by_topic, by_name):
-        assert wait_log(proc, "waiting for"), proc.describe()
+        assert proc.wait_for_log("waiting for"), proc.describe()
         t0 = time.monotonic()
         assert proc.wait(20.0) == 1, proc.describe()
         assert time.monotonic() - t0 < 1.5 + 3.0, proc.describe()
@@ -393,7 +386,7 @@ def test_a_late_subscriber_loses_nothing(play, ros_context, tmp_path):
     bag = tmp_path / "bag"
     stamps = write_bag(bag, n=60, velocity=True)
     proc = play(bag, "--rate", "2")
-    assert wait_log(proc, "waiting for"), proc.describe()
+    assert proc.wait_for_log("waiting for"), proc.describe()
     assert tc.TOPIC_TRUTH_VELOCITY in proc.log()                     # played ...
     time.sleep(0.5)
     assert proc.alive() and "play report" not in proc.log()
@@ -454,7 +447,7 @@ def test_selection_remap_qos_override_restamp_and_no_clock(play, ros_context, tm
     proc = play(bag, "--regex", "/ssins/imu|/extra/.*", "--exclude-topics", "/extra/b", "-x", ".*/c",
                 "--remap", "/ssins/imu:=/replayed/imu", "--qos-profile-overrides-path", str(qos), "--restamp",
                 "--clock", "0", "--rate", "0", "--start-paused")
-    assert wait_log(proc, "subscribers matched"), proc.describe()
+    assert proc.wait_for_log("subscribers matched"), proc.describe()
     infos = lis.node.get_publishers_info_by_topic("/replayed/imu")
     assert [i.qos_profile.durability for i in infos] == [DurabilityPolicy.TRANSIENT_LOCAL]
     assert lis.node.get_publishers_info_by_topic(IMU) == []
@@ -536,7 +529,7 @@ def test_pause_step_and_resume_by_service(play, ros_context, tmp_path):
     stamps = write_bag(bag, n=200)            # 1 s at rate 1
     lis = Listener(ros_context, {IMU: Imu})
     proc = play(bag, "--topics", IMU, "--start-paused")
-    assert wait_log(proc, "subscribers matched"), proc.describe()
+    assert proc.wait_for_log("subscribers matched"), proc.describe()
     lis.until(lambda: False, 0.5)
     assert lis.got == []
     assert call(lis.node, lis.spinner, Trigger, "/bag_play/is_paused").success

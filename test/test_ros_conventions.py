@@ -58,13 +58,6 @@ def test_graph_defaults_need_no_arguments(tmp_path, monkeypatch):
     assert record.parent == Path("out") and record.name.startswith("default-")
 
 
-def _wait_log(proc, needle, timeout=30.0):
-    deadline = time.monotonic() + timeout
-    while needle not in proc.log() and time.monotonic() < deadline and proc.alive():
-        time.sleep(0.1)
-    return needle in proc.log()
-
-
 def test_a_consumer_takes_the_streams_scenario_and_refuses_another(ssins_node, tmp_path):
     scn_path = tmp_path / "short.yaml"
     raw = yaml.safe_load(config_path("default.yaml").read_text())
@@ -77,7 +70,7 @@ def test_a_consumer_takes_the_streams_scenario_and_refuses_another(ssins_node, t
     wrong = ssins_node("error_monitor", params={"scenario_file": str(other_path)}, name="wrong_monitor")
     sim = ssins_node("sensor_simulator", params={"scenario_file": str(scn_path), "pacing": "realtime",
                                                  "real_time_factor": 4.0})
-    assert _wait_log(mech, "scenario 'stream_scenario' from /ssins/scenario"), mech.describe()
+    assert mech.wait_for_log("scenario 'stream_scenario' from /ssins/scenario"), mech.describe()
     assert wrong.wait(40.0) == 2, wrong.describe()
     line = next(x for x in wrong.log().splitlines() if "parameter error" in x)
     assert "is not the stream's on /ssins/scenario" in line and "duration_h" in line, line

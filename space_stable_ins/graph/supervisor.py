@@ -215,6 +215,13 @@ class NodeProcess:
         except OSError:
             return ""
 
+    def wait_for_log(self, needle: str, timeout: float = 30.0, poll_s: float = 0.02) -> bool:
+        """Whether ``needle`` appears in the log within ``timeout`` s (False at once if the process ends without it)."""
+        deadline = time.monotonic() + timeout
+        while needle not in self.log() and time.monotonic() < deadline and self.alive():
+            time.sleep(poll_s)
+        return needle in self.log()
+
     def tail(self, lines: int = 15) -> str:
         return "\n".join(self.log().rstrip().splitlines()[-lines:])
 
