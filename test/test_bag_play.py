@@ -628,6 +628,7 @@ def test_report_of_drops_and_gaps_on_a_bag_with_a_gap(play, ros_context, tmp_pat
     """The report: per topic the messages in the bag, played, outside the window, the topic's period,
     its gaps and missing messages, the largest interval; the topics not played and why."""
     from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import Imu
     bag = tmp_path / "bag"
     wall = 1_797_435_495_499_000_000
     write_bag(bag, gap_after=19, gap_ns=10**9, diagnostics=[10**9, 2 * 10**9, 3 * 10**9, wall])
@@ -635,10 +636,11 @@ def test_report_of_drops_and_gaps_on_a_bag_with_a_gap(play, ros_context, tmp_pat
 
     def on_diag(msg):
         report.extend({v.key: v.value for v in s.values} for s in msg.status if s.name == "ssins: bag play")
-    lis = Listener(ros_context, {}, more=lambda lis: lis.subs.append(
+    lis = Listener(ros_context, {IMU: Imu}, more=lambda lis: lis.subs.append(
         lis.node.create_subscription(DiagnosticArray, DIAG, on_diag, tc.DATA_QOS)))
-    proc = play(bag, "--topics", IMU, DIAG, "--start-offset", "0.01", "--rate", "0",
-                "--min-subscribers", "0")
+    # the listener matched before anything is sent (with no wait, on a busy machine the report went out
+    # before the listener had discovered its publisher)
+    proc = play(bag, "--topics", IMU, DIAG, "--start-offset", "0.01", "--rate", "0")
     assert lis.until(lambda: not proc.alive(), 40.0), proc.describe()
     assert proc.wait(1.0) == 0, proc.describe()
     assert lis.until(lambda: report, 5.0)

@@ -1,5 +1,5 @@
 """The package as a pytest plugin (issues 11, 16): loaded through its ``pytest11`` entry point by a suite
-outside test/ with no conftest; one ROS domain per xdist worker, each test its own run; users' plain nodes
+outside test/ with no conftest; a few ROS domains per xdist worker, taken in turn by its tests; users' plain nodes
 that die, never start, never publish or publish nothing fail the test within the timeout it sets, one line
 naming the node, its exit code and its log tail; every test an ordinary pytest item (unique JUnit ids,
 -k); the fixtures' docstrings in ``pytest --fixtures``; no warnings; the shipped examples (examples/, copied
@@ -51,10 +51,10 @@ def _note(name, info, t0):
     (OUT / name).write_text(json.dumps({"text": str(info.value), "elapsed": time.monotonic() - t0}))
 
 
-def test_fixtures_without_conftest(ros_domain, ssins_bag):
+def test_fixtures_without_conftest(ros_domain, ssins_worker_domain, ssins_bag):
     assert os.environ["ROS_DOMAIN_ID"] == str(ros_domain)
     assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    (OUT / f"domain-{os.getpid()}.json").write_text(json.dumps(ros_domain))
+    (OUT / f"domain-{os.getpid()}.json").write_text(json.dumps(ssins_worker_domain.domains))
 
 
 @pytest.mark.parametrize("i", [0, 1])
@@ -136,7 +136,8 @@ def _failed(case):
 
 def test_plugin_from_the_entry_point_in_a_suite_without_conftest(outside_suite):
     """Outside test/, no conftest, under xdist (-n 2): the fixtures come from the installed entry point; each
-    worker has one domain for all its tests; failures come within the tests' timeouts, naming the node."""
+    worker has its own domains, taken in turn by its tests; failures come within the tests' timeouts,
+    naming the node."""
     r, out, cases = outside_suite["run"], outside_suite["out"], outside_suite["cases"]
     assert "warning" not in r.stdout.lower(), r.stdout[-3000:]
     # ordinary items: one JUnit test case each, unique ids
@@ -144,15 +145,15 @@ def test_plugin_from_the_entry_point_in_a_suite_without_conftest(outside_suite):
     assert len(mine) == 8 and "test_graph[1]" in mine
     assert len(cases) == len(list(ET.parse(outside_suite["dir"].parent / "junit.xml").iter("testcase")))
     assert not {n: _failed(c) for n, c in mine.items() if _failed(c)}, r.stdout[-5000:]
-    # one domain per worker process, the same for all its tests; each run its own id
+    # each worker process its own domains (tests take them in turn); each run its own id
     domains = {int(p.stem.split("-")[1]): json.loads(p.read_text()) for p in out.glob("domain-*.json")}
     runs = [json.loads(p.read_text()) for p in sorted(out.glob("run?.json"))]
     assert len(runs) == 2 and runs[0]["run_id"] != runs[1]["run_id"]
     assert [r["scenario_seed"] for r in runs] == [3, 4]
     for run in runs:
-        assert run["domain"] == run["fixture_domain"] == domains.get(run["pid"], run["domain"])
-    if runs[0]["pid"] != runs[1]["pid"]:
-        assert runs[0]["domain"] != runs[1]["domain"]
+        assert run["domain"] == run["fixture_domain"] and run["domain"] in domains.get(run["pid"], [run["domain"]])
+    if runs[0]["pid"] != runs[1]["pid"] and len(domains) == 2:
+        assert not set(domains[runs[0]["pid"]]) & set(domains[runs[1]["pid"]])
     notes = {p.stem: json.loads(p.read_text()) for p in out.glob("*.json") if p.stem[:3] not in ("dom", "run")}
     dies, never = notes["dies"], notes["never_starts"]
     assert re.search(r"^graph run failed: node 'my_node' died \(exit code 1\); node 'my_node' \(.*sys\.exit\(1\).*\) "

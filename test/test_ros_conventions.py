@@ -74,7 +74,8 @@ def test_a_consumer_takes_the_streams_scenario_and_refuses_another(ssins_node, t
     assert wrong.wait(40.0) == 2, wrong.describe()
     line = next(x for x in wrong.log().splitlines() if "parameter error" in x)
     assert "is not the stream's on /ssins/scenario" in line and "duration_h" in line, line
-    assert sim.wait(60.0) == 0, sim.describe()
+    # (realtime: the simulator waits up to finish_timeout_s = 60 s for the consumer's last ack)
+    assert sim.wait(90.0) == 0, sim.describe() + mech.describe()
     # the simulator's end of stream ends the consumer that followed it (exit 0, or 3 with samples missed)
     assert mech.wait(30.0) in (0, 3), mech.describe()
     assert "end of stream" in mech.log() and "Traceback" not in mech.log()

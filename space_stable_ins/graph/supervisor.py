@@ -191,9 +191,13 @@ class NodeProcess:
             except ProcessLookupError:
                 pass
 
-    def wait(self, timeout: float) -> int:
-        """Wait for the exit; returns the exit status (raises subprocess.TimeoutExpired)."""
-        self.popen.wait(timeout=timeout)
+    def wait(self, timeout: float) -> int | None:
+        """Wait for the exit up to ``timeout`` s; the exit status, or None if it still runs (so that
+        ``assert p.wait(t) == 0, p.describe()`` shows the log)."""
+        try:
+            self.popen.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return None
         self.poll()
         return self.returncode
 
@@ -203,10 +207,7 @@ class NodeProcess:
             if not self.alive():
                 break
             self.send(sig)
-            try:
-                self.wait(wait)
-            except subprocess.TimeoutExpired:
-                continue
+            self.wait(wait)
         return self.returncode
 
     def log(self) -> str:
@@ -293,10 +294,7 @@ class Supervisor:
         for n in killed:
             self.send(n, signal.SIGKILL)
         for n in killed:
-            try:
-                self.procs[n].wait(5.0)
-            except subprocess.TimeoutExpired:
-                pass
+            self.procs[n].wait(5.0)
         self.poll()
         return killed
 
