@@ -24,7 +24,7 @@ def scheduler():
     """A Dask scheduler with no workers (threads of this process); its address."""
     from dask.distributed import LocalCluster
     cluster = LocalCluster(n_workers=0, processes=False, protocol="tcp://", host="127.0.0.1", dashboard_address=None,
-                           silence_logs=50)
+                           scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}, silence_logs=50)
     yield cluster.scheduler_address
     cluster.close()
 

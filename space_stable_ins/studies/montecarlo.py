@@ -103,6 +103,7 @@ class ClusterError(RuntimeError):
 
 #: how long a cluster may have no worker before the Monte Carlo gives up (``--worker-timeout``)
 WORKER_TIMEOUT_S = 60.0
+_RESULT_TIMEOUT_S = 10.0  # fetching a finished block's arrays from its worker (well under 1 s on a LAN)
 _POLL_S = 0.25
 _SCHEDULER_ADDRESS = re.compile(r"^((tcp|tls|ws|wss|ucx|inproc)://)?[^\s/:]+(:\d{1,5})?$")
 
@@ -156,6 +157,9 @@ def run_dask(raw, n_runs, draw="normal", scheduler=None, n_workers=2, progress=N
             with _sigint_blocked():
                 cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                                        dashboard_address=None, worker_dashboard_address=None,
+                                       # no dashboard, and its HTTP server on a free loopback port (else it
+                                       # takes 8787, or warns that another cluster has it)
+                                       scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                                        silence_logs=50)   # CRITICAL: a worker losing its scheduler at Ctrl-C logs ERROR
             client = Client(cluster)
             where = f"the LocalCluster ({n_workers} workers)"
@@ -185,16 +189,22 @@ def _gather(client, futures, where, worker_timeout, progress=None):
     pending = dict(enumerate(futures))
     idle_since = None
     while pending:
-        done = [k for k, fut in pending.items() if fut.done()]
-        for k in done:
+        got = []
+        for k in [k for k, fut in pending.items() if fut.done()]:
             try:
-                parts[k] = pending.pop(k).result()
+                # the result lives on the worker that ran it: if that worker is gone, the task is
+                # recomputed and result() would wait for a worker for ever
+                parts[k] = pending[k].result(timeout=_RESULT_TIMEOUT_S)
+            except TimeoutError:
+                continue
             except KilledWorker as exc:
                 raise ClusterError(f"Dask on {where}: block {k + 1} of {len(futures)} killed its workers "
                                    f"({str(exc).splitlines()[0]})") from None
+            del pending[k]
+            got.append(k)
             if progress:
                 progress(sum(p is not None for p in parts) / len(parts))
-        if done or not pending:
+        if got or not pending:
             idle_since = None
             continue
         time.sleep(_POLL_S)
