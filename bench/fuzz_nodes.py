@@ -14,7 +14,6 @@ import os
 import sys
 import tempfile
 import time
-
 from pathlib import Path
 
 from space_stable_ins.graph.domain import lease_domain

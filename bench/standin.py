@@ -36,9 +36,9 @@ class StandIn(Node):
     def __init__(self, role):
         super().__init__(role)
         from geometry_msgs.msg import Vector3Stamped
+        from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import Imu, NavSatFix
         from std_msgs.msg import Header, String
-        from rosgraph_msgs.msg import Clock
         self.role = role
         self.scn = load_scenario(self)
         self.declare_parameter("die_at", -1)

@@ -18,8 +18,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from space_stable_ins.testing import (assert_nav_matches, assert_nees, assert_within_budget, monte_carlo_scenario,
-                                      spin_until)
+from space_stable_ins.testing import (
+    assert_nav_matches,
+    assert_nees,
+    assert_within_budget,
+    monte_carlo_scenario,
+    spin_until,
+)
 
 HERE = Path(__file__).parent
 SLOW_LISTENER = [sys.executable, str(HERE / "slow_imu_listener.py")]

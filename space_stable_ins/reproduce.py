@@ -104,8 +104,9 @@ def format_table2(table):
 
 def write_fig3(results, directory):
     """PNGs like Figure 3a-h: one per case, plus a grid of all of them."""
-    from . import plots
     import matplotlib.pyplot as plt
+
+    from . import plots
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     paths = []

@@ -560,6 +560,7 @@ def test_keys_on_a_terminal_step_and_resume(play, ros_context, tmp_path):
     """The right arrow plays the next message, space resumes (rosbag2's keys); the terminal's settings
     are restored at the end."""
     import termios
+
     from sensor_msgs.msg import Imu
     bag = tmp_path / "bag"
     stamps = write_bag(bag)

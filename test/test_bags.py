@@ -9,9 +9,16 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores
 from rosbags.typesys import get_typestore as rosbags_typestore
 
-from space_stable_ins.bags import (BagError, BagFormatError, BagNotFoundError, BagWriteError,
-                                   MessageTypeError, TopicNotFoundError)
-from space_stable_ins.bags import cdr, reader
+from space_stable_ins.bags import (
+    BagError,
+    BagFormatError,
+    BagNotFoundError,
+    BagWriteError,
+    MessageTypeError,
+    TopicNotFoundError,
+    cdr,
+    reader,
+)
 from space_stable_ins.bags import typestore as tsm
 from space_stable_ins.bags.writer import BagWriter
 from space_stable_ins.core import rawdata

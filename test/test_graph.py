@@ -25,11 +25,11 @@ import pytest
 import yaml
 
 from space_stable_ins import cli
-from space_stable_ins.commands import graph as graph_cmd
-from space_stable_ins.core import batch, scenario
 from space_stable_ins.bags import rawdata as rawbag
 from space_stable_ins.bags import replay as replay_bag
 from space_stable_ins.bags import runbag
+from space_stable_ins.commands import graph as graph_cmd
+from space_stable_ins.core import batch, scenario
 from space_stable_ins.graph.runner import GraphOptions, run_graph
 
 TOLERANCE_NMI = 1e-6

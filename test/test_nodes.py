@@ -27,9 +27,9 @@ from space_stable_ins.core.servo import ServoController, ServoGains  # noqa: E40
 from space_stable_ins.core.simulator import NavComputerCore, SensorSimulatorCore  # noqa: E402
 from space_stable_ins.nodes import adapters as ad  # noqa: E402
 from space_stable_ins.nodes import contract as tc  # noqa: E402
-from space_stable_ins.nodes.spinner import Spinner  # noqa: E402
 from space_stable_ins.nodes.lockstep import FlowAcker  # noqa: E402
 from space_stable_ins.nodes.params import default_scenario_file  # noqa: E402
+from space_stable_ins.nodes.spinner import Spinner  # noqa: E402
 
 IMU_DT = 1.0 / 200.0
 

@@ -11,8 +11,7 @@ import pytest
 from space_stable_ins.core import scenario
 from space_stable_ins.core.batch import position_errors_m
 from space_stable_ins.resources import config_path
-from space_stable_ins.testing import (TopicData, assert_nees, assert_within_budget, budget_sigma,
-                                      monte_carlo_scenario)
+from space_stable_ins.testing import TopicData, assert_nees, assert_within_budget, budget_sigma, monte_carlo_scenario
 
 SCN = scenario.load(config_path("default.yaml")).with_changes(duration_h=0.003)
 T = np.arange(1, 109) * 0.1

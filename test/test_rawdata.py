@@ -281,6 +281,7 @@ def test_cli_raw_synth(tmp_path, capsys):
 
 def test_fig6_quick(tmp_path, capsys):
     import argparse
+
     from space_stable_ins.commands import fig6
     parser = argparse.ArgumentParser()
     fig6.add_fig6_arguments(parser)

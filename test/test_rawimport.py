@@ -19,8 +19,13 @@ from space_stable_ins.bags import reader
 from space_stable_ins.bags import replay as replay_bag
 from space_stable_ins.core import allan, rawchecks, replay
 from space_stable_ins.core import units as u
-from space_stable_ins.core.rawimport import (ImportOptionError, normalise_unit, rate_calibration, resolve_unit,
-                                             split_header_unit)
+from space_stable_ins.core.rawimport import (
+    ImportOptionError,
+    normalise_unit,
+    rate_calibration,
+    resolve_unit,
+    split_header_unit,
+)
 from space_stable_ins.labdata.importer import IMPORT_KEY
 
 RATE = 200.0

@@ -46,6 +46,7 @@ class Publisher:
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import Imu, NavSatFix
         from std_msgs.msg import Header, String
+
         from space_stable_ins.nodes import contract as tc
         self.node = rclpy.create_node("test_publisher", context=ctx)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
@@ -123,6 +124,7 @@ def handshake(pub, proc, spin_until):
 def read_rosbags(bag):
     """{topic: [(bag timestamp, decoded message)]} and custom_data, with rosbags."""
     from rosbags.rosbag2 import Reader
+
     from space_stable_ins.bags.typestore import get_typestore
     store = get_typestore()
     out = {}

@@ -33,8 +33,8 @@ from space_stable_ins.core.noise import CHUNK_S  # noqa: E402
 from space_stable_ins.core.simulator import NavComputerCore, SensorSimulatorCore  # noqa: E402
 from space_stable_ins.nodes import adapters as ad  # noqa: E402
 from space_stable_ins.nodes import contract as tc  # noqa: E402
-from space_stable_ins.nodes.spinner import Spinner  # noqa: E402
 from space_stable_ins.nodes.params import default_scenario_file  # noqa: E402
+from space_stable_ins.nodes.spinner import Spinner  # noqa: E402
 
 RATE = 100.0                 # Hz, raw data and IMU
 RAW_H = 0.02                 # 7200 raw samples

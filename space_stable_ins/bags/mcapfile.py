@@ -32,9 +32,21 @@ import numpy as np
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
-from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message, Metadata,
-                          MetadataIndex, Schema, Statistics, SummaryOffset)
 from mcap.reader import SeekingReader
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 from numba import njit
 
@@ -121,7 +133,7 @@ def _decompress(data, compression):
     try:
         if compression == "zstd":
             try:
-                from compression import zstd           # Python >= 3.14
+                from compression import zstd  # Python >= 3.14
             except ImportError:
                 from backports import zstd
             return zstd.decompress(data)

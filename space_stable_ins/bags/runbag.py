@@ -16,10 +16,25 @@ import numpy as np
 import yaml
 
 from ..core import units
-from ..topics import (FRAME_ERROR, FRAME_NED, FRAME_STABLE_ELEMENT, NAVSATFIX, TOPIC_DIAGNOSTICS,  # noqa: F401
-                      TOPIC_ERROR_ANALYTIC, TOPIC_ERROR_POSITION, TOPIC_IMU, TOPIC_NAV_ATTITUDE, TOPIC_NAV_FIX,
-                      TOPIC_NAV_VELOCITY, TOPIC_RUN, TOPIC_SCENARIO, TOPIC_TRUTH_ATTITUDE, TOPIC_TRUTH_FIX,
-                      TOPIC_TRUTH_VELOCITY, VECTOR3_STAMPED)
+from ..topics import (  # noqa: F401
+    FRAME_ERROR,
+    FRAME_NED,
+    FRAME_STABLE_ELEMENT,
+    NAVSATFIX,
+    TOPIC_DIAGNOSTICS,
+    TOPIC_ERROR_ANALYTIC,
+    TOPIC_ERROR_POSITION,
+    TOPIC_IMU,
+    TOPIC_NAV_ATTITUDE,
+    TOPIC_NAV_FIX,
+    TOPIC_NAV_VELOCITY,
+    TOPIC_RUN,
+    TOPIC_SCENARIO,
+    TOPIC_TRUTH_ATTITUDE,
+    TOPIC_TRUTH_FIX,
+    TOPIC_TRUTH_VELOCITY,
+    VECTOR3_STAMPED,
+)
 from . import reader
 from .errors import BagError, MessageTypeError, TopicNotFoundError
 

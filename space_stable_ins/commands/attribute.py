@@ -42,7 +42,7 @@ def load_run(path, hours=None):
     if hours is not None:
         checks.positive(hours, "--hours")
     if _is_bag(path):
-        from ..bags import runbag         # errors are BagError, printed by cli.main
+        from ..bags import runbag  # errors are BagError, printed by cli.main
         scn = scenario.loads(runbag.scenario_text(path))
         s = runbag.error_series(path)
         if hours is not None:

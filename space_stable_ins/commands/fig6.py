@@ -108,8 +108,8 @@ def _accuracy_text(s):
 
 
 def run_fig6(args):
-    from ..bags.reader import read_series
     from ..bags import replay as replay_bag
+    from ..bags.reader import read_series
     from ..core import rawdata
     from ..core import units as u
     from .raw import Progress

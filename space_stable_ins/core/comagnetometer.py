@@ -148,7 +148,7 @@ def _discrete(bandwidth_hz, zeta, dt):
         return np.zeros((2, 2)), np.array([1.0, 0.0])
     w = natural_frequency(bandwidth_hz, zeta)
     A = np.array([[0.0, 1.0], [-w * w, -2.0 * zeta * w]])
-    from scipy.signal import cont2discrete      # here, not at import: scipy.signal costs seconds
+    from scipy.signal import cont2discrete  # here, not at import: scipy.signal costs seconds
     Ad, Bd, _, _, _ = cont2discrete((A, np.array([[0.0], [w * w]]), np.array([[1.0, 0.0]]), np.zeros((1, 1))),
                                     dt, method="zoh")
     return Ad, Bd[:, 0].copy()

@@ -45,7 +45,7 @@ class NoiseStream:
         self._interp = {}
 
     def _interp_matrix(self, group):
-        from scipy.sparse import coo_matrix      # here, not at import: a node's start-up does not need it
+        from scipy.sparse import coo_matrix  # here, not at import: a node's start-up does not need it
         """Sparse (n_chunk / group, n_knots + 1) matrix: linear interpolation of the knots to the
         sample mid-times, summed over groups of ``group`` consecutive samples."""
         if group not in self._interp:
@@ -84,7 +84,7 @@ class NoiseStream:
         return normals.reshape(-1, group, N_CH).sum(axis=1, dtype=np.float64)
 
     def next_slow(self, group=1):
-        from scipy.signal import lfilter         # here, not at import (seconds of scipy.signal)
+        from scipy.signal import lfilter  # here, not at import (seconds of scipy.signal)
         """Bias instability + rate random walk of the next chunk, (n_chunk / group, 6); sequential.
 
         With ``group`` > 1 the values are summed over groups of samples (batch engine)."""

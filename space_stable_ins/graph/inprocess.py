@@ -22,8 +22,15 @@ from typing import Any
 
 from ..nodes import contract as t
 from ..nodes.process import EXIT_INCOMPLETE, Finished, NodeParameterError, NodeRuntimeError, Stopped
-from ..report.graph_run import (GraphResult, judge, read_recorder_report, summary_ready, take_diagnostics,
-                                take_errors, write_summary)
+from ..report.graph_run import (
+    GraphResult,
+    judge,
+    read_recorder_report,
+    summary_ready,
+    take_diagnostics,
+    take_errors,
+    write_summary,
+)
 from .domain import DomainError, lease_domain, new_run_id
 from .launch import FAST_DDS_PROFILE, graph_env, node_specs, run_members
 from .options import RECORDER, SIMULATOR, START_ORDER, GraphError, GraphOptions, prepare, with_replay

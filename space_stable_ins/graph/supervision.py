@@ -12,8 +12,8 @@ from ..nodes import contract as t
 from ..nodes.process import EXIT_INCOMPLETE
 from ..report.graph_run import GraphResult, read_back, summary_ready, timing, write_summary
 from .launch import graph_env, node_specs, run_members
-from .shm import clean_dead_segments
 from .options import PLAY, RECORDER, REPLAY, SIMULATOR, with_replay
+from .shm import clean_dead_segments
 from .supervisor import Supervisor, describe_exit, machine_cpu_seconds
 from .watch import Watch
 

@@ -26,8 +26,17 @@ from ..bags.cdr import StampedEncoder
 from ..bags.errors import BagWriteError
 from ..bags.writer import BagWriter, check_new_bag_path, is_bag_dir
 from ..core import rawchecks
-from ..core.rawimport import (RATE_UNITS, SI_UNIT, TIME_UNITS, VOLT_UNITS, ColumnCal, ImportOptionError,
-                              rate_calibration, resolve_unit, split_header_unit)
+from ..core.rawimport import (
+    RATE_UNITS,
+    SI_UNIT,
+    TIME_UNITS,
+    VOLT_UNITS,
+    ColumnCal,
+    ImportOptionError,
+    rate_calibration,
+    resolve_unit,
+    split_header_unit,
+)
 
 #: custom_data key of the import record (YAML mapping)
 IMPORT_KEY = "ssins.import"

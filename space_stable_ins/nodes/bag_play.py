@@ -39,8 +39,16 @@ from .adapters import cdr_stamp_ns, index_of_ns, ns_to_stamp, stamp_ns, with_cdr
 from .bag_recorder import message_class
 from .diagnostics import diagnostic_array
 from .lockstep import CreditGate
-from .params import (RUN_ID, RUN_MEMBERS, RUN_PARAMS, NodeParameterError, Param, check_unknown_parameters,
-                     declare, declare_all)
+from .params import (
+    RUN_ID,
+    RUN_MEMBERS,
+    RUN_PARAMS,
+    NodeParameterError,
+    Param,
+    check_unknown_parameters,
+    declare,
+    declare_all,
+)
 from .play_control import RATE_STEP, Keyboard, create_services
 from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node, stop_requested
 from .qos_file import load_qos_overrides

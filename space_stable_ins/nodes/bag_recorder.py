@@ -34,8 +34,19 @@ from . import contract as t
 from .adapters import cdr_frame_id, cdr_stamp_ns, index_of_ns
 from .guard import InputGuard
 from .lockstep import FlowAcker
-from .params import (FRAME_PARAMS, RUN_ID, RUN_MEMBERS, RUN_PARAMS, NodeParameterError, Param, check_unknown_parameters,
-                     declare, declare_all, declare_frames, explicit_parameters)
+from .params import (
+    FRAME_PARAMS,
+    RUN_ID,
+    RUN_MEMBERS,
+    RUN_PARAMS,
+    NodeParameterError,
+    Param,
+    check_unknown_parameters,
+    declare,
+    declare_all,
+    declare_frames,
+    explicit_parameters,
+)
 from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node, stop_requested, stop_signal_name
 from .roster import RunRoster
 from .spinner import Spinner, steady_clock

@@ -18,14 +18,24 @@ from std_msgs.msg import String
 
 from ..bags import replay as replay_bag
 from ..bags.errors import BagError
-from ..core.replay import ReplayError
 from ..core import scenario as scenario_mod
 from ..core import units
+from ..core.replay import ReplayError
 from . import adapters as ad
 from . import contract as t
 from .diagnostics import diagnostic_array
-from .params import (FRAME_PARAMS, RUN_ID, RUN_PARAMS, SCENARIO_PARAMS, NodeParameterError, Param, declare, declare_all,
-                     declare_frames, load_scenario)
+from .params import (
+    FRAME_PARAMS,
+    RUN_ID,
+    RUN_PARAMS,
+    SCENARIO_PARAMS,
+    NodeParameterError,
+    Param,
+    declare,
+    declare_all,
+    declare_frames,
+    load_scenario,
+)
 from .process import EXIT_OK, NodeRuntimeError, run_node
 from .roster import RunRoster
 from .spinner import Spinner

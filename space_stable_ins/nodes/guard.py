@@ -13,6 +13,7 @@ from .adapters import all_finite, index_of_ns, on_grid, stamp_ns
 from .provenance import OwnStream
 from .spinner import steady_clock
 
+
 class InputGuard:
     """Checks incoming messages; bad ones are dropped with a throttled warning and counted.
 

@@ -20,8 +20,14 @@ from typing import Any
 
 import yaml
 from rclpy.duration import Duration
-from rclpy.qos import (InvalidQoSProfileException, QoSDurabilityPolicy, QoSHistoryPolicy, QoSLivelinessPolicy,
-                       QoSProfile, QoSReliabilityPolicy)
+from rclpy.qos import (
+    InvalidQoSProfileException,
+    QoSDurabilityPolicy,
+    QoSHistoryPolicy,
+    QoSLivelinessPolicy,
+    QoSProfile,
+    QoSReliabilityPolicy,
+)
 
 from .params import NodeParameterError
 

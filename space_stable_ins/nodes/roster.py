@@ -13,6 +13,7 @@ from typing import Any
 from . import contract
 from .spinner import steady_clock
 
+
 class RunRoster:
     """Run identity on ``/ssins/run``: every node of a run announces itself; foreign nodes are found.
 

@@ -31,15 +31,25 @@ from ..core import units
 from ..core.simulator import ServoPlant, make_sensor_simulator
 from . import contract as t
 from . import flow
+from .adapters import CdrWriter, fill_fix, index_of_ns, ns_to_stamp, sample_index, set_vec, vector3_from_cdr
 from .diagnostics import diagnostic_array
 from .guard import InputGuard
 from .lockstep import CreditGate
-from .params import (FRAME_PARAMS, RUN_ID, RUN_PARAMS, SCENARIO_PARAMS, NodeParameterError, Param, declare, declare_all,
-                     declare_frames, load_scenario)
+from .params import (
+    FRAME_PARAMS,
+    RUN_ID,
+    RUN_PARAMS,
+    SCENARIO_PARAMS,
+    NodeParameterError,
+    Param,
+    declare,
+    declare_all,
+    declare_frames,
+    load_scenario,
+)
 from .process import EXIT_OK, NodeRuntimeError, run_node
 from .roster import RunRoster
 from .spinner import Spinner
-from .adapters import CdrWriter, fill_fix, index_of_ns, ns_to_stamp, sample_index, set_vec, vector3_from_cdr
 
 NODE_NAME = t.SIMULATOR
 DEFAULT_CONSUMERS = [t.CONTROLLER, t.MECHANIZATION, t.MONITOR, t.RECORDER]

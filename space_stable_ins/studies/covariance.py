@@ -7,8 +7,15 @@ import time
 import numpy as np
 
 from ..core import units
-from ..core.covariance import (N_STATES, R_, Propagator, horizontal_covariances, lat_east_matrix,
-                               sigmas_and_correlation, system)
+from ..core.covariance import (
+    N_STATES,
+    R_,
+    Propagator,
+    horizontal_covariances,
+    lat_east_matrix,
+    sigmas_and_correlation,
+    system,
+)
 from ..core.scenario import Scenario
 
 __all__ = ["system", "propagate", "joint_epoch_covariance", "compare", "format_comparison", "run_covariance"]

@@ -15,8 +15,17 @@ from .arrays import BagData, TopicData
 from .compare import assert_nav_matches
 from .graphs import GraphRun, GraphTestError, SteppedGraph, run_graph, scenario_file, stepped_graph
 from .nodes import ROS_ENV, quiet_ros_imports, spin_until
-from .stats import (BudgetResult, NeesResult, RunPool, assert_nees, assert_within_budget, budget_sigma,
-                    enu_errors, monte_carlo_scenario, nees)
+from .stats import (
+    BudgetResult,
+    NeesResult,
+    RunPool,
+    assert_nees,
+    assert_within_budget,
+    budget_sigma,
+    enu_errors,
+    monte_carlo_scenario,
+    nees,
+)
 
 __all__ = ["ROS_ENV", "BagData", "BudgetResult", "GraphRun", "GraphTestError", "NeesResult", "NodeProcess",
            "RunPool", "SteppedGraph", "TopicData", "assert_nav_matches", "assert_nees", "assert_within_budget",

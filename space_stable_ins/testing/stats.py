@@ -260,7 +260,6 @@ def monte_carlo_scenario(scenario: Any, index: int, draw: str = "normal") -> Any
 
     from ..core import scenario as scenario_mod
     from ..studies import montecarlo
-
     from .graphs import scenario_file
     if not isinstance(scenario, scenario_mod.Scenario):
         with tempfile.TemporaryDirectory() as d:
