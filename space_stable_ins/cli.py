@@ -32,7 +32,7 @@ def one_line(exc):
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def build_parser():
     """The ``ssins`` parser (built once per process: parsing does not change it)."""
     parser = Parser(prog="ssins", description=__doc__.splitlines()[0])

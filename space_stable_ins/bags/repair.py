@@ -479,7 +479,7 @@ def _build(bag, files, storage, standalone, tmp, progress):
             per_file.append((db.topics, db.t_min, db.t_max))
     custom, restored = restore_custom(custom, small)
     custom[runbag.REPAIR_KEY] = yaml.safe_dump({
-        "repaired": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "repaired": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "by": "ssins bag repair", "dropped": dropped or None, "restored": restored or None}, sort_keys=False)
     info = bag_metadata(storage, files, per_file, custom)
     inner = meta.serialized(info)

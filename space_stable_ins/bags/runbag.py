@@ -276,7 +276,7 @@ def format_time(ns: int) -> str:
     """Bag time as ``ros2 bag info`` shows it: seconds, plus the UTC date for wall-clock stamps."""
     s = f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d} s"
     if ns >= WALL_CLOCK_NS:
-        when = datetime.datetime.fromtimestamp(ns // 1_000_000_000, datetime.timezone.utc)
+        when = datetime.datetime.fromtimestamp(ns // 1_000_000_000, datetime.UTC)
         s += f" ({when:%Y-%m-%d %H:%M:%S} UTC)"
     return s
 

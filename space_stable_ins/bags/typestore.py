@@ -9,7 +9,7 @@ definition (mcap schema record / sqlite3 ``message_definitions`` table) and
 can be decoded by any independent reader.  No ``rclpy`` import.
 """
 
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 from rosbags.typesys import Stores, get_types_from_msg
@@ -46,7 +46,7 @@ def custom_types(directory=None):
     return types
 
 
-@lru_cache(maxsize=None)
+@cache
 def get_typestore():
     """A ``ROS2_JAZZY`` type store with the package's messages registered (cached)."""
     store = _rosbags_typestore(Stores.ROS2_JAZZY)

@@ -208,7 +208,7 @@ def parse_start(text: str | None) -> int:
             raise ImportOptionError(f"--start {text!r}: give seconds since the Unix epoch or an ISO 8601 "
                                     f"time (2024-03-01T12:00:00Z)") from None
         if d.tzinfo is None:
-            d = d.replace(tzinfo=dt.timezone.utc)
+            d = d.replace(tzinfo=dt.UTC)
         v = d.timestamp()
     if not math.isfinite(v):
         raise ImportOptionError(f"--start {text!r} is not finite")
@@ -216,7 +216,7 @@ def parse_start(text: str | None) -> int:
 
 
 def iso(ns: int) -> str:
-    return dt.datetime.fromtimestamp(ns * 1e-9, dt.timezone.utc).isoformat().replace("+00:00", "Z")
+    return dt.datetime.fromtimestamp(ns * 1e-9, dt.UTC).isoformat().replace("+00:00", "Z")
 
 
 def _per_axis(d, axis):
