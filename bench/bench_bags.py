@@ -114,7 +114,7 @@ def main():
             with BagWriter(root / "w_ours") as w:
                 conn = w.add_topic(TOPIC, COMAG_SAMPLE)
                 write = w.write
-                for t, row in zip(log.tolist(), M):
+                for t, row in zip(log.tolist(), M, strict=True):
                     write(conn, t, row.tobytes())
 
         def rosbags_per_message():
@@ -122,7 +122,7 @@ def main():
             w.open()
             conn = w.add_connection(TOPIC, COMAG_SAMPLE, typestore=get_typestore())
             write = w.write
-            for t, row in zip(log.tolist(), M):
+            for t, row in zip(log.tolist(), M, strict=True):
                 write(conn, t, row.tobytes())
             w.close()
         print("write the same rows                total s       msg/s")

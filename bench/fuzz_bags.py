@@ -34,7 +34,7 @@ def main():
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory(prefix="ssins_fuzz_") as root:
             counts, bugs, wrong = run(root, storage, args.cases, args.seed,
-                                      on_case=lambda i, _c: progress(i / args.cases))
+                                      on_case=lambda i, _c, progress=progress: progress(i / args.cases))
         el = time.perf_counter() - t0
         print(f"{storage}: {args.cases} damaged bags in {el:.0f} s: original data {counts['correct']}, "
               f"BagError {counts['bag_error']}, other data (undetected damage) {counts['wrong']}, "

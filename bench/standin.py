@@ -95,7 +95,7 @@ class StandIn(Node):
                 fix.header.stamp = msg.header.stamp
                 self.out[0].publish(fix)
             else:
-                for pub, sign in zip(self.out, (1.0, -1.0)):
+                for pub, sign in zip(self.out, (1.0, -1.0), strict=True):
                     v = self.V3()
                     v.header.stamp = msg.header.stamp
                     v.vector.x, v.vector.y = t, sign * t

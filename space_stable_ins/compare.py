@@ -291,7 +291,7 @@ def format_table(cmp):
                       "(reference)" if row["max_diff_vs_ref_nmi"] is None and row["run"] == cmp.runs[0].label
                       else _g(row["max_diff_vs_ref_nmi"], 3)])
     widths = [max(len(r[i]) for r in lines) for i in range(len(head))]
-    text = ["  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+    text = ["  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))
             for r in lines]
     text.insert(1, "  ".join("-" * w for w in widths))
     return "errors in nmile (east = (R_N + h) cos L d_lambda)\n" + "\n".join(text)

@@ -82,9 +82,9 @@ def plot_compare_errors(path, runs, diffs):
             h = s["t"] / units.HOUR
             keep = h <= hi * 1.02 if hi is not None else slice(None)
             label = f"{r.label} ({r.engine})"
-            for ax, y in zip(axes[:, col], (s["lat"], s["lon"], np.hypot(s["lat"], s["lon"]))):
+            for ax, y in zip(axes[:, col], (s["lat"], s["lon"], np.hypot(s["lat"], s["lon"])), strict=True):
                 ax.plot(h[keep], y[keep], label=label, **_run_style(i))
-        for ax, name in zip(axes[:, col], ("latitude error", "east error", "radial error")):
+        for ax, name in zip(axes[:, col], ("latitude error", "east error", "radial error"), strict=True):
             ax.set_ylabel(f"{name} [nmile]")
             ax.grid(True, alpha=0.3)
         axes[-1, col].set_xlabel("time [h]")

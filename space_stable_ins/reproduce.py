@@ -115,7 +115,7 @@ def write_fig3(results, directory):
                                        analytic=(res.analytic_lat_nmi, res.analytic_lon_nmi),
                                        title=f"Single error {case} (Fig. 3 style), L = {LATITUDE_DEG} deg"))
     fig, axes = plt.subplots(len(results), 2, figsize=(11, 2.0 * len(results)), sharex=True)
-    for row, (case, res) in zip(axes, results.items()):
+    for row, (case, res) in zip(axes, results.items(), strict=True):
         h = res.t / units.HOUR
         for ax, sim, ana, name in ((row[0], res.lat_err_nmi, res.analytic_lat_nmi, "lat"),
                                    (row[1], res.lon_err_nmi, res.analytic_lon_nmi, "lon")):

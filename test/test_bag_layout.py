@@ -43,7 +43,7 @@ def _bag(path, storage="mcap", n=2000, custom=None, topics=("/v",), flush_every=
     with BagWriter(path, storage) as w:
         for topic in topics:
             conn = w.add_topic(topic, VEC, DATA_QOS)
-            for k, (t, row) in enumerate(zip(stamps.tolist(), M), 1):
+            for k, (t, row) in enumerate(zip(stamps.tolist(), M, strict=True), 1):
                 w.write(conn, t, row.tobytes())
                 if k % flush_every == 0:
                     w.flush()                       # a chunk per flush, as the recorder makes them
@@ -155,7 +155,7 @@ def test_a_full_disk_is_one_error_and_the_flushed_part_repairs_elsewhere(tmp_pat
     conn = w.add_topic("/v", VEC)
     written = flushed = 0
     with pytest.raises(BagWriteError) as err:
-        for t, row in zip(stamps.tolist(), M):
+        for t, row in zip(stamps.tolist(), M, strict=True):
             w.write(conn, t, row.tobytes())
             written += 1
             if written % 2000 == 0:
@@ -188,9 +188,9 @@ def test_info_shows_tainted_time_bases_and_every_ssins_entry(tmp_path):
     imported = {"source": "comag_2024-03-01.csv", "bytes": 123456, "sha256": "ab" * 32, "options": {"rate_hz": 200}}
     with BagWriter(bag) as w:
         a, d = w.add_topic("/v", VEC), w.add_topic("/diagnostics", VEC)
-        for t, row in zip(stamps.tolist(), M):
+        for t, row in zip(stamps.tolist(), M, strict=True):
             w.write(a, t, row.tobytes())
-        for t, row in zip(wall.tolist(), Mw):
+        for t, row in zip(wall.tolist(), Mw, strict=True):
             w.write(d, t, row.tobytes())
         w.set_custom_data(runbag.TAINTED_KEY, yaml.safe_dump({"topics": ["/v"], "first_ns": 10_000_000,
                                                               "last_ns": 20_000_000, "reason": "foreign publisher"}))

@@ -6,6 +6,7 @@ rest runs ``ssins bag play`` (or the node) as a process on small bags written he
 a node of the test's own context.  Every test stays within a few seconds.
 """
 
+import itertools
 import os
 import pty
 import re
@@ -513,7 +514,7 @@ def test_loop_with_delay_and_clock_rate_ends_the_stream_when_stopped(how, play, 
     assert all(span - 0.03 <= arrival[i * n + n - 1] - arrival[i * n] <= span + 0.15 for i in (0, 1))  # rate 1
     values = [v for v, _ in lis.clock]
     assert values and all(0 <= v <= stamps[-1] + 10**8 for v in values)    # the play clock, in bag time
-    assert any(b < a for a, b in zip(values, values[1:]))                  # back to the start at a new pass
+    assert any(b < a for a, b in itertools.pairwise(values))                  # back to the start at a new pass
     t_clock = [a for _, a in lis.clock if arrival[0] <= a <= arrival[2 * n]]
     rate = (len(t_clock) - 1) / (t_clock[-1] - t_clock[0])
     assert 30 <= rate <= 55, rate                                          # 50 Hz of wall time (loaded machine)

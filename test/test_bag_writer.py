@@ -33,7 +33,7 @@ def _write(path, storage, bulk):
             if bulk:
                 w.write_block(conn, stamps[part], M[part])
             else:
-                for t, row in zip(stamps[part].tolist(), M[part]):
+                for t, row in zip(stamps[part].tolist(), M[part], strict=True):
                     w.write(conn, t, row.tobytes())
             assert w.flush()
         w.set_custom_data("k", "v")

@@ -12,6 +12,7 @@ batch engines run (as the old code did) so that a late traceback shows as a trac
 """
 
 import contextlib
+import functools
 import importlib
 import io
 import os
@@ -494,7 +495,7 @@ def test_memory_estimates_bound_the_measured_peak():
     for name, (run, estimate, scn, hours) in cases_.items():
         short, long_ = scn.with_changes(duration_h=hours), scn.with_changes(duration_h=2 * hours)
         run(scn.with_changes(duration_h=0.05))                      # compiled, caches warm
-        ratio = (_peak_bytes(lambda: run(long_)) - _peak_bytes(lambda: run(short))) / (
+        ratio = (_peak_bytes(functools.partial(run, long_)) - _peak_bytes(functools.partial(run, short))) / (
             estimate(long_) - estimate(short))
         assert 1 / 8 <= ratio <= 1, (name, ratio)
 

@@ -109,7 +109,7 @@ def test_stamped_encoder_matches_rosbags_and_decodes_back(data, msgtype, frame_i
     for i in range(n):
         sec, nsec = divmod(int(stamps[i]), 10**9)
         flat = {"header.stamp.sec": sec, "header.stamp.nanosec": nsec, "header.frame_id": frame_id,
-                **dict(zip(enc.fields, values[i].tolist()))}
+                **dict(zip(enc.fields, values[i].tolist(), strict=True))}
         assert bytes(STORE.serialize_cdr(_build(msgtype, flat), msgtype)) == M[i].tobytes()
 
 

@@ -110,7 +110,7 @@ def test_fix_covariance_is_the_covariance_analysis(name):
     assert lazy.t[-1] == pytest.approx(core_cov.FIX_SEGMENTS[0][1])  # the first segment only
     asked = [lazy.variances(t_s) for t_s in t[:500]] + [lazy.variances(t)]
     ahead = [fc.variances(t_s) for t_s in t[:500]] + [fc.variances(t)]
-    for a, b in zip(asked, ahead):
+    for a, b in zip(asked, ahead, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=0)
     assert len(fc.t) == 1 + 600 + 240 + 150 + 10050 and not fc.approximations
 

@@ -153,7 +153,7 @@ def test_sensor_simulator_with_fake_consumer(ros_context, ssins_node, spin_until
     gyro_var, accel_var = scn.errors.sample_variances(IMU_DT)
     assert gyro_var[0] == pytest.approx((1e-5 * units.DEG_PER_SQRT_HOUR) ** 2 / IMU_DT)
     core = SensorSimulatorCore(scn)
-    for k, (m, a) in enumerate(zip(imus, col[tc.TOPIC_GIMBAL_ANGLES])):
+    for k, (m, a) in enumerate(zip(imus, col[tc.TOPIC_GIMBAL_ANGLES], strict=True)):
         s = core.step(ideal_servo=True)
         if k % 97 == 0 or k == n - 1:
             assert m.header.frame_id == "stable_element"
@@ -244,7 +244,7 @@ def test_mechanization_matches_core_and_survives_bad_input(ros_context, ssins_no
     # the fix covariance: core.covariance.FixCovariance of the scenario at the same times (the whole table
     # computed ahead here; the node's grows on demand: the same values, test_covariance.py)
     fix_cov = FixCovariance(scn)
-    for fix, vel, att, (out, euler) in zip(fixes, vels, atts, expected):
+    for fix, vel, att, (out, euler) in zip(fixes, vels, atts, expected, strict=True):
         assert ad.stamp_to_sec(fix.header.stamp) == pytest.approx(out.t, abs=1e-9)
         assert fix.latitude == pytest.approx(math.degrees(out.llh[0]), abs=1e-9)
         assert fix.longitude == pytest.approx(math.degrees(out.llh[1]), abs=1e-9)

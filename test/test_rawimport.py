@@ -209,7 +209,7 @@ def test_csv_import_allan_and_replay(lab_csv, tmp_path, capsys):
                                np.interp(t[1000:1003], t[[999, 1003]], y[[999, 1003]]), rtol=1e-12)
     assert np.isnan(s.values["probe_px"]).all()            # not measured
     # Allan: N = sigma sqrt(dt) (white rate noise); the bias is the mean
-    for f, sigma, bias in zip(("rate_x", "rate_y"), SIGMA_DEG_H, BIAS_DEG_H):
+    for f, sigma, bias in zip(("rate_x", "rate_y"), SIGMA_DEG_H, BIAS_DEG_H, strict=True):
         fit = allan.oadev(s.values[f], RATE).fit()
         assert fit.arw / u.DEG_PER_SQRT_HOUR == pytest.approx(sigma * np.sqrt(1 / RATE) / 60, rel=0.08)
         assert s.values[f].mean() / u.DEG_PER_HOUR == pytest.approx(bias, abs=4 * sigma / np.sqrt(N))
@@ -342,7 +342,7 @@ def test_whitespace_columns_volts_and_errors(tmp_path, capsys):
     t, x, y = record(3000, seed=5)
     volts = 0.25 * x + 1.5                                 # V = K Omega + V0, K = 0.25 V/(deg/h)
     path = tmp_path / "ws.dat"
-    lines = [f"  {a:.17g}   {b:.17g}\t{c:.17g} " for a, b, c in zip(t, volts, np.full(3000, 463.15))]
+    lines = [f"  {a:.17g}   {b:.17g}\t{c:.17g} " for a, b, c in zip(t, volts, np.full(3000, 463.15), strict=True)]
     path.write_text("\n".join(lines[:10] + ["   % hello"] + lines[10:]) + "\n")
     out = tmp_path / "ws_bag"
     rc, text, err = run_cli(capsys, path, "--out", out, "--rate", RATE, "--time", "1", "--x", "2", "--unit",

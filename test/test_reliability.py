@@ -175,7 +175,7 @@ def test_sigterm_and_sigint_exit_143_and_130_with_one_failed_line(tmp_path, ros_
         with open(log, "w") as out:
             p = subprocess.Popen(_graph_cmd(tmp_path, name), env=env, stdout=out, stderr=subprocess.STDOUT)
         if when == "recording":     # "sim 0.0" comes 3 s after the start, and a loaded machine may not record yet
-            assert _wait_for(p, log, "sim 0.0") and _wait_until(lambda: (bag / "metadata.yaml").exists()
+            assert _wait_for(p, log, "sim 0.0") and _wait_until(lambda bag=bag: (bag / "metadata.yaml").exists()
                                                                 or any(bag.glob("*.mcap"))), log.read_text()
         else:
             assert _wait_for(p, log, "ssins graph: scenario"), log.read_text()

@@ -223,11 +223,13 @@ def test_a_rate_2_play_on_a_busy_machine_gives_the_bags_fixes_or_is_not_ok(ssins
     assert monitor.wait(30.0) in (0, 3), monitor.describe()
     assert "Traceback" not in mech.log() + monitor.log()
     nav = run.nav
-    expected = list(zip(np.round(nav.t * 1e9).astype(np.int64), nav["latitude"], nav["longitude"], nav["altitude"]))
+    expected = list(zip(np.round(nav.t * 1e9).astype(np.int64), nav["latitude"], nav["longitude"], nav["altitude"],
+                        strict=True))
     if mech_exit == 0:
         assert len(got) == len(expected) == run.scenario.n_nav, (len(got), len(expected))
-        worst = max(max(abs(a - b) for a, b in zip(g[1:], e[1:])) for g, e in zip(got, expected))
-        assert max(abs(g[0] - int(e[0])) for g, e in zip(got, expected)) < 1000      # the same stamps
+        worst = max(max(abs(a - b) for a, b in zip(g[1:], e[1:], strict=True))
+                    for g, e in zip(got, expected, strict=True))
+        assert max(abs(g[0] - int(e[0])) for g, e in zip(got, expected, strict=True)) < 1000      # the same stamps
         assert worst < 1e-9, f"exit 0 with fixes off the bag's by {worst:g}"
     else:
         assert mech_exit == 3, mech.describe()

@@ -442,7 +442,7 @@ def _scan_chunk(scan, rec, start, end, keep):
         a, b = scan.spans.get(c, (int(pairs[0, 0]), int(pairs[-1, 0])))
         scan.spans[c] = (min(a, int(pairs[0, 0])), max(b, int(pairs[-1, 0])))
         if scan.channels[c].topic in keep:
-            scan.small.setdefault(c, []).extend(bytes(arr[o:o + n]) for o, n in zip(doff[sel], dlen[sel]))
+            scan.small.setdefault(c, []).extend(bytes(arr[o:o + n]) for o, n in zip(doff[sel], dlen[sel], strict=True))
     t0, t1 = (int(log.min()), int(log.max())) if len(log) else (rec.message_start_time, rec.message_end_time)
     if len(log):
         scan.t_min, scan.t_max = min(scan.t_min, t0), max(scan.t_max, t1)

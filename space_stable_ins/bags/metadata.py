@@ -68,7 +68,7 @@ def bag_metadata(storage: str, files: list, per_file: list, custom: dict, compre
             else:
                 merged[key] = Topic(t.name, t.msgtype, t.serialization_format, t.qos, t.type_hash, t.count)
     file_info, starts, ends = [], [], []
-    for f, (topics, t0, t1) in zip(files, per_file):
+    for f, (topics, t0, t1) in zip(files, per_file, strict=True):
         n = sum(t.count for t in topics)
         if n:
             starts.append(t0)

@@ -486,7 +486,7 @@ def _build(bag, files, storage, standalone, tmp, progress):
     if storage == "mcap":
         total = max(1, sum(s.end for s in scans))
         done = 0
-        for f, scan in zip(files, scans):
+        for f, scan in zip(files, scans, strict=True):
             step = (lambda x, d=done, s=scan: progress((d + x * s.end) / total)) if progress else None
             write_mcap(scan, tmp / f.name, inner, step)
             done += scan.end

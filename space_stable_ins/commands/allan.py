@@ -78,7 +78,7 @@ def run(args):
     print(f"RMS about the mean: {replay.rms(y - y.mean()) / u.DEG_PER_HOUR:.4g} deg/h")
     print(fit.format())
     print("tau (s)        ADEV (deg/h)")
-    for t, a in zip(res.taus, res.adev):
+    for t, a in zip(res.taus, res.adev, strict=True):
         print(f"{t:12.5g}   {a / u.DEG_PER_HOUR:.5g}")
     if args.plot:
         allan.plot(res, args.plot, fit, title=f"{args.topic} {field}")

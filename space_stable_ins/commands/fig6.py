@@ -205,7 +205,7 @@ def _plot_raw(series, path, u):
     m60 = max(1, int(round(60.0 / dt)))
     names = list(series.values)
     fig, axes = plt.subplots(len(names), 1, figsize=(9, 2.6 * len(names) + 0.8), sharex=True, squeeze=False)
-    for ax, name in zip(axes[:, 0], names):
+    for ax, name in zip(axes[:, 0], names, strict=True):
         y = series.values[name] / u.DEG_PER_HOUR
         ax.plot(_block_mean(t, m1) / 3600, _block_mean(y, m1), lw=0.3, color="0.6", label="1-s mean")
         ax.plot(_block_mean(t, m60) / 3600, _block_mean(y, m60), lw=1.0, color="C0", label="60-s mean")

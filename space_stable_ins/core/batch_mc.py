@@ -217,7 +217,8 @@ class SlowBlock:
         rngs = [np.random.Generator(np.random.SFC64(np.random.SeedSequence([s, self.chunk, 3])))
                 for s in self.seeds]
         if self.gm is None:
-            self.gm = np.array([st.gm_sigma * rng.standard_normal(6) for st, rng in zip(self.streams, rngs)])
+            self.gm = np.array([st.gm_sigma * rng.standard_normal(6)
+                                for st, rng in zip(self.streams, rngs, strict=True)])
         for j, rng in enumerate(rngs):
             rng.standard_normal(out=self.w[j])
         _ar1_rw(self.gm, self.rw, self.phi, self.q, self.step, self.w, self.knots)
@@ -271,7 +272,7 @@ def run_many(scns, progress=None):
     no_knots = np.empty((R, 0, 6))
     for ch in nav_chunks(ref):
         c, steps = ch.index, ch.steps
-        for j, (s, st) in enumerate(zip(scns, streams)):
+        for j, (s, st) in enumerate(zip(scns, streams, strict=True)):
             if st.has_white:
                 white_step_normals(s.seed, c, white[j, :steps])
         knots = slow.next_knots()

@@ -294,7 +294,7 @@ def check_timestamps(t_ns, *, allow_reorder=False, allow_duplicates=False, max_g
     missing = step[gap_i] - 1
     rep.n_gaps = int(gap_i.size)
     rep.n_filled = int(missing.sum())
-    rep.gaps = [(round(float(x[i]), 6), int(m)) for i, m in zip(gap_i[:10], missing[:10])]
+    rep.gaps = [(round(float(x[i]), 6), int(m)) for i, m in zip(gap_i[:10], missing[:10], strict=True)]
     if gap_i.size:
         worst = int(np.argmax(missing))
         if missing[worst] * dt > max_gap_s + 0.5 * dt:
@@ -367,7 +367,7 @@ def extract_random_error(y, dt, detrend="linear", regressors=None):
     coef = np.linalg.solve(G, b)
     e = y - coef @ A
     out = {}
-    for name, c, s in zip(names, coef, scales):
+    for name, c, s in zip(names, coef, scales, strict=True):
         out[name] = float(c * s)
     return e, out
 

@@ -266,7 +266,7 @@ def integrated_specific_force_i(traj, t0, T):
         return np.stack([S * f_e[0] - Cs * f_e[1], Cs * f_e[0] + S * f_e[1],
                          np.full_like(tm, T * f_e[2])], -1)
     out = np.zeros(t0.shape + (3,))
-    for x, wt in zip(_GL_X, _GL_W):
+    for x, wt in zip(_GL_X, _GL_W, strict=True):
         t = t0 + x * T
         f_e = traj.specific_force_e(t)
         f_i = np.einsum("...ji,...j->...i", earth.C_ie(t), f_e)   # C_e^i = (C_i^e)^T
@@ -276,7 +276,7 @@ def integrated_specific_force_i(traj, t0, T):
 
 def _gauss_specific_force_i(traj, t0, T):
     out = np.zeros(np.shape(t0) + (3,))
-    for x, wt in zip(_GL_X, _GL_W):
+    for x, wt in zip(_GL_X, _GL_W, strict=True):
         t = t0 + x * T
         f_e = traj.specific_force_e(t)
         out += wt * T * np.einsum("...ji,...j->...i", earth.C_ie(t), f_e)
@@ -294,7 +294,7 @@ def _piecewise_specific_force_i(traj, t0, T):
     if len(bps):
         i0 = np.searchsorted(flat, bps - T, side="right")
         i1 = np.searchsorted(flat, bps, side="left")
-        hit = np.unique(np.concatenate([np.arange(a, b) for a, b in zip(i0, i1)] or [np.zeros(0, int)]))
+        hit = np.unique(np.concatenate([np.arange(a, b) for a, b in zip(i0, i1, strict=True)] or [np.zeros(0, int)]))
         for k in hit.astype(int):
             a, b = flat[k], flat[k] + T
             cuts = np.concatenate([[a], bps[(bps > a) & (bps < b)], [b]])

@@ -208,7 +208,7 @@ class ArraySource:
             if units is not None:
                 units = [_text(x) for x in np.atleast_1d(units)]
                 if len(units) == len(self.labels):
-                    self.units = dict(zip(self.labels, units))
+                    self.units = dict(zip(self.labels, units, strict=True))
         elif units is not None and obj.ndim == 1 and not obj.dtype.names:
             self.units = {self.labels[0]: _text(units)}
         self.n = int(obj.shape[0])

@@ -120,7 +120,7 @@ class CdrWriter:
     def encode(self, stamp_ns_, *vectors):
         buf = self._buf
         struct.pack_into("<iI", buf, 4, *divmod(int(stamp_ns_), 1_000_000_000))
-        for at, v in zip(self._at, vectors):
+        for at, v in zip(self._at, vectors, strict=True):
             struct.pack_into("<3d", buf, at, float(v[0]), float(v[1]), float(v[2]))
         return bytes(buf)
 

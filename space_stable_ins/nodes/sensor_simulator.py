@@ -281,7 +281,7 @@ class SensorSimulatorNode(Node):
             if sent:
                 self.gate.running()
             else:
-                self.gate.blocked(self.k, lambda: self._describe(reason))
+                self.gate.blocked(self.k, lambda reason=reason: self._describe(reason))
 
     def _run_realtime(self, until):
         if self.pacer.t0 is None:

@@ -24,7 +24,7 @@ def plot_bode(path: str | Path, loops: list, reference: tuple | None = None,
         am, ap = axes[0, col], axes[1, col]
         colors = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(items), 1)))
         extra = [(reference, "k")] if reference is not None and mode == "rate" else []
-        for (label, loop), color in list(zip(items, colors)) + extra:
+        for (label, loop), color in list(zip(items, colors, strict=False)) + extra:
             f = servo.frequency_grid(loop.design, loop.dt, 3000)
             f = f[f >= 1e-2]
             h = loop.response(f)
@@ -99,7 +99,7 @@ def plot_error_growth(path: str | Path, rows: list, hours: float) -> str:
     """Attitude knowledge error from the read-out noise vs time (window), extended as D sqrt(t); navigation."""
     fig, (ak, an) = plt.subplots(2, 1, figsize=(10, 8))
     bws = sorted({r.bandwidth_hz for r in rows})
-    colors = dict(zip(bws, plt.cm.viridis(np.linspace(0.0, 0.9, max(len(bws), 1)))))
+    colors = dict(zip(bws, plt.cm.viridis(np.linspace(0.0, 0.9, max(len(bws), 1))), strict=False))
     for r in rows:
         k = r.series.get("knowledge")
         if not k:

@@ -35,7 +35,7 @@ def budget_vs_latitude(path, sweep, target_nmi, days, units_by_term, paper=None)
     fig, axes = plt.subplots(1, len(groups), figsize=(3.3 * len(groups), 3.6))
     axes = np.atleast_1d(axes)
     shown = {"deg/h": "°/h", "arcsec": "″", "ug": "µg"}
-    for ax, (unit, names) in zip(axes, groups.items()):
+    for ax, (unit, names) in zip(axes, groups.items(), strict=True):
         for n in names:
             y = np.asarray(sweep[n], float)
             y[~np.isfinite(y)] = np.nan
@@ -100,7 +100,7 @@ def attribution_stack(path, t, parts, full, residual, title):
     for ax, k, lab in ((axes[0], 0, "latitude"), (axes[1], 1, "east")):
         pos_base = np.zeros_like(h)
         neg_base = np.zeros_like(h)
-        for c, n in zip(colors, names):
+        for c, n in zip(colors, names, strict=False):
             y = np.asarray(parts[n][k])
             pos = np.clip(y, 0, None)
             neg = np.clip(y, None, 0)
@@ -138,7 +138,7 @@ def physics_requirements(path, rows, title):
     y = np.arange(len(rows))
     ax.barh(y + 0.2, vals, 0.4, label="alone")
     ax.barh(y - 0.2, alloc, 0.4, label="allocated (RSS share)")
-    ax.set_yticks(y, [f"{lab} [{r['unit']}]" for lab, r in zip(labels, rows)], fontsize=8)
+    ax.set_yticks(y, [f"{lab} [{r['unit']}]" for lab, r in zip(labels, rows, strict=True)], fontsize=8)
     ax.set_xscale("log")
     ax.set_xlabel("allowed change (stability)")
     ax.set_title(title, fontsize=10)

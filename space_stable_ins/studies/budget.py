@@ -41,7 +41,7 @@ def max_radial(resp, values):
 def sensitivities(names, hours, lat_deg, step_s=60.0):
     """k_i: max radial error (nmile) over [0, hours] per users' unit of each term (Eq. 12/14)."""
     resp = T.response_matrix(names, time_grid(hours, step_s), np.radians(lat_deg))
-    return {n: float(np.max(np.hypot(r[0], r[1]))) for n, r in zip(names, resp)}
+    return {n: float(np.max(np.hypot(r[0], r[1]))) for n, r in zip(names, resp, strict=True)}
 
 
 def sign_range(names, values, hours, lat_deg, step_s=300.0):
@@ -58,8 +58,8 @@ def sign_range(names, values, hours, lat_deg, step_s=300.0):
         worst[i:i + 256] = np.max(np.hypot(e[:, 0], e[:, 1]), axis=1)
     lo, hi = int(np.argmin(worst)), int(np.argmax(worst))
     return {"min_nmi": float(worst[lo]), "max_nmi": float(worst[hi]),
-            "signs_min": dict(zip(names, signs[lo].astype(int).tolist())),
-            "signs_max": dict(zip(names, signs[hi].astype(int).tolist())),
+            "signs_min": dict(zip(names, signs[lo].astype(int).tolist(), strict=True)),
+            "signs_max": dict(zip(names, signs[hi].astype(int).tolist(), strict=True)),
             "fraction_of_signs": lambda target: float(np.mean(worst <= target)),
             "all_positive_nmi": float(worst[0])}
 
@@ -126,7 +126,8 @@ def run_budget(target_nmi=1.0, days=7.0, lat_deg=40.0, names=DEFAULT_TERMS, chec
     pnames = T.PAPER_SET
     pvals = [T.TERMS[n].paper for n in pnames]
     prange = sign_range(pnames, pvals, hours, lat_deg)
-    paper_set = {"terms": dict(zip(pnames, pvals)), "max_radial_nmi_range": [prange["min_nmi"], prange["max_nmi"]],
+    paper_set = {"terms": dict(zip(pnames, pvals, strict=True)),
+                 "max_radial_nmi_range": [prange["min_nmi"], prange["max_nmi"]],
                  "all_positive_nmi_eq14": prange["all_positive_nmi"], "signs_min": prange["signs_min"],
                  "signs_max": prange["signs_max"],
                  "fraction_of_signs_meeting_target": prange["fraction_of_signs"](target_nmi),

@@ -51,7 +51,7 @@ def joint_epoch_covariance(scn: Scenario, t: np.ndarray, epochs: list, draw: str
     H = np.zeros((2, N_STATES))
     H[:, R_] = units.to_nmile(lat_east_matrix(scn))
     out = np.zeros((2 * len(epochs), 2 * len(epochs)))
-    for i, (ki, Pi) in enumerate(zip(epochs, kept)):
+    for i, (ki, Pi) in enumerate(zip(epochs, kept, strict=True)):
         for j in range(i, len(epochs)):
             block = H @ np.linalg.matrix_power(Phi, epochs[j] - ki) @ Pi @ H.T
             out[2 * j:2 * j + 2, 2 * i:2 * i + 2] = block

@@ -225,7 +225,7 @@ def statistics(lat, lon):
            "lon_std": lon.std(0, ddof=1) if len(lon) > 1 else np.zeros(lon.shape[1]),
            "lat_rms": np.sqrt(np.mean(lat ** 2, 0)), "lon_rms": np.sqrt(np.mean(lon ** 2, 0)),
            "radial_mean": radial.mean(0), "radial_rms": np.sqrt(np.mean(radial ** 2, 0))}
-    for q, v in zip(PERCENTILES, np.percentile(radial, PERCENTILES, axis=0)):
+    for q, v in zip(PERCENTILES, np.percentile(radial, PERCENTILES, axis=0), strict=True):
         out[f"radial_p{q:02d}"] = v
     out["cep"] = out["radial_p50"]           # circular error probable: the radius holding 50 % of the runs
     return out

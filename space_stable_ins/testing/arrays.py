@@ -112,7 +112,7 @@ def _deserialized(messages: list[Any], log_ns: np.ndarray) -> tuple[np.ndarray, 
         leaves(m, "", row)
         rows.append(row)
     stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec if hasattr(m, "header") else t * 1e-9
-                       for m, t in zip(messages, log_ns)])
+                       for m, t in zip(messages, log_ns, strict=True)])
     fields = {}
     for k in (rows[0] if rows else {}):
         if k.startswith("header.stamp."):
