@@ -112,7 +112,7 @@ def report(label, res, show_drops=True):
         print("  IMU samples: " + ", ".join(f"{k} {v}" for k, v in rows.items()))
         bad = {k: v for k, v in lost.items() if v} | {k: v for k, v in dropped.items() if v}
         print(f"  dropped: {sum(lost.values()) + sum(dropped.values())} "
-              f"({'none' if not bad else bad}); node counters {dropped}")
+              f"({bad or 'none'}); node counters {dropped}")
         ok = not bad
     return ok, util
 

@@ -5,6 +5,7 @@ Messages are JSON, NUL-terminated, on the child's fds 3 (commands) and 4 (replie
 """
 
 import base64
+import contextlib
 import fcntl
 import json
 import os
@@ -34,7 +35,7 @@ class Chromium:
             os.dup2(b, 4)
 
         os.makedirs(profile_dir, exist_ok=True)
-        self._log = open(os.path.join(profile_dir, "chromium.log"), "wb")
+        self._log = open(os.path.join(profile_dir, "chromium.log"), "wb")  # noqa: SIM115 -- the browser's stderr while it runs
         self.proc = subprocess.Popen(
             [EXECUTABLE, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--hide-scrollbars",
              "--remote-debugging-pipe", f"--user-data-dir={profile_dir}", "about:blank"],
@@ -109,20 +110,16 @@ class Chromium:
         return path
 
     def close(self):
-        try:
+        with contextlib.suppress(ChromiumError, OSError):
             self.send("Browser.close", session=False)
-        except (ChromiumError, OSError):
-            pass
         try:
             self.proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
         for fd in (self._cmd_w, self._out_r):
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)
-            except OSError:
-                pass
         self._log.close()
 
     def __enter__(self):

@@ -248,10 +248,9 @@ def test_writer_refuses_existing_and_cleans_up(tmp_path):
     with pytest.raises(BagWriteError, match="exists already"):
         BagWriter(p)
     q = tmp_path / "c"
-    with pytest.raises(RuntimeError):
-        with BagWriter(q) as w:
-            w.add_topic("/a", tsm.VECTOR3_STAMPED)
-            raise RuntimeError("boom")
+    with pytest.raises(RuntimeError), BagWriter(q) as w:
+        w.add_topic("/a", tsm.VECTOR3_STAMPED)
+        raise RuntimeError("boom")
     assert not q.exists()
     with pytest.raises(BagWriteError, match="unknown storage"):
         BagWriter(tmp_path / "d", storage="zip")

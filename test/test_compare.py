@@ -77,7 +77,8 @@ def test_rows_scenario_diff_and_difference_on_the_common_span(two_runs, tmp_path
     # PNGs and the printed table
     assert len(data["plots"]) == 2
     for p in data["plots"]:
-        assert open(p, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+        with open(p, "rb") as png:
+            assert png.read(8) == b"\x89PNG\r\n\x1a\n"
     for needle in ("undamped", "damped", "1 nmile per", "damping.horizontal: undamped False | damped True",
                    "1.5 h in common, 90 points every 60 s"):
         assert needle in out, needle

@@ -139,4 +139,4 @@ def test_montecarlo_spread_is_the_published_fix_sigma():
     print(agreement.format_verdict(verdict))
     assert verdict["agree"], verdict
     ratios = [r[k] for r in verdict["rows"] for k in ("lat_sigma_ratio", "east_sigma_ratio")]
-    assert 0.6 < min(ratios) and max(ratios) < 1.4                  # the old envelope was 0.22 x east at 1 h
+    assert min(ratios) > 0.6 and max(ratios) < 1.4                  # the old envelope was 0.22 x east at 1 h

@@ -15,7 +15,7 @@ def test_unit_conversions():
     assert units.ppm(1.0) == 1e-6
     assert units.micro_g(1.0) == pytest.approx(9.80665e-6)
     assert units.to_nmile(1852.0) == 1.0
-    assert units.DEG_PER_SQRT_HOUR == pytest.approx(math.pi / 180 / 60)
+    assert pytest.approx(math.pi / 180 / 60) == units.DEG_PER_SQRT_HOUR
 
 
 def test_from_config_converts_to_si():

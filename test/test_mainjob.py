@@ -23,7 +23,8 @@ def test_main_job_short_form(tmp_path, ros_env, ros_domain, capsys):
     names = sorted(p.split("/")[-1] for p in summary["plots"])
     assert names == ["compare_differences.png", "compare_errors.png", "default_168h_errors.png"]
     for p in summary["plots"]:
-        assert open(p, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+        with open(p, "rb") as png:
+            assert png.read(8) == b"\x89PNG\r\n\x1a\n"
     assert json.loads((out / "compare.json").read_text())["kind"] == "compare"
     assert (out / "default_168h.mcap" / "metadata.yaml").exists() and (out / "default_graph.mcap").is_dir()
     # a second run replaces the outputs

@@ -43,7 +43,7 @@ def test_a_graph_bag_spans_the_sim_duration_only(ssins_graph):
     run = ssins_graph(SHORT)
     s = runbag.summary(run.bag)
     duration_s = run.scenario.duration
-    assert 0 <= s.first_ns and s.last_ns <= duration_s * 1e9 + 1, (s.first_ns, s.last_ns)
+    assert s.first_ns >= 0 and s.last_ns <= duration_s * 1e9 + 1, (s.first_ns, s.last_ns)
     diag = [ns for topic, ns, _ in reader.iter_raw(run.bag, {tc.TOPIC_DIAGNOSTICS})]
     assert diag and max(diag) <= duration_s * 1e9 + 1 and max(diag) >= 0.9 * duration_s * 1e9, diag
     # the consumers finished at the end of stream by themselves (exit 0), the summary says OK

@@ -19,6 +19,7 @@ the top-level records of a file come from its ``StreamReader``; chunk CRCs are c
 decompressed, its CRC checked and every inner record walked; a damaged chunk is named and left out.
 """
 
+import contextlib
 import dataclasses
 import os
 import struct
@@ -178,17 +179,12 @@ def records(path, fh=None):
     ``StreamReader`` up to the footer; a truncated or damaged record there ends the iteration with
     :class:`Truncated`.  Raises BagFormatError when the file is no MCAP."""
     path = Path(path)
-    own = fh is None
-    fh = open(path, "rb") if own else fh
-    try:
+    with open(path, "rb") if fh is None else contextlib.nullcontext(fh) as fh:     # a caller's file stays open
         size = os.fstat(fh.fileno()).st_size
         if size < 8 or fh.read(8) != MAGIC:
             raise BagFormatError(f"{path}: not an MCAP file (bad magic bytes)")
         indexed = _summary(fh, size)
         yield from (_indexed(fh, size, *indexed) if indexed else _linear(fh, size))
-    finally:
-        if own:
-            fh.close()
 
 
 def _summary(fh, size):

@@ -26,6 +26,7 @@ Alignment bytes of the messages given to :meth:`BagWriter.write` are zeroed (:mo
 identical runs give identical bags.
 """
 
+import contextlib
 import errno as errno_mod
 import os
 import shutil
@@ -156,10 +157,8 @@ class _Db3:
         self.con.close()
 
     def abandon(self):
-        try:
+        with contextlib.suppress(sqlite3.Error):
             self.con.close()
-        except sqlite3.Error:
-            pass
 
 
 class BagWriter:
@@ -202,7 +201,7 @@ class BagWriter:
         try:
             self.path.mkdir(parents=True, exist_ok=True)
             if self.storage == "mcap":
-                self._fh = open(self.file, "xb", buffering=0)
+                self._fh = open(self.file, "xb", buffering=0)     # noqa: SIM115 -- the writer's, closed by close()
                 self._st = mcapfile.McapWriter(self._fh, self.compression)
                 self._st.start()
             else:
@@ -228,10 +227,8 @@ class BagWriter:
         if isinstance(self._st, _Db3):
             self._st.abandon()
         if self._fh is not None:
-            try:
+            with contextlib.suppress(OSError):
                 self._fh.close()
-            except OSError:
-                pass
         self._fh = self._st = None
 
     def _fail(self, exc):

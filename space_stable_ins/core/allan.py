@@ -100,10 +100,7 @@ def oadev(y, rate, taus=None, ms=None):
         raise ValueError("y contains NaN or infinite values")
     dt = 1.0 / float(rate)
     if ms is None:
-        if taus is None:
-            ms = octave_ms(n)
-        else:
-            ms = np.unique(np.round(np.asarray(taus, float) * rate).astype(np.int64))
+        ms = octave_ms(n) if taus is None else np.unique(np.round(np.asarray(taus, float) * rate).astype(np.int64))
     ms = np.asarray(ms, np.int64)
     ms = ms[(ms >= 1) & (2 * ms <= n)]
     x = np.empty(n + 1)

@@ -128,10 +128,7 @@ def ecef_to_geodetic_warm(x, y, z, L, iterations):
     s = math.sin(L)
     c = math.cos(L)
     R_N = A / math.sqrt(1.0 - E2 * s * s)
-    if abs(c) > 0.5:
-        h = p / c - R_N
-    else:
-        h = z / s - R_N * (1.0 - E2)
+    h = p / c - R_N if abs(c) > 0.5 else z / s - R_N * (1.0 - E2)
     return L, lam, h
 
 

@@ -179,7 +179,7 @@ def _hold(domain, fh):
 
 def _lock(domain):
     LOCK_DIR.mkdir(parents=True, exist_ok=True)
-    fh = open(LOCK_DIR / f"{domain}.lock", "a+")
+    fh = open(LOCK_DIR / f"{domain}.lock", "a+")     # noqa: SIM115 -- held (the lock) until the lease ends
     try:
         fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:

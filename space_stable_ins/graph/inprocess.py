@@ -13,6 +13,7 @@ its :class:`~report.graph_run.GraphResult`, as the multi-process launcher gives 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import resource
@@ -412,10 +413,8 @@ class InProcessGraph:
                 first.shutdown()            # the executor all the nodes share
             for node in list(self.nodes.values()) + [self._capture_node]:
                 if node is not None:
-                    try:
+                    with contextlib.suppress(Exception):        # best effort at teardown
                         node.destroy_node()
-                    except Exception:       # noqa: BLE001 - best effort at teardown
-                        pass
             if self.ctx is not None:
                 rclpy.try_shutdown(context=self.ctx)
                 self.ctx.destroy()          # the participant leaves the domain now, not at garbage collection

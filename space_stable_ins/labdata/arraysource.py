@@ -138,7 +138,7 @@ class ArraySource:
     def _open_npy(self):
         if self.dataset:
             raise ImportOptionError("--dataset is for .npz and HDF5 files; a .npy file holds one array")
-        f = open(self.path, "rb")
+        f = open(self.path, "rb")     # noqa: SIM115 -- read as the source streams, closed by its closers
         self._closers.append(f.close)
         self._single(_NpyStream(f, self.path), "1", self.path)
 

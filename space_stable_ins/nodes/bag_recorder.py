@@ -299,7 +299,7 @@ class BagRecorder(Node):
             write(data)
             acks = self.topic_acks.get(topic)
             if acks is not None and not self._stopping:
-                try:
+                try:            # noqa: SIM105 -- per message: cheaper than entering contextlib.suppress
                     acks.seen(cdr_stamp_ns(data))
                 except (ValueError, IndexError, struct.error):
                     pass                # counted by the write above

@@ -4,6 +4,7 @@ Only the standard library is imported before the signal handlers are in place, s
 during a node's start-up (numpy, scipy, rclpy imports) ends it quietly with status 130.
 """
 
+import contextlib
 import importlib
 import os
 import signal
@@ -24,10 +25,8 @@ def _run(module):
     # DDS) the default handlers are back, and a stop signal then ended the node as killed by it (-2)
     # instead of with its status (seen when a launcher's SIGINT met a node finishing at end of stream)
     for stream in (sys.stdout, sys.stderr):
-        try:
+        with contextlib.suppress(OSError, ValueError):
             stream.flush()
-        except (OSError, ValueError):
-            pass
     os._exit(status if isinstance(status, int) else 0)
 
 

@@ -5,6 +5,7 @@ batch engine's math, ``core.batch.position_errors_m``) and the Eq. (12) predicti
 running summary (keys as ``BatchResult.summary()``) on ``/diagnostics`` and in ``summary_file``.
 """
 
+import contextlib
 import json
 import math
 import os
@@ -197,10 +198,8 @@ class ErrorMonitorNode(Node):
                 json.dump(s, fh, indent=1)
             os.replace(tmp, path)
         except BaseException:
-            try:
+            with contextlib.suppress(OSError):
                 os.unlink(tmp)
-            except OSError:
-                pass
             raise
 
     def _on_end(self, end_ns):

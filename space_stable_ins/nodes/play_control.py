@@ -6,6 +6,7 @@ rate by 0.1).  docs/bag_play.md lists them.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import select
 import sys
@@ -131,10 +132,8 @@ class Keyboard:
 
     def close(self) -> None:
         if self.fd is not None and self._saved is not None:
-            try:
+            with contextlib.suppress(OSError, termios.error):
                 termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)
-            except (OSError, termios.error):
-                pass
         self.fd = None
 
 

@@ -86,10 +86,7 @@ def _decoded(msgtype: str, log_ns: np.ndarray, datas: list[bytes], what: str) ->
     M, lengths = cdr.stack_messages(datas)
     names = layout.numeric_fields()
     vals = cdr.decode(M, lengths, layout, names, what=what)
-    if "header.stamp.sec" in vals:
-        ns = cdr.stamps_ns(vals)
-    else:
-        ns = log_ns
+    ns = cdr.stamps_ns(vals) if "header.stamp.sec" in vals else log_ns
     vals = {k: v for k, v in vals.items() if not k.startswith("header.stamp.")}
     return ns * 1e-9, _arrays(vals)
 

@@ -66,7 +66,7 @@ def scenario_file(scenario: Any, directory: str | Path) -> str:
     scenario or a core.scenario.Scenario -> the path of a YAML file."""
     from ..core import scenario as scenario_mod
     from ..resources import config_path
-    if isinstance(scenario, scenario_mod.Scenario) or isinstance(scenario, dict):
+    if isinstance(scenario, (scenario_mod.Scenario, dict)):
         raw = scenario.raw if isinstance(scenario, scenario_mod.Scenario) else \
             _merge(scenario_mod.load(config_path("default.yaml")).raw, scenario)
         path = Path(directory) / "scenario.yaml"

@@ -4,6 +4,7 @@ third-party warnings (:func:`quiet_ros_imports`)."""
 
 from __future__ import annotations
 
+import contextlib
 import time
 import warnings
 from collections.abc import Callable, Iterable
@@ -20,10 +21,8 @@ def quiet_ros_imports() -> None:
         warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"(lark|sre_parse|sre_constants)")
         warnings.filterwarnings("ignore", message="module 'sre_(parse|constants)' is deprecated",
                                 category=DeprecationWarning)
-        try:
+        with contextlib.suppress(ImportError):
             import rosidl_generator_py  # noqa: F401 - imported for its side effect (lark loaded quietly)
-        except ImportError:
-            pass
 
 
 def _waiter(target: Any) -> tuple[Callable[[float], Any], Callable[[], None]]:
