@@ -188,7 +188,7 @@ def main():
               f"largest share {worst} ({100 * res.cpu_run_s[worst] / sum(res.cpu_run_s.values()):.0f} %)")
         print(f"  target >= {TARGET:.0f} IMU msg/s: {'met' if rate >= TARGET else 'NOT met'} ({rate:.0f})")
         if args.baselines:
-            exes = {n: STANDIN + [n] for n in ("sensor_simulator", "gimbal_controller", "mechanization",
+            exes = {n: [*STANDIN, n] for n in ("sensor_simulator", "gimbal_controller", "mechanization",
                                                "error_monitor")}
             b = run("standins", root, args, executables=exes,
                     node_params={"bag_recorder": {"wait_for": STANDIN_TOPICS}})

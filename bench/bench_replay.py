@@ -36,7 +36,7 @@ def main():
     args = ap.parse_args()
     root = Path(tempfile.mkdtemp(prefix="ssins_bench_replay_"))
     bag = root / f"raw_{args.hours:g}h_{args.storage}"
-    n = int(round(args.hours * 3600 * args.rate))
+    n = round(args.hours * 3600 * args.rate)
     try:
         t0 = time.perf_counter()
         info = rawbag.write_bag(bag, None, args.rate, args.hours, seed=1, storage=args.storage)

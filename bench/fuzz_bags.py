@@ -17,9 +17,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
 
-from bagfuzz import run  # noqa: E402
+from bagfuzz import run
 
-from space_stable_ins.progress import Progress  # noqa: E402
+from space_stable_ins.progress import Progress
 
 
 def main():
@@ -33,8 +33,8 @@ def main():
         progress = Progress(f"fuzz {storage}")
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory(prefix="ssins_fuzz_") as root:
-            counts, bugs, wrong = run(root, storage, args.cases, args.seed,
-                                      on_case=lambda i, _c, progress=progress: progress(i / args.cases))
+            counts, bugs, _wrong = run(root, storage, args.cases, args.seed,
+                                       on_case=lambda i, _c, progress=progress: progress(i / args.cases))
         el = time.perf_counter() - t0
         print(f"{storage}: {args.cases} damaged bags in {el:.0f} s: original data {counts['correct']}, "
               f"BagError {counts['bag_error']}, other data (undetected damage) {counts['wrong']}, "

@@ -20,7 +20,7 @@ from space_stable_ins.graph.domain import lease_domain
 from space_stable_ins.testing import ROS_ENV
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
-from nodefuzz import fuzz_graph  # noqa: E402 - the test helper, after its directory is on the path
+from nodefuzz import fuzz_graph  # the test helper, after its directory is on the path
 
 
 def main():

@@ -50,7 +50,7 @@ class StandIn(Node):
         self.ack_every = int(self.get_parameter("ack_every").value)
         self.dt = 1.0 / self.scn.imu_rate
         self.m = self.scn.samples_per_nav
-        self.n = int(round(self.scn.duration * self.scn.imu_rate))
+        self.n = round(self.scn.duration * self.scn.imu_rate)
         self.T, self.Header, self.V3, self.Imu, self.Fix, self.String, self.Clock = (
             1.0 / self.scn.nav_rate, Header, Vector3Stamped, Imu, NavSatFix, String, Clock)
         self.done = False

@@ -53,7 +53,7 @@ def test_my_mechanization_matches_the_project_s(ssins_graph, ssins_reference):
 
 
 def test_a_deliberate_bias_is_caught(ssins_graph, ssins_reference):
-    wrong = ssins_graph("default", hours=HOURS, replace={"mechanization": MY_MECH + ["--bias-ug", "10"]})
+    wrong = ssins_graph("default", hours=HOURS, replace={"mechanization": [*MY_MECH, "--bias-ug", "10"]})
     with pytest.raises(AssertionError, match=r"beyond the budget .* worst 2\.\d+x the budget") as failure:
         assert_within_budget(wrong)                     # 10 ug on x: twice the 3-sigma budget
     print(f"\nthe deliberate bias is caught with:\n  {failure.value}")

@@ -96,7 +96,7 @@ def _path(path, what: str) -> Path:
     return Path(path).expanduser()
 
 
-def input_file(path, what: str, max_bytes: int = None) -> Path:
+def input_file(path, what: str, max_bytes: int | None = None) -> Path:
     """A regular, readable file of at most ``max_bytes``."""
     p = _path(path, what)
     st = _stat(p, what)
@@ -212,7 +212,7 @@ def disk(n_bytes: float, path, what: str, hint: str = "") -> None:
 
 # --------------------------------------------------------------------------- text, YAML, XML
 
-def decode_text(data, what: str, max_bytes: int = None) -> str:
+def decode_text(data, what: str, max_bytes: int | None = None) -> str:
     """``data`` (bytes or str) as text: UTF-8, no NUL, at most ``max_bytes``; InputError naming the problem."""
     if max_bytes is not None and len(data) > max_bytes:
         raise InputError(f"{what}: {format_bytes(len(data))}, more than the {format_bytes(max_bytes)} allowed")
@@ -352,7 +352,7 @@ def xml_file(path, what: str, roots=DDS_XML_ROOTS) -> Path:
 
 # --------------------------------------------------------------------------- numbers
 
-def positive(value, option: str, upper: float = None, upper_why: str = "") -> None:
+def positive(value, option: str, upper: float | None = None, upper_why: str = "") -> None:
     """``value`` is a finite number > 0 (and < ``upper``); InputError naming ``option`` and the bounds."""
     ok = isinstance(value, (int, float)) and math.isfinite(value) and value > 0
     if ok and (upper is None or value < upper):
@@ -408,44 +408,44 @@ BUDGET_STEP_S = 60.0
 GRAPH_BAG_BYTES_PER_SAMPLE = 560
 
 
-def output_rows(scn, hours: float = None) -> int:
+def output_rows(scn, hours: float | None = None) -> int:
     """Output samples of a batch run of scenario ``scn`` (lasting ``hours`` instead of its own duration)."""
-    n_nav = scn.n_nav if hours is None else int(round(hours * 3600.0 * scn.nav_rate))
+    n_nav = scn.n_nav if hours is None else round(hours * 3600.0 * scn.nav_rate)
     return n_nav // max(1, scn.nav_per_output) + 1
 
 
-def batch_bytes(scn, runs: int = 1, hours: float = None) -> float:
+def batch_bytes(scn, runs: int = 1, hours: float | None = None) -> float:
     return runs * output_rows(scn, hours) * BATCH_ROW_BYTES
 
 
-def montecarlo_bytes(scn, runs: int, hours: float = None) -> float:
+def montecarlo_bytes(scn, runs: int, hours: float | None = None) -> float:
     block = min(16, -(-runs // 4))            # studies.montecarlo.blocks in one process
     return output_rows(scn, hours) * (runs * MONTECARLO_RUN_ROW_BYTES + block * MONTECARLO_BLOCK_ROW_BYTES)
 
 
-def covariance_bytes(scn, hours: float = None) -> float:
+def covariance_bytes(scn, hours: float | None = None) -> float:
     return output_rows(scn, hours) * COVARIANCE_ROW_BYTES
 
 
-def _run(scn, hours: float = None) -> str:
+def _run(scn, hours: float | None = None) -> str:
     """'1e+12-h default (3.6e+14 outputs every 10 s)'."""
     h = scn.duration / 3600.0 if hours is None else hours
     return f"{h:g}-h {scn.name} ({format_count(output_rows(scn, hours))} outputs every {scn.output_interval:g} s)"
 
 
-def batch_memory(scn, runs: int = 1, what: str = None, hours: float = None) -> None:
+def batch_memory(scn, runs: int = 1, what: str | None = None, hours: float | None = None) -> None:
     """Refuse ``runs`` batch runs of ``scn`` held at once (reproduce keeps every case) that would not fit;
     ``hours``: the runs last that long (a command's --hours), not the scenario's duration."""
     memory(batch_bytes(scn, runs, hours), what or f"a run of {_run(scn, hours)}",
            "shorten the run (--hours) or raise output_interval_s")
 
 
-def montecarlo_memory(scn, runs: int, hours: float = None) -> None:
+def montecarlo_memory(scn, runs: int, hours: float | None = None) -> None:
     memory(montecarlo_bytes(scn, runs, hours), f"a Monte Carlo of {runs} runs of {_run(scn, hours)}",
            "fewer runs, a shorter run (--hours) or a larger output_interval_s")
 
 
-def covariance_memory(scn, hours: float = None) -> None:
+def covariance_memory(scn, hours: float | None = None) -> None:
     memory(covariance_bytes(scn, hours), f"a covariance of {_run(scn, hours)}",
            "shorten it (--hours) or raise output_interval_s")
 
@@ -457,11 +457,11 @@ def budget_memory(days: float) -> None:
            "a shorter mission (--days)")
 
 
-def graph_disk(scn, record, hours: float = None, imu_rate: float = None) -> None:
+def graph_disk(scn, record, hours: float | None = None, imu_rate: float | None = None) -> None:
     """Refuse a node-graph run of ``scn`` (``hours`` long at ``imu_rate``, default the scenario's) whose bag
     would not fit on the disk of ``record``."""
     hours = scn.duration / 3600.0 if hours is None else hours
-    n = int(round(hours * 3600.0 * (imu_rate or scn.imu_rate)))
+    n = round(hours * 3600.0 * (imu_rate or scn.imu_rate))
     disk(n * GRAPH_BAG_BYTES_PER_SAMPLE, record,
          f"the bag of a {hours:g}-h graph run of {scn.name} ({format_count(n)} IMU samples)",
          "shorten the run (--hours) or record fewer topics (--param bag_recorder.topics=[...])")

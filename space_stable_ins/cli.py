@@ -71,7 +71,7 @@ def main(argv=None):
         print(f"ssins {args.command}: FAILED: {where}{exc.strerror or one_line(exc)}"
               + (f" ({errno.errorcode.get(exc.errno, exc.errno)})" if exc.errno else ""), file=sys.stderr)
         return 1
-    except Exception as exc:        # noqa: BLE001 - a bug: one line for the user, SSINS_DEBUG=1 for the traceback
+    except Exception as exc:        # a bug: one line for the user, SSINS_DEBUG=1 for the traceback
         if os.environ.get("SSINS_DEBUG"):
             raise
         print(f"ssins {args.command}: internal error: {type(exc).__name__}: {one_line(exc)} "

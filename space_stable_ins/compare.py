@@ -164,7 +164,7 @@ def difference(ref, run):
     grid = tc[(tc >= lo - STAMP_TOL_S) & (tc <= hi + STAMP_TOL_S)]
     out = {"run": run.label, "reference": ref.label, "interval_s": max(ref.interval_s, run.interval_s),
            "common_start_h": start / units.HOUR, "common_end_h": hi / units.HOUR,
-           "common_span_h": max(0.0, hi - start) / units.HOUR, "n": int(len(grid))}
+           "common_span_h": max(0.0, hi - start) / units.HOUR, "n": len(grid)}
     if len(grid) == 0:
         out.update(max_lat_nmi=None, max_lon_nmi=None, max_radial_nmi=None, t_max_h=None, interpolated=False,
                    t=grid, d_lat=grid, d_lon=grid)

@@ -172,7 +172,7 @@ def format_result(res):
                 "compare_errors.png": "both runs overlaid (right: the graph run's span)",
                 "compare_differences.png": "graph minus batch over the common span"}
         for p in res.plots:
-            lines.append(f"  {str(p):<32} {what.get(Path(p).name, '')}")
+            lines.append(f"  {p!s:<32} {what.get(Path(p).name, '')}")
     bags = [b for b in ((res.batch_bag or {}).get("path"), res.graph_bag) if b]
     if bags:
         lines.append("bags: " + ", ".join(bags) + f"; summary {res.summary_path}")

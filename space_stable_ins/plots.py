@@ -5,9 +5,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from .core import units  # noqa: E402
+from .core import units
 
 
 def error_axes(ax_lat, ax_lon, t, lat, lon, label, style="-", **kw):

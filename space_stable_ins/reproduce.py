@@ -130,7 +130,7 @@ def write_fig3(results, directory):
     grid = directory / "fig3.png"
     fig.savefig(grid, dpi=90)
     plt.close(fig)
-    return paths + [grid]
+    return [*paths, grid]
 
 
 def table1_check(results):

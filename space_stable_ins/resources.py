@@ -23,7 +23,7 @@ def share_dir():
         candidate = Path(get_package_share_directory(PACKAGE))
         if _has_data(candidate):
             return candidate
-    except Exception:  # not importable, or package not in the index
+    except Exception:  # noqa: BLE001 - not importable, or package not in the index (any of its errors)
         pass
     # 2. source checkout (also `pip install -e .`)
     candidate = Path(__file__).resolve().parents[1]

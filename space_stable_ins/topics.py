@@ -67,7 +67,7 @@ TOPIC_TYPES = {
 }
 
 #: topics stamped with IMU sample end times (k+1) dt: one message per sample or per navigation step
-SAMPLE_STAMPED_TOPICS = (TOPIC_IMU, TOPIC_GIMBAL_ANGLES, TOPIC_GIMBAL_COMMAND) + PLATFORM_TOPICS + (TOPIC_NAV_FIX,
+SAMPLE_STAMPED_TOPICS = (TOPIC_IMU, TOPIC_GIMBAL_ANGLES, TOPIC_GIMBAL_COMMAND, *PLATFORM_TOPICS, TOPIC_NAV_FIX,
                          TOPIC_NAV_VELOCITY, TOPIC_NAV_ATTITUDE, TOPIC_TRUTH_FIX, TOPIC_TRUTH_VELOCITY,
                          TOPIC_TRUTH_ATTITUDE, TOPIC_ERROR_POSITION, TOPIC_ERROR_ANALYTIC,
                          TOPIC_REPLAY_GYRO, TOPIC_CLOCK)
@@ -76,7 +76,7 @@ def topic_frames(sensor: str = FRAME_STABLE_ELEMENT, ned: str = FRAME_NED, error
     """frame_id of the messages on each sample-stamped topic (nodes and the recorder drop other frames):
     ``sensor`` the stable element (p-frame), ``ned`` local north-east-down, ``error`` north-east-up."""
     frames = {topic: sensor for topic in (TOPIC_IMU, TOPIC_GIMBAL_ANGLES, TOPIC_GIMBAL_COMMAND, TOPIC_NAV_FIX,
-                                          TOPIC_TRUTH_FIX, TOPIC_REPLAY_GYRO) + PLATFORM_TOPICS}
+                                          TOPIC_TRUTH_FIX, TOPIC_REPLAY_GYRO, *PLATFORM_TOPICS)}
     frames.update({TOPIC_NAV_VELOCITY: ned, TOPIC_NAV_ATTITUDE: ned, TOPIC_TRUTH_VELOCITY: ned,
                    TOPIC_TRUTH_ATTITUDE: ned, TOPIC_ERROR_POSITION: error, TOPIC_ERROR_ANALYTIC: error})
     return frames

@@ -36,7 +36,7 @@ def malformed(msg_cls, kind, rng, dt=0.005, k_now=100, frame="stable_element", n
     else:
         header.frame_id = frame
     if msg_cls.__name__ == "Header":
-        header.frame_id = str(rng.choice(list(names) + ["intruder"])) if kind != "oversized" else header.frame_id
+        header.frame_id = str(rng.choice([*names, "intruder"])) if kind != "oversized" else header.frame_id
     sec = int(np.floor(t))
     header.stamp.sec = int(np.clip(sec, -2**31, 2**31 - 1))
     header.stamp.nanosec = int(np.clip(round((t - sec) * 1e9), 0, 999_999_999))
@@ -123,9 +123,9 @@ def fuzz_graph(directory, env, n_per_topic=500, hours=0.003, seed=0, timeout_s=3
                     break
                 topic = list(targets)[i % len(targets)]
                 kind = FUZZ_KINDS[(i // len(targets)) % len(FUZZ_KINDS)]
-                k_now = int(round(clock[0] * scn.imu_rate))
+                k_now = round(clock[0] * scn.imu_rate)
                 pubs[topic].publish(malformed(targets[topic], kind, rng, 1.0 / scn.imu_rate, k_now,
-                                              names=consumers + ["bag_recorder"]))
+                                              names=[*consumers, "bag_recorder"]))
                 sent[topic][kind] += 1
                 i += 1
         spin_until(spinner, lambda: len(fixes) >= scn.n_nav, 30.0)
@@ -151,7 +151,7 @@ def fuzz_graph(directory, env, n_per_topic=500, hours=0.003, seed=0, timeout_s=3
     ours = []
     for f in fixes:
         t = f.header.stamp.sec + f.header.stamp.nanosec * 1e-9
-        k = int(round(t / dt)) - 1
+        k = round(t / dt) - 1
         near = abs(f.latitude - scn.trajectory.L0 / units.DEG) < 0.1 and \
             abs(f.longitude - scn.trajectory.lam0 / units.DEG) < 0.1       # the fuzzer's fixes are random
         if (f.header.frame_id == "stable_element" and abs(t - (k + 1) * dt) < 1e-6 and (k + 1) % spn == 0

@@ -59,7 +59,7 @@ def test_false_alarm_rate_under_the_null_is_at_most_one_percent(law):
 
 def test_the_earlier_criterion_false_alarms_far_more_often(law):
     """Max over time points of |MC sigma / cov sigma - 1| against 3 standard errors, on 48 of the 720 points."""
-    scn, t, cov = law
+    scn, t, _cov = law
     idx = list(range(14, 720, 15))
     J = covariance.joint_epoch_covariance(scn, t, idx)
     sig = np.sqrt(np.diag(J)).reshape(-1, 2)

@@ -17,7 +17,7 @@ SSINS = str(Path(sys.executable).parent / "ssins")
 
 def test_paper_budget_parts_add_up():
     scn = scenario.load(config_path("paper_168h.yaml")).with_changes(duration_h=24.0, nav_rate_hz=1.0)
-    res, t, parts, full, residual = attribution.attribute(scn)
+    res, _t, parts, full, residual = attribution.attribute(scn)
     assert {"eps_x", "eps_y", "eps_z", "alpha_xz", "alpha_yz", "dS_z", "acc_x", "acc_y", "acc_z"} <= set(parts)
     assert res["residual_relative"] < 1e-3
     assert res["sum_of_shares"] == pytest.approx(1.0, abs=1e-9)
@@ -28,7 +28,7 @@ def test_paper_budget_parts_add_up():
 
 def test_random_sources_are_attributed_with_the_same_realisation():
     scn = scenario.load(config_path("full_random.yaml")).with_changes(duration_h=2.0, nav_rate_hz=2.0)
-    res, t, parts, full, residual = attribution.attribute(scn)
+    res, _t, parts, _full, _residual = attribution.attribute(scn)
     assert {"gyro_arw", "gyro_bias_instability", "gyro_rrw", "accel_vrw", "acc_mis_xy"} <= set(parts)
     assert res["residual_relative"] < 1e-3
 

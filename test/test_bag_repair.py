@@ -70,7 +70,7 @@ def test_sigkill_of_the_recorder_then_repair_recovers_all_but_the_last_second(
     pub = Publisher(ros_context)
     pub.publish_scenario()
     proc = start_recorder(ssins_node, bag, storage=storage, run_id="test-run-7", idle_ack_s=60.0,
-                          topics=TOPICS + ["/ssins/flow/ack", "/ssins/run"])
+                          topics=[*TOPICS, "/ssins/flow/ack", "/ssins/run"])
     handshake(pub, proc, spin_until)
     seconds = 3.0 + random.uniform(0.0, 1.0)             # the kill falls anywhere in the flush period
     t_pub, t_kill = _publish_until_kill(pub, proc, spin_until, seconds)

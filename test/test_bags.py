@@ -59,7 +59,7 @@ def test_typestore_registers_custom_message():
     store = tsm.get_typestore()
     assert tsm.COMAG_SAMPLE in store.fielddefs
     names = [f for f, _ in store.fielddefs[tsm.COMAG_SAMPLE][1]]
-    assert names == ["header"] + list(tsm.COMAG_FIELDS)
+    assert names == ["header", *tsm.COMAG_FIELDS]
     text = tsm.msgdef(tsm.COMAG_SAMPLE)
     assert "float64 probe_px" in text and "std_msgs/Header header" in text
 
@@ -77,7 +77,7 @@ def test_bulk_encoder_matches_rosbags_serializer():
             msg = store.deserialize_cdr(M[i].tobytes(), msgtype)
             assert bytes(store.serialize_cdr(msg, msgtype)) == M[i].tobytes()
         layout = cdr.build_layout(store, msgtype)
-        dec = cdr.decode(M, np.full(3, M.shape[1]), layout, enc.fields + ["header.stamp.nanosec"])
+        dec = cdr.decode(M, np.full(3, M.shape[1]), layout, [*enc.fields, "header.stamp.nanosec"])
         assert np.array_equal(np.stack([dec[f] for f in enc.fields], -1), vals)
         assert np.array_equal(cdr.stamps_ns({"header.stamp.sec": store.deserialize_cdr(
             M[2].tobytes(), msgtype).header.stamp.sec * np.ones(1, np.int64),
@@ -213,7 +213,7 @@ def test_corrupt_chunk_detected_by_crc(comag_bags, tmp_path):
     raw = bytearray(f.read_bytes())
     raw[len(raw) // 3] ^= 0xFF                     # flip a byte in the middle of a chunk
     f.write_bytes(bytes(raw))
-    with pytest.raises(BagFormatError, match="CRC mismatch|corrupt"):
+    with pytest.raises(BagFormatError, match=r"CRC mismatch|corrupt"):
         reader.read_series(d, "/comag/raw", ["rate_x"])
 
 

@@ -148,7 +148,7 @@ def test_output_interval_not_dividing_the_chunk_keeps_its_times():
     errors = {"gyro": {"bias_deg_h": [0.01, 0.01, 0.01]}}
     fine = batch.run(_scn(errors, hours=0.5, output_interval_s=0.1))
     coarse = batch.run(_scn(errors, hours=0.5, output_interval_s=7.0))
-    assert len(coarse.t) == int(1800 // 7)
+    assert len(coarse.t) == (1800 // 7)
     idx = np.rint(coarse.t / 0.1).astype(int) - 1
     np.testing.assert_allclose(fine.t[idx], coarse.t, rtol=0, atol=1e-9)
     assert np.array_equal(fine.lon_err_nmi[idx], coarse.lon_err_nmi)

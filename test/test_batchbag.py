@@ -116,7 +116,7 @@ def test_batch_bag_has_the_graph_topics(result, tmp_path, storage):
         assert (qos.depth, qos.reliability.name, qos.durability.name) == (5000, "RELIABLE", "VOLATILE")
         stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in msgs[topic]]
         assert stamps == [t for t, _ in msgs[topic]]                          # bag time = header stamp
-        assert stamps == [int(round(t * 1e9)) for t in res.t]                  # = the output times
+        assert stamps == [round(t * 1e9) for t in res.t]                  # = the output times
         assert {m.header.frame_id for _, m in msgs[topic]} == {frame}
     assert conns[runbag.TOPIC_SCENARIO].ext.offered_qos_profiles[0].durability.name == "TRANSIENT_LOCAL"
     # the scenario, as in graph bags (topic and custom_data), loads back to the same run

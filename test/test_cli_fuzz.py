@@ -18,7 +18,7 @@ def _commands(parser, prefix=()):
     subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
     if not subs:
         return [(prefix, sorted(s for a in parser._actions for s in a.option_strings if s.startswith("--")))]
-    return [leaf for name, p in subs[0].choices.items() for leaf in _commands(p, prefix + (name,))]
+    return [leaf for name, p in subs[0].choices.items() for leaf in _commands(p, (*prefix, name))]
 
 
 COMMANDS = _commands(cli.build_parser())

@@ -204,7 +204,7 @@ def cases(p: dict) -> list:
     vary("graph", g, "--hours", durations)
     vary("graph", g, "--imu-rate", rates)
     vary("graph", g, "--nav-rate", rates)
-    vary("graph", g + ["--pacing", "realtime"], "--real-time-factor", ["nan", "inf", "0", "-1", "1e9"])
+    vary("graph", [*g, "--pacing", "realtime"], "--real-time-factor", ["nan", "inf", "0", "-1", "1e9"])
     vary("graph", g, "--stall-timeout", ["nan", "0", "-1", "abc"])
     vary("graph", g, "--domain-id", ["-1", "233", "abc"])
     vary("graph", g, "--plot", out_file_bad)
@@ -238,7 +238,7 @@ def cases(p: dict) -> list:
     vary("budget", b, "--target-nmi", ["nan", "inf", "0", "-1", "abc"])
     vary("budget", b, "--lat", ["abc", "100", "nan", "0:80:0", "1:2", "", "0:1e12:1e-9"])
     vary("budget", b, "--nav-rate", rates)
-    vary("budget", b + ["--physics"], "--param", ["bogus=1", "novalue", "=3"])
+    vary("budget", [*b, "--physics"], "--param", ["bogus=1", "novalue", "=3"])
     vary("budget", b, "--json", out_file_bad)
     vary("budget", b, "--out", out_dir_bad)
     # ssins montecarlo
@@ -446,7 +446,7 @@ def test_shipped_scenarios_by_name(tmp_path, capsys):
 
 def test_ctrl_c_in_every_command_is_one_line_and_130(sandbox, tmp_path, monkeypatch):
     """A KeyboardInterrupt where each command's work starts: 'ssins CMD: interrupted', status 130."""
-    root, p = sandbox
+    _root, p = sandbox
     out = str(tmp_path / "o")
     argvs = [["run", p["good.yaml"], "--out", out], ["run-default", "--out", out],
              ["reproduce", "table2", "--hours", "1"], ["reproduce", "fig6", "--quick", "--out", out],

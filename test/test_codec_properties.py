@@ -102,7 +102,7 @@ def test_stamped_encoder_matches_rosbags_and_decodes_back(data, msgtype, frame_i
                                          min_size=n, max_size=n)), np.float64).reshape(n, len(enc.fields))
     M = enc.encode(stamps, values)
     layout = cdr.build_layout(STORE, msgtype)
-    out = cdr.decode(M, np.full(n, M.shape[1]), layout, ["header.stamp.sec", "header.stamp.nanosec"] + enc.fields)
+    out = cdr.decode(M, np.full(n, M.shape[1]), layout, ["header.stamp.sec", "header.stamp.nanosec", *enc.fields])
     assert cdr.stamps_ns(out).tolist() == stamps.tolist()
     np.testing.assert_array_equal(_bits(np.column_stack([out[f] for f in enc.fields]), "f8"), _bits(values, "f8"))
     # every row is byte for byte what rosbags serializes for the message with these values

@@ -86,7 +86,7 @@ def test_rows_scenario_diff_and_difference_on_the_common_span(two_runs, tmp_path
 
 def test_stamps_that_do_not_coincide_are_interpolated(tmp_path):
     a, _ = _batch_bag(tmp_path, "a", duration_h=0.5, output_interval_s=60.0)
-    b, rb = _batch_bag(tmp_path, "b", duration_h=0.5, output_interval_s=7.0)
+    b, _rb = _batch_bag(tmp_path, "b", duration_h=0.5, output_interval_s=7.0)
     c = cmp.compare([a, b])
     (d,) = c.diffs
     assert d["interval_s"] == 60.0 and d["interpolated"]

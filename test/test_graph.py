@@ -87,7 +87,7 @@ def test_graph_matches_batch_and_records_every_message(scenario_file, tmp_path, 
     assert "sim " in text                                       # progress lines
     assert res.exit_codes["sensor_simulator"] == 0 and res.exit_codes["bag_recorder"] == 130   # SIGINT at the end
     scn = scenario.load(scenario_file)
-    n, n_nav = int(round(scn.duration * scn.imu_rate)), scn.n_nav
+    n, n_nav = round(scn.duration * scn.imu_rate), scn.n_nav
     assert (res.n_samples, res.n_nav) == (n, n_nav) == (3600, 360)
 
     # every published message is in the bag: rosbags, reading every message
@@ -104,7 +104,7 @@ def test_graph_matches_batch_and_records_every_message(scenario_file, tmp_path, 
     mc = mcap_messages(bag)
     assert {t: len(v) for t, v in mc.items()} == {t: c for t, c in counts.items() if c}
     imu_stamps = sorted(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in mc["/ssins/imu"])
-    assert imu_stamps == [int(round((k + 1) / scn.imu_rate * 1e9)) for k in range(n)]
+    assert imu_stamps == [round((k + 1) / scn.imu_rate * 1e9) for k in range(n)]
     assert sorted(t for t, _ in mc["/ssins/imu"]) == imu_stamps          # bag time = header stamp
     # the final diagnostics of the simulator (all samples published) and of the error monitor
     diag = {st.name: {kv.key: kv.value for kv in st.values} for _, arr in mc["/diagnostics"] for st in arr.status}

@@ -81,7 +81,7 @@ def test_fast_and_per_sample_paths_give_the_same_error_statistics():
 
 def test_runs_are_reproducible_per_index_and_draws_differ():
     scn = scenario.load(config_path("full_random.yaml")).with_changes(duration_h=0.5)
-    t, lat, lon = montecarlo.run_block(scn.raw, [1, 2, 3])
+    _t, lat, lon = montecarlo.run_block(scn.raw, [1, 2, 3])
     _, lat3, lon3 = montecarlo.run_block(scn.raw, [3])
     assert np.array_equal(lat[2], lat3[0]) and np.array_equal(lon[2], lon3[0])
     assert not np.allclose(lat[0], lat[1])
@@ -123,7 +123,7 @@ def test_cli_montecarlo(tmp_path):
     assert doc["errors"]["gyro"]["arw_deg_sqrt_h"] == 1e-5      # the input error model, for the report
     assert "agree_within_3se" not in doc["covariance"]
     for bad in (["--runs", "0"], ["--runs", "2", "--hours", "-1"]):
-        proc = subprocess.run([SSINS, "montecarlo", "--scenario", str(config_path("full_random.yaml"))] + bad,
+        proc = subprocess.run([SSINS, "montecarlo", "--scenario", str(config_path("full_random.yaml")), *bad],
                               capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, (bad, proc.stderr)
 

@@ -362,8 +362,8 @@ def test_error_monitor_errors_and_summary(ros_context, ssins_node, spin_until, t
     ana = np.array([ad.vec(m.vector) for m in col[tc.TOPIC_ERROR_ANALYTIC]])
     assert errs.shape == ana.shape == (n, 3)
     truth_llh = (math.radians(40.0), math.radians(116.3), -100.0)
-    north, east, up = batch.position_errors_m((np.radians(40.0 + dlat), np.radians(116.3 + dlon), -99.5 + 0 * t),
-                                              truth_llh)
+    north, east, _up = batch.position_errors_m((np.radians(40.0 + dlat), np.radians(116.3 + dlon), -99.5 + 0 * t),
+                                               truth_llh)
     np.testing.assert_allclose(errs[:, 0], north, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(errs[:, 1], east, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(errs[:, 2], 0.5, atol=1e-9)

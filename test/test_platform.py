@@ -80,7 +80,7 @@ def _turn_at_equator(gimbals, hours=0.015):
 
 
 def test_three_gimbals_lock_in_a_turn_that_four_gimbals_take():
-    with pytest.raises(platform.PlatformDivergence, match="gimbal lock: inner gimbal at -8[5-9]"):
+    with pytest.raises(platform.PlatformDivergence, match=r"gimbal lock: inner gimbal at -8[5-9]"):
         batch.run(_turn_at_equator(3))
     scn = _turn_at_equator(4)
     res = batch.run(scn)

@@ -132,7 +132,7 @@ def test_fix_errors_use_the_batch_engines_definition():
     truth = _fix_topic("/ssins/truth/fix", np.zeros(len(T)), np.zeros(len(T)), 0.0)
     est = _fix_topic("/my/fix", np.full(len(T), 3.0), np.full(len(T), -4.0), 1.0)
     from space_stable_ins.testing import enu_errors
-    t, err, cov = enu_errors(est, truth)
+    _t, err, cov = enu_errors(est, truth)
     n, e, _ = position_errors_m((np.radians(est["latitude"]), np.radians(est["longitude"]), est["altitude"]),
                                 (np.radians(truth["latitude"]), np.radians(truth["longitude"]), truth["altitude"]))
     assert np.allclose(err[:, 0], e) and np.allclose(err[:, 1], n) and np.allclose(err[:, 1], 3.0, atol=1e-6)

@@ -122,7 +122,7 @@ def test_timestamp_policy():
     # out of order: refused, or sorted on request
     bad = t.copy()
     bad[[100, 101]] = bad[[101, 100]]
-    with pytest.raises(replay.ReplayError, match="1 time stamp.* out of order, first at sample 101"):
+    with pytest.raises(replay.ReplayError, match=r"1 time stamp.* out of order, first at sample 101"):
         replay.check_timestamps(bad)
     rep = replay.ReplayReport()
     g = replay.check_timestamps(bad, allow_reorder=True, report=rep)
@@ -161,9 +161,9 @@ def test_config_errors(bag):
     path, _ = bag
     with pytest.raises(replay.ReplayError, match="unknown key"):
         replay.parse_config({"file": "x", "levle_deg_h": 1})
-    with pytest.raises(ScenarioError, match="replay.file"):        # ReplayError is a ScenarioError
+    with pytest.raises(ScenarioError, match=r"replay\.file"):        # ReplayError is a ScenarioError
         replay.parse_config({"topic": "/a"})
-    with pytest.raises(replay.ReplayError, match="replay.detrend"):
+    with pytest.raises(replay.ReplayError, match=r"replay\.detrend"):
         replay.parse_config({"file": "x", "detrend": "cubic"})
     with pytest.raises(BagNotFoundError):
         replay_bag.load({"file": str(path) + "_nope"}, RATE)

@@ -266,7 +266,7 @@ def test_array_formats(tmp_path, capsys):
               ("angular_velocity.x", "angular_velocity.y", "angular_velocity.z"))]
     for i, (name, opts, topic, fields) in enumerate(cases):
         out = tmp_path / f"bag{i}"
-        rc, text, err = run_cli(capsys, tmp_path / name, "--out", out, *opts)
+        rc, _text, err = run_cli(capsys, tmp_path / name, "--out", out, *opts)
         assert rc == 0, (name, err)
         s = reader.read_series(out, topic, list(fields))
         assert len(s) == 4000 and np.allclose(np.diff(s.t_ns), 5e6, atol=1)
@@ -276,8 +276,8 @@ def test_array_formats(tmp_path, capsys):
             np.testing.assert_allclose(s.values[fields[2]], -want_x, rtol=1e-12)
         meta = custom(out)
         assert meta["source"]["sha256"] == hashlib.sha256((tmp_path / name).read_bytes()).hexdigest()
-    rc, text, err = run_cli(capsys, tmp_path / "c.h5", "--out", tmp_path / "bad", "--dataset", "run1",
-                            "--time", "time", "--x", "gx", "--unit", "x=rad/s")
+    rc, _text, err = run_cli(capsys, tmp_path / "c.h5", "--out", tmp_path / "bad", "--dataset", "run1",
+                             "--time", "time", "--x", "gx", "--unit", "x=rad/s")
     assert rc == 2 and "the option says rad/s but the header of column 'gx' says deg/h" in err
     assert len(err.strip().splitlines()) == 1
 
@@ -339,11 +339,11 @@ def test_dirty_file_each_class_its_line_and_count(tmp_path, capsys):
 
 
 def test_whitespace_columns_volts_and_errors(tmp_path, capsys):
-    t, x, y = record(3000, seed=5)
+    t, x, _y = record(3000, seed=5)
     volts = 0.25 * x + 1.5                                 # V = K Omega + V0, K = 0.25 V/(deg/h)
     path = tmp_path / "ws.dat"
     lines = [f"  {a:.17g}   {b:.17g}\t{c:.17g} " for a, b, c in zip(t, volts, np.full(3000, 463.15), strict=True)]
-    path.write_text("\n".join(lines[:10] + ["   % hello"] + lines[10:]) + "\n")
+    path.write_text("\n".join([*lines[:10], "   % hello", *lines[10:]]) + "\n")
     out = tmp_path / "ws_bag"
     rc, text, err = run_cli(capsys, path, "--out", out, "--rate", RATE, "--time", "1", "--x", "2", "--unit",
                             "V", "--scale", "0.25", "--offset", "1.5", "--scale-unit", "V/(deg/h)",

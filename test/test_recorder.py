@@ -33,7 +33,7 @@ TOPICS = ["/ssins/imu", "/ssins/gimbal/angles", "/ssins/nav/fix", "/clock", "/ss
 
 
 def stamp_ns(k):
-    return int(round((k + 1) * DT * 1e9))
+    return round((k + 1) * DT * 1e9)
 
 
 class Publisher:
@@ -109,7 +109,7 @@ class Publisher:
 
 
 def start_recorder(ssins_node, bag, **params):
-    p = {"output": str(bag), "topics": TOPICS + ["/ssins/flow/ack"], "ack_every": 20,
+    p = {"output": str(bag), "topics": [*TOPICS, "/ssins/flow/ack"], "ack_every": 20,
          "wait_for": ["/ssins/imu", "/ssins/gimbal/angles", "/ssins/nav/fix", "/clock", "/diagnostics"]}
     p.update(params)
     return ssins_node("bag_recorder", params=p)

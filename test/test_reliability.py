@@ -36,8 +36,8 @@ SHORT = {"duration_h": 0.01, "imu_rate_hz": 100.0, "output_interval_s": 0.1,
 
 
 def _graph_cmd(tmp_path, name, *extra):
-    return SSINS + ["graph", "--scenario", str(config_path("default.yaml")), "--hours", "0.05",
-                    "--record", str(tmp_path / f"{name}.mcap")] + list(extra)
+    return [*SSINS, "graph", "--scenario", str(config_path("default.yaml")), "--hours", "0.05",
+            "--record", str(tmp_path / f"{name}.mcap"), *extra]
 
 
 def _wait_until(condition, timeout=30.0):
@@ -127,7 +127,7 @@ def test_foreign_messages_during_a_run_fail_it_and_stay_out_of_the_bag(ssins_gra
         for kind in ("nan", "zero", "duplicate", "offgrid"):
             m = Imu()
             t = {"nan": 1.0, "zero": 0.0, "duplicate": 0.5, "offgrid": 1.0023}[kind]
-            m.header.stamp.sec, m.header.stamp.nanosec = int(t), int(round((t % 1) * 1e9))
+            m.header.stamp.sec, m.header.stamp.nanosec = int(t), round((t % 1) * 1e9)
             m.header.frame_id = "stable_element"
             m.angular_velocity.x = math.nan if kind == "nan" else 0.0
             for _ in range(5):
@@ -228,7 +228,7 @@ def test_bad_node_arguments_are_one_line_and_exit_2(tmp_path, ros_env, args, nee
 
 def test_ctrl_c_in_a_long_command_is_one_line_and_exit_130(tmp_path):
     """A 168-h batch run interrupted: 'ssins run: interrupted', status 130, no traceback."""
-    p = subprocess.Popen(SSINS + ["run", str(config_path("paper_168h.yaml")), "--out", str(tmp_path)],
+    p = subprocess.Popen([*SSINS, "run", str(config_path("paper_168h.yaml")), "--out", str(tmp_path)],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                          env=dict(os.environ, PYTHONUNBUFFERED="1"))
     first = p.stdout.readline()             # 'scenario paper_168h: 168 h, ...' as the batch run starts
@@ -280,7 +280,7 @@ def test_a_foreign_copy_of_the_stream_never_takes_the_run_s_place_in_the_bag(ssi
         if state.sim_s < 2.0:
             return
         pub = box.setdefault("imu", node.create_publisher(Imu, tc.TOPIC_IMU, tc.DATA_QOS))
-        k = int(round(state.sim_s * SHORT["imu_rate_hz"]))
+        k = round(state.sim_s * SHORT["imu_rate_hz"])
         for j in range(k + 1, k + 21):          # the next samples' stamps, as the simulator will send them
             m = Imu()
             m.header.frame_id = "stable_element"

@@ -94,7 +94,7 @@ def test_graph_with_replay_matches_batch(raw_bag, tmp_path, ros_context, ssins_n
 
     # the drift samples: exactly the batch engine's extra_gyro_noise rows, in order, none missing
     noise = replay_bag.make_extra_gyro_noise(scn.replay, scn.imu_rate, scn.duration)
-    n_chunk = int(round(CHUNK_S * scn.imu_rate))
+    n_chunk = round(CHUNK_S * scn.imu_rate)
     expected = noise(0, n_chunk)[:n]                 # the batch engine's chunk 0 (the whole run)
     assert len(drifts) == n, rep.describe()
     assert [ad.sample_index(m.header.stamp, 1 / RATE) for m in drifts] == list(range(n))

@@ -53,7 +53,7 @@ def test_a_graph_bag_spans_the_sim_duration_only(ssins_graph):
 
 def test_graph_defaults_need_no_arguments(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    scn, scenario_file, record, summary, log_dir = prepare(GraphOptions())
+    scn, scenario_file, record, _summary, _log_dir = prepare(GraphOptions())
     assert scn.name == "default" and Path(scenario_file) == config_path("default.yaml").resolve()
     assert record.parent == Path("out") and record.name.startswith("default-")
 

@@ -48,7 +48,7 @@ def measure_loop(loop, freqs, seconds):
     A, B, C = loop.continuous()
     M, N = _rk4_sample_map(A, B, loop.dt)
     p = servo.controller_params(loop.design, loop.sensor.mode_code, np.full(3, loop.J), loop.dt)
-    n = int(round(seconds / loop.dt))
+    n = round(seconds / loop.dt)
     out = []
     for f in freqs:
         x, s, y, tau = np.zeros(len(A)), np.zeros(servo.CS_SIZE), np.zeros(3), np.zeros(3)

@@ -74,6 +74,6 @@ def test_full_method_runs_the_servo_for_the_whole_duration(tmp_path):
     (["--workers", "0"], "--workers"),
 ])
 def test_bad_options_are_one_line_errors(argv, needle, capsys):
-    assert cli.main(["study", "bandwidth"] + argv) == 2
+    assert cli.main(["study", "bandwidth", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0]

@@ -388,7 +388,7 @@ class StampedEncoder:
         fid = frame_id.encode() + b"\x00"
         offsets, _pads, self.size = _place(layout, len(fid))
         self.fields = list(offsets)
-        names = ["enc", "sec", "nsec", "slen", "fid"] + self.fields
+        names = ["enc", "sec", "nsec", "slen", "fid", *self.fields]
         formats = ["V4", "<i4", "<u4", "<u4", f"V{len(fid)}"] + ["<" + code for _, code in offsets.values()]
         at = [0, STAMP_AT, STAMP_AT + 4, FRAME_ID_AT, FRAME_ID_AT + 4] + [a for a, _ in offsets.values()]
         self.dtype = np.dtype({"names": names, "formats": formats, "offsets": at, "itemsize": self.size})

@@ -156,7 +156,7 @@ def chunk_data(chunk: Chunk) -> np.ndarray:
         data = stream.read(n)
     except CRCValidationError:
         raise Damaged("CRC mismatch: the chunk's bytes are not the ones written") from None
-    except READ_ERRORS + (RuntimeError,) as exc:     # lz4 raises RuntimeError on corrupt frames
+    except (*READ_ERRORS, RuntimeError) as exc:     # lz4 raises RuntimeError on corrupt frames
         raise Damaged(f"cannot decompress the {chunk.compression} chunk: {exc}") from None
     if n != chunk.uncompressed_size:
         raise Damaged(f"uncompressed size {n} != {chunk.uncompressed_size}")

@@ -25,7 +25,7 @@ def write_bag(path, model=None, rate=rawdata.DEFAULT_RATE_HZ, duration_h=rawdata
     enc = StampedEncoder(store, tsm.COMAG_SAMPLE, frame_id)
     if list(enc.fields) != list(tsm.COMAG_FIELDS):
         raise RuntimeError(f"msg_defs/ComagnetometerSample.msg fields {enc.fields} changed; update COMAG_FIELDS")
-    n_total = int(round(duration_h * units.HOUR * rate))
+    n_total = round(duration_h * units.HOUR * rate)
     acc = rawdata.RmsAccumulator(2)
     with BagWriter(path, storage, typestore=store, overwrite=overwrite) as bag:
         conn = bag.add_topic(topic, tsm.COMAG_SAMPLE)

@@ -121,7 +121,7 @@ def make_extra_gyro_noise(replay_cfg, imu_rate, duration, progress=None):
     the callable's ``report`` attribute is the :class:`core.replay.ReplayReport`.
     """
     noise = load(replay_cfg, imu_rate, duration, progress=progress)
-    noise.chunk_samples = int(round(CHUNK_S * imu_rate))
+    noise.chunk_samples = round(CHUNK_S * imu_rate)
     return noise
 
 

@@ -321,7 +321,7 @@ def error_summary(series):
     if len(t) == 0:
         return {}
     radial = np.hypot(lat, lon)
-    out = {"n": int(len(t)), "duration_h": float(t[-1] / units.HOUR),
+    out = {"n": len(t), "duration_h": float(t[-1] / units.HOUR),
            "max_lat_nmi": float(np.max(np.abs(lat))), "max_lon_nmi": float(np.max(np.abs(lon))),
            "max_radial_nmi": float(np.max(radial)), "final_radial_nmi": float(radial[-1]),
            "rms_lat_nmi": float(np.sqrt(np.mean(lat ** 2))), "rms_lon_nmi": float(np.sqrt(np.mean(lon ** 2))),

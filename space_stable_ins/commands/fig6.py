@@ -201,8 +201,8 @@ def _plot_raw(series, path, u):
     plt = _plt()
     t = (series.t_ns - series.t_ns[0]) * 1e-9
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
-    m1 = max(1, int(round(1.0 / dt)))
-    m60 = max(1, int(round(60.0 / dt)))
+    m1 = max(1, round(1.0 / dt))
+    m60 = max(1, round(60.0 / dt))
     names = list(series.values)
     fig, axes = plt.subplots(len(names), 1, figsize=(9, 2.6 * len(names) + 0.8), sharex=True, squeeze=False)
     for ax, name in zip(axes[:, 0], names, strict=True):

@@ -102,7 +102,7 @@ def run_synth(args):
     checks.positive(args.rate, "--rate")
     model = model_from_args(args)
     out = checks.new_bag(args.out, "--out", args.force)
-    n = int(round(args.hours * 3600 * args.rate))
+    n = round(args.hours * 3600 * args.rate)
     checks.disk(n * BAG_BYTES_PER_SAMPLE, out,
                 f"a {args.hours:g}-h record at {args.rate:g} Hz ({checks.format_count(n)} samples)",
                 "a shorter record (--hours)")

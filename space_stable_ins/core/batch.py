@@ -124,7 +124,7 @@ class NavChunk:
 
 
 def steps_per_chunk(scn):
-    return int(round(CHUNK_S * scn.nav_rate))
+    return round(CHUNK_S * scn.nav_rate)
 
 
 def chunk_count(scn):

@@ -204,7 +204,7 @@ class SlowBlock:
         self.gm = None
         self.rw = np.zeros((len(streams), 6))
         self.chunk = 0
-        n_knots = int(round(CHUNK_S / SLOW_DT))
+        n_knots = round(CHUNK_S / SLOW_DT)
         # buffers reused chunk after chunk: fresh megabytes per chunk cost page faults (about 10 % of a
         # run under Dask, whose workers run with MALLOC_TRIM_THRESHOLD_=65536)
         self.w = np.empty((len(streams), 2, n_knots, 6))

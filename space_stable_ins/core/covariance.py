@@ -314,7 +314,7 @@ class FixCovariance:
         ``until_s + ahead_s``."""
         while self._segments and self.t[-1] < until_s:
             step, end = self._segments.pop(0)
-            self._append(step, int(round((end - self._prop.t) / step)))
+            self._append(step, round((end - self._prop.t) / step))
         if self.t[-1] < until_s:
             n = int(np.ceil((until_s + ahead_s - self.t[-1]) / FIX_STEP_S - 1e-9))
             self._append(FIX_STEP_S, n)

@@ -27,7 +27,7 @@ class NoiseStream:
 
     def __init__(self, errors, imu_rate, seed):
         self.dt = 1.0 / imu_rate
-        self.n_chunk = int(round(CHUNK_S * imu_rate))
+        self.n_chunk = round(CHUNK_S * imu_rate)
         if abs(self.n_chunk * self.dt - CHUNK_S) > 1e-9:
             raise ValueError(f"imu_rate {imu_rate} Hz must give a whole number of samples in {CHUNK_S} s")
         self.seed = int(seed)
@@ -41,7 +41,7 @@ class NoiseStream:
         self._served = 0         # next chunk of next_chunk()
         self._gm = None          # Gauss-Markov state at the last knot
         self._rw = np.zeros(N_CH)
-        self._n_knots = int(round(CHUNK_S / SLOW_DT))
+        self._n_knots = round(CHUNK_S / SLOW_DT)
         self._interp = {}
 
     def _interp_matrix(self, group):

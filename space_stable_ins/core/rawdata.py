@@ -316,7 +316,7 @@ class _Housekeeping:
 
     def block(self, rng, t0, t):
         """Values at times t (s) in [t0, t0 + BLOCK_S]; knots every 1 s from t0."""
-        n_k = int(math.ceil(BLOCK_S)) + 1
+        n_k = math.ceil(BLOCK_S) + 1
         knots = np.empty((n_k, 3))
         knots[0] = self.state
         w = rng.standard_normal((n_k - 1, 3))
@@ -345,8 +345,8 @@ def generate(model=None, rate=DEFAULT_RATE_HZ, duration_h=DEFAULT_DURATION_H, se
     model = model or RawModel()
     if not rate > 0 or not duration_h > 0:
         raise ValueError("rate and duration must be > 0")
-    n_total = int(round(duration_h * u.HOUR * rate))
-    n_block = max(1, int(round(BLOCK_S * rate)))
+    n_total = round(duration_h * u.HOUR * rate)
+    n_block = max(1, round(BLOCK_S * rate))
     init = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, 2**32 - 1])))
     chans = [_Channel(model, rate, init), _Channel(model, rate, init)]
     hk = _Housekeeping(model.cell, init)

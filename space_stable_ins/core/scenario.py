@@ -60,15 +60,15 @@ class Scenario:
 
     @property
     def samples_per_nav(self):
-        return int(round(self.imu_rate / self.nav_rate))
+        return round(self.imu_rate / self.nav_rate)
 
     @property
     def nav_per_output(self):
-        return int(round(self.output_interval * self.nav_rate))
+        return round(self.output_interval * self.nav_rate)
 
     @property
     def n_nav(self):
-        return int(round(self.duration * self.nav_rate))
+        return round(self.duration * self.nav_rate)
 
     @property
     def n_samples(self) -> int:

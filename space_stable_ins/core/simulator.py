@@ -102,7 +102,7 @@ class SensorSimulatorCore:
 
     @property
     def n_samples(self):
-        return int(round(self.scn.duration * self.scn.imu_rate))
+        return round(self.scn.duration * self.scn.imu_rate)
 
     def _noise_row(self, k):
         chunk_no, row = divmod(k, self._noise.n_chunk)

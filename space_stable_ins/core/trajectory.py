@@ -153,12 +153,12 @@ class Trajectory:
 
     def _course(self, t):
         t = np.atleast_1d(np.asarray(t, float))
-        return course_arrays(self.segments, t.reshape(-1)).reshape(t.shape + (6,))
+        return course_arrays(self.segments, t.reshape(-1)).reshape((*t.shape, 6))
 
     def geodetic(self, t):
         t = np.asarray(t, float)
         if self.manoeuvres:
-            c = self._course(t).reshape(t.shape + (6,))
+            c = self._course(t).reshape((*t.shape, 6))
             return self.L0 + c[..., 4] * self._kN, self.lam0 + c[..., 5] * self._kE, self.h0 + 0.0 * t
         return self.L0 + self.L_dot * t, self.lam0 + self.lam_dot * t, self.h0 + 0.0 * t
 
@@ -168,7 +168,7 @@ class Trajectory:
         if not self.manoeuvres:
             z = 0.0 * t
             return self.L_dot + z, z, self.lam_dot + z, z
-        c = self._course(t).reshape(t.shape + (6,))
+        c = self._course(t).reshape((*t.shape, 6))
         psi, r, v, a = c[..., 0], c[..., 1], c[..., 2], c[..., 3]
         cp, sp = np.cos(psi), np.sin(psi)
         return (v * cp * self._kN, (a * cp - v * r * sp) * self._kN,
@@ -223,7 +223,7 @@ class Trajectory:
         """Vehicle roll, pitch, heading (rad), (..., 3)."""
         t = np.asarray(t, float)
         wr, wp, wy = (2.0 * np.pi / getattr(self, f"{a}_period") for a in ("roll", "pitch", "yaw"))
-        course = self._course(t).reshape(t.shape + (6,))[..., 0] if self.manoeuvres else self.course
+        course = self._course(t).reshape((*t.shape, 6))[..., 0] if self.manoeuvres else self.course
         return np.stack([self.roll_amp * np.sin(wr * t + PHASE_ROLL),
                          self.pitch_amp * np.sin(wp * t + PHASE_PITCH),
                          course + self.yaw_amp * np.sin(wy * t + PHASE_YAW)], -1)
@@ -237,7 +237,7 @@ class Trajectory:
     def C_bn(self, t):
         """C_b^n: body (forward-right-down) to NED, (..., 3, 3)."""
         e = self.euler_nb(t)
-        return Rotation.from_euler("ZYX", e[..., ::-1].reshape(-1, 3)).as_matrix().reshape(e.shape[:-1] + (3, 3))
+        return Rotation.from_euler("ZYX", e[..., ::-1].reshape(-1, 3)).as_matrix().reshape((*e.shape[:-1], 3, 3))
 
 
 # Gauss-Legendre nodes on [0, 1] for integrating the specific force of a moving vehicle.
@@ -265,7 +265,7 @@ def integrated_specific_force_i(traj, t0, T):
         Cs = 2.0 * np.sin(w * tm) * half      # integral of sin(w t)
         return np.stack([S * f_e[0] - Cs * f_e[1], Cs * f_e[0] + S * f_e[1],
                          np.full_like(tm, T * f_e[2])], -1)
-    out = np.zeros(t0.shape + (3,))
+    out = np.zeros((*t0.shape, 3))
     for x, wt in zip(_GL_X, _GL_W, strict=True):
         t = t0 + x * T
         f_e = traj.specific_force_e(t)
@@ -275,7 +275,7 @@ def integrated_specific_force_i(traj, t0, T):
 
 
 def _gauss_specific_force_i(traj, t0, T):
-    out = np.zeros(np.shape(t0) + (3,))
+    out = np.zeros((*np.shape(t0), 3))
     for x, wt in zip(_GL_X, _GL_W, strict=True):
         t = t0 + x * T
         f_e = traj.specific_force_e(t)
@@ -300,7 +300,7 @@ def _piecewise_specific_force_i(traj, t0, T):
             cuts = np.concatenate([[a], bps[(bps > a) & (bps < b)], [b]])
             out[k] = sum(_gauss_specific_force_i(traj, np.array([lo]), hi - lo)[0]
                          for lo, hi in itertools.pairwise(cuts))
-    return out.reshape(t0.shape + (3,))
+    return out.reshape((*t0.shape, 3))
 
 
 @njit(cache=True, nogil=True)

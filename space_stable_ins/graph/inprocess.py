@@ -411,7 +411,7 @@ class InProcessGraph:
             first = next(iter(self.spinners.values()), None)
             if first is not None:
                 first.shutdown()            # the executor all the nodes share
-            for node in list(self.nodes.values()) + [self._capture_node]:
+            for node in [*self.nodes.values(), self._capture_node]:
                 if node is not None:
                     with contextlib.suppress(Exception):        # best effort at teardown
                         node.destroy_node()

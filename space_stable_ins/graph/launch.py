@@ -24,7 +24,7 @@ def node_specs(opts, scenario_file, record, summary, run_id, replay=False):
     if replay:
         wanted.append(REPLAY)
     producer = PLAY if opts.play else SIMULATOR
-    consumers = [n for n in wanted if n in CONSUMER_NODES + (RECORDER,)]
+    consumers = [n for n in wanted if n in (*CONSUMER_NODES, RECORDER)]
     follow = lockstep_topics(opts)
     if follow:      # the gate follows these topics; a replaced node is then a plain one (no acks of its own)
         consumers = [n for n in consumers if n not in (opts.executables or {})] + [f"lockstep:{x}" for x in follow]
@@ -65,7 +65,7 @@ def node_specs(opts, scenario_file, record, summary, run_id, replay=False):
     specs = [NodeSpec(name, node_argv(exes.get(name) or console_script(name), params[name])
                       + (["-r", f"__node:={name}"] if name in exes else []))
              for name in START_ORDER if name in wanted]
-    extra = [NodeSpec(name, node_argv(argv, dict(common, use_sim_time=True)) + ["-r", f"__node:={name}"])
+    extra = [NodeSpec(name, [*node_argv(argv, dict(common, use_sim_time=True)), "-r", f"__node:={name}"])
              for name, argv in (opts.extra_nodes or {}).items()]
     return extra + specs
 

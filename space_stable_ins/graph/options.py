@@ -17,7 +17,7 @@ from ..resources import config_path, scenario_path
 
 SIMULATOR, RECORDER, REPLAY, PLAY = t.SIMULATOR, t.RECORDER, t.REPLAY, t.PLAY
 CONSUMER_NODES = (t.CONTROLLER, t.MECHANIZATION, t.MONITOR)
-NODES = (SIMULATOR,) + CONSUMER_NODES + (RECORDER,)
+NODES = (SIMULATOR, *CONSUMER_NODES, RECORDER)
 START_ORDER = (RECORDER, t.MONITOR, t.MECHANIZATION, t.CONTROLLER, REPLAY, PLAY, SIMULATOR)
 PACINGS = ("lockstep", "realtime")
 
@@ -81,7 +81,7 @@ def prepare(opts):
     """
     if opts.pacing not in PACINGS:
         raise GraphError(f"--pacing must be one of {list(PACINGS)}, got {opts.pacing!r}")
-    allowed = set(NODES + (REPLAY, PLAY))
+    allowed = {*NODES, REPLAY, PLAY}
     producer = PLAY if opts.play else SIMULATOR
     if opts.nodes is not None and not ({producer, RECORDER} <= set(opts.nodes) <= allowed):
         raise GraphError(f"nodes must include {producer} and {RECORDER} and be among {sorted(allowed)}")
@@ -154,8 +154,8 @@ def check_node_params(node_params):
     node starts: one GraphError naming the first problem (a user's replacement node declares its own)."""
     import importlib
     for node, values in node_params.items():
-        if node not in NODES + (REPLAY, PLAY):
-            raise GraphError(f"--param {node}.*: no node {node!r}; nodes: {', '.join(sorted(NODES + (REPLAY, PLAY)))}")
+        if node not in (*NODES, REPLAY, PLAY):
+            raise GraphError(f"--param {node}.*: no node {node!r}; nodes: {', '.join(sorted((*NODES, REPLAY, PLAY)))}")
         specs = importlib.import_module(f"space_stable_ins.nodes.{node}").PARAMS
         for name, value in values.items():
             problems = check_values(specs, {name: value})

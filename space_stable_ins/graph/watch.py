@@ -34,7 +34,7 @@ class Watch:
         self.end_s = None       # the producer's end of stream: its consumers may finish from now on
         self.node.create_subscription(Header, t.TOPIC_END, self._end, t.LATCHED_QOS)
         self.foreign = []
-        watch = sorted(t.PUBLISHERS) + [t.TOPIC_ACK]
+        watch = [*sorted(t.PUBLISHERS), t.TOPIC_ACK]
         self.roster = RunRoster(self.node, run_id, watch=watch, on_foreign=self.foreign.append, period_s=0.5,
                                 members=members)
         self.roster.announce()

@@ -96,7 +96,7 @@ class _NpyStream:
         if len(raw) != m * self.row_items * self.dtype.itemsize:
             raise ImportOptionError(f"the array is truncated: {self.n} rows announced, fewer stored")
         self._at = b
-        return np.frombuffer(raw, self.dtype).reshape((m,) + tuple(self.shape[1:]))
+        return np.frombuffer(raw, self.dtype).reshape((m, *self.shape[1:]))
 
 
 class ArraySource:

@@ -212,7 +212,7 @@ def parse_start(text: str | None) -> int:
         v = d.timestamp()
     if not math.isfinite(v):
         raise ImportOptionError(f"--start {text!r} is not finite")
-    return int(round(v * 1e9))
+    return round(v * 1e9)
 
 
 def iso(ns: int) -> str:

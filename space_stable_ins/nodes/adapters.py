@@ -25,7 +25,7 @@ def stamp_ns(stamp):
 
 def sec_to_stamp(t, stamp):
     """Fill a builtin_interfaces/Time from seconds (rounded to the nanosecond)."""
-    ns = int(round(t * 1e9))
+    ns = round(t * 1e9)
     stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
     return stamp
 
@@ -38,12 +38,12 @@ def ns_to_stamp(ns, stamp):
 
 def sample_index(stamp, dt):
     """IMU sample number k of a sample whose interval ends at ``stamp`` (k = t/dt - 1)."""
-    return int(round(stamp_to_sec(stamp) / dt)) - 1
+    return round(stamp_to_sec(stamp) / dt) - 1
 
 
 def index_of_ns(ns, dt):
     """:func:`sample_index` of a stamp in nanoseconds."""
-    return int(round(ns * 1e-9 / dt)) - 1
+    return round(ns * 1e-9 / dt) - 1
 
 
 def on_grid(ns, dt, tol_ns=1000):

@@ -62,7 +62,7 @@ DEFAULT_COMPLETE_TOPICS = [x for x in t.SAMPLE_STAMPED_TOPICS if x not in (t.TOP
 #: topics the standard graph publishes from the start: wait for a matched publisher before hello
 #: (the platform topics only exist with a ``platform:`` scenario: matched when the simulator has them)
 DEFAULT_WAIT_FOR = [x for x in DEFAULT_TOPICS
-                    if x not in (t.TOPIC_SCENARIO, t.TOPIC_REPLAY_GYRO, t.TOPIC_RUN) + t.PLATFORM_TOPICS]
+                    if x not in (t.TOPIC_SCENARIO, t.TOPIC_REPLAY_GYRO, t.TOPIC_RUN, *t.PLATFORM_TOPICS)]
 #: taken even when not recorded: the acks follow the IMU stream, the checks and the final ack the scenario
 TAKEN_TOPICS = (t.TOPIC_IMU, t.TOPIC_SCENARIO)
 #: the checked types: their float64 fields follow each other (offsets from bags/cdr.py)

@@ -140,7 +140,7 @@ class BagReplayNode(Node):
         if len(data) < 12:
             return
         sec, nsec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)   # CDR LE / BE
-        j = int(round((sec + nsec * 1e-9) / self.dt)) - 1                         # common.sample_index
+        j = round((sec + nsec * 1e-9) / self.dt) - 1                         # common.sample_index
         if j > self.progress:
             self.progress = j
 

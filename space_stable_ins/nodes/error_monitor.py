@@ -184,7 +184,7 @@ class ErrorMonitorNode(Node):
         vals.update(self.guard.diagnostic_values())
         vals.update(self.roster.diagnostic_values())
         self.pub_diag.publish(diagnostic_array(self, "ssins: navigation error", vals, level=level,
-                                               message=text, stamp_ns=int(round(self.t * 1e9))))
+                                               message=text, stamp_ns=round(self.t * 1e9)))
         self.write_summary(s)
 
     def write_summary(self, s=None):

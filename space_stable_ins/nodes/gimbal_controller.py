@@ -181,7 +181,7 @@ class GimbalControllerNode(Node):
         else:
             level, text = DiagnosticStatus.OK, "OK"
         self.pub_diag.publish(diagnostic_array(self, "ssins: gimbal controller", self.diagnostic_values(),
-                                               level=level, message=text, stamp_ns=int(round(self._t * 1e9))))
+                                               level=level, message=text, stamp_ns=round(self._t * 1e9)))
 
     def _on_end(self, end_ns):
         """The producer's stream ended: a command for every sample up to it, else exit status 3."""

@@ -163,7 +163,7 @@ class MechanizationNode(Node):
         self.guard.warn(topic, "gap in the sample stamps, filled by holding the last sample",
                         f" ({n_gap} missing before sample {k}; {self.samples_filled} filled so far)")
         while self._next < k:
-            self.process_sample(self._last_f, self._last_w, int(round((self._next + 1) * self.dt * 1e9)))
+            self.process_sample(self._last_f, self._last_w, round((self._next + 1) * self.dt * 1e9))
 
     def _take(self, f, w, ns):
         self._last_f, self._last_w = f, w
@@ -287,7 +287,7 @@ class MechanizationNode(Node):
             level=DiagnosticStatus.WARN if bad else DiagnosticStatus.OK,
             message=(f"{self.guard.total} dropped, {self.samples_filled} filled, "
                      f"{self.attitude_missing} attitudes missing") if bad else "OK",
-            stamp_ns=int(round(self._next * self.dt * 1e9))))
+            stamp_ns=round(self._next * self.dt * 1e9)))
 
     def _on_end(self, end_ns):
         """The producer's stream ended: what never came up to it is missing, then finish."""

@@ -128,7 +128,7 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, name
         status = exc.status
     except (Stopped, KeyboardInterrupt):
         pass
-    except Exception as exc:        # noqa: BLE001 - one line for the user; SSINS_DEBUG=1 shows the traceback
+    except Exception as exc:        # one line for the user; SSINS_DEBUG=1 shows the traceback
         if os.environ.get("SSINS_DEBUG"):
             raise
         _logger(node, name).error(f"internal error: {type(exc).__name__}: {exc} (SSINS_DEBUG=1 for details)")

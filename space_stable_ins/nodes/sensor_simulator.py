@@ -124,7 +124,7 @@ class SensorSimulatorNode(Node):
         self.use_replay = p["use_replay"]
         self.start_timeout = p["start_timeout_s"]
         self.finish_timeout = p["finish_timeout_s"]
-        self.clock_every = max(1, int(round(scn.imu_rate / p["clock_rate_hz"]))) if p["clock_rate_hz"] else spn
+        self.clock_every = max(1, round(scn.imu_rate / p["clock_rate_hz"])) if p["clock_rate_hz"] else spn
         self.angles_every = p["gimbal_angles_every_samples"] or spn
         self.diag_period = p["diagnostics_period_s"]
         plant = ServoPlant(inertia=p["plant_inertia"], friction=p["plant_friction"])
@@ -295,7 +295,7 @@ class SensorSimulatorNode(Node):
                 self.pacer.start()
             self.pacer.sleep_until_due(self.k, wait)
             self.pacer.published(s.index, self._publish(s))
-            if self.servo_mode == "auto" and self.k % int(round(1.0 / self.dt)) == 0:
+            if self.servo_mode == "auto" and self.k % round(1.0 / self.dt) == 0:
                 self._resolve_servo()
 
     def _raise_priority(self):
@@ -378,7 +378,7 @@ class SensorSimulatorNode(Node):
     def _publish(self, s):
         """Sample ``s`` and what goes with it; returns the wall time its IMU message went out."""
         k = s.index
-        ns = int(round(s.t_end * 1e9))
+        ns = round(s.t_end * 1e9)
         self.pub_imu.publish(self._imu_writer.encode(ns, s.omega_ind, s.f_p))     # raw: no message conversion
         t_out = time.monotonic()
         if self.platform is not None:
@@ -436,7 +436,7 @@ class SensorSimulatorNode(Node):
             self._spin.wait(0.05)
         self._publish_diagnostics()
         # reliable data still in flight is lost if we exit first: let the recorder have it
-        for pub in self._data_pubs + [self.pub_diag]:
+        for pub in [*self._data_pubs, self.pub_diag]:
             pub.wait_for_all_acked(Duration(seconds=2.0))
         extra = ""
         if self.pacer is not None:
@@ -450,7 +450,7 @@ class SensorSimulatorNode(Node):
     def _publish_end(self):
         """End of stream (latched): the consumers finish once they have every sample up to it."""
         end = Header(frame_id=self.get_name())
-        ns_to_stamp(int(round(self.n * self.dt * 1e9)), end.stamp)
+        ns_to_stamp(round(self.n * self.dt * 1e9), end.stamp)
         self.pub_end.publish(end)
         self.pub_end.wait_for_all_acked(Duration(seconds=1.0))
 
@@ -489,7 +489,7 @@ class SensorSimulatorNode(Node):
             self, "ssins: sensor simulator", self.diagnostic_values(),
             level=DiagnosticStatus.WARN if bad else DiagnosticStatus.OK,
             message=(f"{self.guard.total} input messages dropped, {len(self.roster.foreign)} foreign sources"
-                     if bad else "OK"), stamp_ns=int(round(self.k * self.dt * 1e9))))
+                     if bad else "OK"), stamp_ns=round(self.k * self.dt * 1e9)))
 
     def on_shutdown(self):
         if self.context.ok():

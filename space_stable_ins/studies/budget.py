@@ -51,7 +51,7 @@ def sign_range(names, values, hours, lat_deg, step_s=300.0):
     """
     resp = T.response_matrix(names, time_grid(hours, step_s), np.radians(lat_deg))
     scaled = resp * np.asarray(values, float)[:, None, None]
-    signs = np.array([(1,) + s for s in itertools.product((1, -1), repeat=len(names) - 1)], float)
+    signs = np.array([(1, *s) for s in itertools.product((1, -1), repeat=len(names) - 1)], float)
     worst = np.empty(len(signs))
     for i in range(0, len(signs), 256):
         e = np.einsum("sn,nkt->skt", signs[i:i + 256], scaled)

@@ -18,7 +18,7 @@ from ..core.covariance import (
 )
 from ..core.scenario import Scenario
 
-__all__ = ["system", "propagate", "joint_epoch_covariance", "compare", "format_comparison", "run_covariance"]
+__all__ = ["compare", "format_comparison", "joint_epoch_covariance", "propagate", "run_covariance", "system"]
 
 
 def _uniform_step(t: np.ndarray) -> float:
@@ -103,7 +103,7 @@ def run_covariance(scn: Scenario, hours: float | None = None, step_s: float | No
     if hours is not None:
         scn = scn.with_changes(duration_h=float(hours))
     step = float(step_s or scn.output_interval)
-    t = np.arange(1, int(round(scn.duration / step)) + 1) * step
+    t = np.arange(1, round(scn.duration / step) + 1) * step
     cov = propagate(scn, t, draw)
     hours_ = t / units.HOUR
     marks = sorted(set(np.searchsorted(hours_, np.arange(24.0, hours_[-1] + 1e-9, 24.0)).tolist()) | {len(t) - 1})

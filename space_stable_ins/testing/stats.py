@@ -189,7 +189,7 @@ def budget_sigma(scn: Any, t: np.ndarray, draw: str = "normal") -> np.ndarray:
     from ..core import units
     from ..studies import covariance
     step = 1.0 / scn.nav_rate
-    grid = np.arange(1, int(math.ceil(float(np.max(t)) / step - 1e-9)) + 1) * step
+    grid = np.arange(1, math.ceil(float(np.max(t)) / step - 1e-9) + 1) * step
     try:
         cov = covariance.propagate(scn, grid, draw)
     except ValueError as exc:
