@@ -445,6 +445,33 @@ def _scan_chunk(scan, rec, start, end, keep):
     scan.chunks.append(ChunkEntry(start, end, t0, t1, index))
 
 
+def _scan_record(out: McapScan, rec, start: int, end: int, keep: set, skipped: dict) -> None:
+    """One top-level record of :func:`scan` into ``out`` (a DataEnd sets ``out.complete``)."""
+    if isinstance(rec, Header):
+        out.header, out.header_end = rec, end
+    elif isinstance(rec, Damaged):
+        out.damaged.append(f"{out.path.name}: the damaged chunk at offset {start} ({rec})")
+    elif isinstance(rec, Chunk):
+        try:
+            _scan_chunk(out, rec, start, end, keep)
+        except Damaged as exc:
+            out.damaged.append(f"{out.path.name}: the damaged chunk at offset {start} ({exc})")
+    elif isinstance(rec, Schema):
+        out.schemas.setdefault(rec.id, rec)
+        if start >= 0:                  # in the data section, not (only) in the summary
+            out.outside.add(("schema", rec.id))
+    elif isinstance(rec, Channel):
+        out.channels.setdefault(rec.id, rec)
+        if start >= 0:
+            out.outside.add(("channel", rec.id))
+    elif isinstance(rec, Metadata):
+        out.metadata[rec.name] = dict(rec.metadata)
+    elif isinstance(rec, DataEnd):
+        out.complete = True
+    elif isinstance(rec, Message):
+        skipped["message"] += 1
+
+
 def scan(path, keep=()) -> McapScan:
     """:class:`McapScan` of the MCAP file ``path``: every record read by the library up to the data
     end (or the first one that is not whole), every chunk checked (CRC, every inner record whole,
@@ -459,30 +486,9 @@ def scan(path, keep=()) -> McapScan:
         with open(path, "rb") as fh:
             for rec, start, end in records(path, fh):
                 out.end = max(out.end, end)
-                if isinstance(rec, Header):
-                    out.header, out.header_end = rec, end
-                elif isinstance(rec, Damaged):
-                    out.damaged.append(f"{path.name}: the damaged chunk at offset {start} ({rec})")
-                elif isinstance(rec, Chunk):
-                    try:
-                        _scan_chunk(out, rec, start, end, keep)
-                    except Damaged as exc:
-                        out.damaged.append(f"{path.name}: the damaged chunk at offset {start} ({exc})")
-                elif isinstance(rec, Schema):
-                    out.schemas.setdefault(rec.id, rec)
-                    if start >= 0:                  # in the data section, not (only) in the summary
-                        out.outside.add(("schema", rec.id))
-                elif isinstance(rec, Channel):
-                    out.channels.setdefault(rec.id, rec)
-                    if start >= 0:
-                        out.outside.add(("channel", rec.id))
-                elif isinstance(rec, Metadata):
-                    out.metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, DataEnd):
-                    out.complete = True
+                _scan_record(out, rec, start, end, keep, skipped)
+                if out.complete:
                     break
-                elif isinstance(rec, Message):
-                    skipped["message"] += 1
             if out.complete:                    # the summary: read to the footer and the end magic
                 fh.seek(max(0, size - 8))
                 out.summary = fh.read(8) == MAGIC

@@ -309,6 +309,27 @@ def _sqlite_rows(files, topic):
     return log, M, lengths
 
 
+def _topic_type(p, reader, topic, expected_types):
+    """(topic info, message type, a type store that defines it) of ``topic`` in the open bag."""
+    topics = reader.topics
+    if topic not in topics:
+        avail = ", ".join(f"{t} ({i.msgtype})" for t, i in sorted(topics.items())) or "none"
+        raise TopicNotFoundError(f"{p}: topic {topic!r} not found; topics in the bag: {avail}")
+    info = topics[topic]
+    msgtype = info.msgtype
+    if msgtype is None:
+        raise MessageTypeError(f"{p}: topic {topic} carries several message types")
+    if expected_types and msgtype not in expected_types:
+        raise MessageTypeError(f"{p}: topic {topic} has message type {msgtype}; "
+                               f"expected {' or '.join(sorted(expected_types))}")
+    store = reader.typestore
+    if msgtype not in store.fielddefs:
+        store = get_typestore()
+    if msgtype not in store.fielddefs:
+        raise MessageTypeError(f"{p}: no definition for message type {msgtype}")
+    return info, msgtype, store
+
+
 def read_series(path, topic, fields, *, expected_types=None, time_source="auto", progress=None):
     """Read the numeric ``fields`` (dotted paths) of ``topic`` from the bag at ``path``.
 
@@ -320,22 +341,7 @@ def read_series(path, topic, fields, *, expected_types=None, time_source="auto",
     p = _bag_paths(path)
     reader = _open(p)
     try:
-        topics = reader.topics
-        if topic not in topics:
-            avail = ", ".join(f"{t} ({i.msgtype})" for t, i in sorted(topics.items())) or "none"
-            raise TopicNotFoundError(f"{p}: topic {topic!r} not found; topics in the bag: {avail}")
-        info = topics[topic]
-        msgtype = info.msgtype
-        if msgtype is None:
-            raise MessageTypeError(f"{p}: topic {topic} carries several message types")
-        if expected_types and msgtype not in expected_types:
-            raise MessageTypeError(f"{p}: topic {topic} has message type {msgtype}; "
-                                   f"expected {' or '.join(sorted(expected_types))}")
-        store = reader.typestore
-        if msgtype not in store.fielddefs:
-            store = get_typestore()
-        if msgtype not in store.fielddefs:
-            raise MessageTypeError(f"{p}: no definition for message type {msgtype}")
+        info, msgtype, store = _topic_type(p, reader, topic, expected_types)
         numeric = cdr.numeric_fields(store, msgtype)
         has_header = "header.stamp.sec" in numeric
         if time_source == "auto":

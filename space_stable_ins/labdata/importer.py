@@ -223,6 +223,23 @@ def _per_axis(d, axis):
     return d.get(axis, d.get("*"))
 
 
+def _time_column(o: ImportOptions, labels, src) -> tuple:
+    """``(time column index, time ns per unit, its unit note)``; all None with a sample rate instead."""
+    if o.time is None:
+        if o.rate_hz is None:
+            raise ImportOptionError("no time: give the time column with --time COL, or the sample rate with "
+                                    "--rate HZ (and --start)")
+        return None, None, None
+    tcol = resolve_column(o.time, labels, "--time")
+    lab = labels[tcol]
+    hunit = src.units.get(lab)
+    if hunit is None and o.time_unit is None:
+        unit, tnote = "s", "default"
+    else:
+        unit, tnote = resolve_unit(lab, hunit, o.time_unit, allowed=tuple(TIME_UNITS), what="--time")
+    return tcol, TIME_UNITS[unit], f"{column_label(tcol, labels, src)} in {unit} ({tnote})"
+
+
 def plan_columns(o: ImportOptions, src) -> tuple:
     """``(time column index or None, time ns per unit, its unit note, [ColumnCal], [column index])``."""
     msgtype, axis_fields, _ = MSGTYPES[o.msgtype]
@@ -244,21 +261,7 @@ def plan_columns(o: ImportOptions, src) -> tuple:
     for key in list(o.units) + list(o.scale) + list(o.offset):
         if key != "*" and key not in axes:
             raise ImportOptionError(f"a unit, scale or offset is given for axis {key!r}, which no column feeds")
-    tcol = tunit_ns = None
-    tnote = None
-    if o.time is not None:
-        tcol = resolve_column(o.time, labels, "--time")
-        lab = labels[tcol]
-        hunit = src.units.get(lab)
-        if hunit is None and o.time_unit is None:
-            unit, tnote = "s", "default"
-        else:
-            unit, tnote = resolve_unit(lab, hunit, o.time_unit, allowed=tuple(TIME_UNITS), what="--time")
-        tunit_ns = TIME_UNITS[unit]
-        tnote = f"{column_label(tcol, labels, src)} in {unit} ({tnote})"
-    elif o.rate_hz is None:
-        raise ImportOptionError("no time: give the time column with --time COL, or the sample rate with --rate HZ "
-                                "(and --start)")
+    tcol, tunit_ns, tnote = _time_column(o, labels, src)
     cals, cols = [], []
     for a in AXES:
         if a not in axes:
