@@ -30,6 +30,7 @@ deg/h/sqrt(h).
 """
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -47,7 +48,7 @@ class AllanResult:
     rate: float               # Hz
     n_samples: int
 
-    def fit(self):
+    def fit(self) -> "AllanFit":
         return fit(self)
 
 
@@ -61,13 +62,13 @@ class AllanFit:
     rrw_taus: np.ndarray = field(default_factory=lambda: np.zeros(0))
     notes: list = field(default_factory=list)
 
-    def users_units(self):
+    def users_units(self) -> dict[str, float]:
         return {"arw_deg_sqrt_h": self.arw / u.DEG_PER_SQRT_HOUR,
                 "bias_instability_deg_h": self.bias_instability / u.DEG_PER_HOUR,
                 "tau_min_s": self.tau_min,
                 "rrw_deg_h_sqrt_h": self.rrw / u.DEG_PER_HOUR_SQRT_HOUR}
 
-    def format(self):
+    def format(self) -> str:
         d = self.users_units()
         lines = [f"angle random walk   N = {d['arw_deg_sqrt_h']:.4g} deg/sqrt(h)   (slope -1/2, read at tau = 1 s)",
                  f"bias instability    B = {d['bias_instability_deg_h']:.4g} deg/h        "
@@ -78,13 +79,13 @@ class AllanFit:
         return "\n".join(lines)
 
 
-def octave_ms(n, stop_ratio=STOP_RATIO):
+def octave_ms(n: int, stop_ratio: float = STOP_RATIO) -> np.ndarray:
     """Averaging factors 1, 2, 4, ... <= n / stop_ratio (at least [1] when n >= 2)."""
     top = max(1, n // stop_ratio)
     return 2 ** np.arange(int(np.floor(np.log2(top))) + 1)
 
 
-def oadev(y, rate, taus=None, ms=None):
+def oadev(y: np.ndarray, rate: float, taus: np.ndarray | None = None, ms: np.ndarray | None = None) -> AllanResult:
     """Overlapping Allan deviation of rate samples ``y`` at ``rate`` Hz.
 
     ``taus`` (s, rounded to whole samples) or ``ms`` (averaging factors) select
@@ -132,7 +133,7 @@ def _in_band(left, right, target, tol):
     return ok_l & ok_r & ~both_nan
 
 
-def fit(res, arw_tol=0.15, rrw_tol=0.25):
+def fit(res: AllanResult, arw_tol: float = 0.15, rrw_tol: float = 0.25) -> AllanFit:
     """ARW, bias instability and RRW of an :class:`AllanResult` (see module docstring)."""
     taus, adev = res.taus, res.adev
     notes = []
@@ -173,7 +174,8 @@ def fit(res, arw_tol=0.15, rrw_tol=0.25):
                     arw_taus=taus[sel], rrw_taus=taus[sel_r], notes=notes)
 
 
-def plot(res, path, fit_=None, title=None, label=None):
+def plot(res: AllanResult, path: str | Path, fit_: AllanFit | None = None, title: str | None = None,
+         label: str | None = None) -> str | Path:
     """Log-log Allan deviation plot (deg/h vs s) with the fitted lines; PNG at ``path``."""
     import matplotlib
     matplotlib.use("Agg")

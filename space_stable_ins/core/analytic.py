@@ -17,14 +17,21 @@ Two corrections to the printed Eq. (12), both checked against simulation:
 Schuler and Foucault oscillations are omitted, as in the paper.
 """
 
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
 
 from . import earth, units
 
 OMEGA = earth.OMEGA_IE
 
+#: a 3-vector of error terms (x, y, z)
+Vector3 = Sequence[float] | np.ndarray
 
-def position_error(t, L, psi0=(0.0, 0.0, 0.0), d_omega=(0.0, 0.0, 0.0), d_f=(0.0, 0.0, 0.0), g=None):
+
+def position_error(t: float | np.ndarray, L: float, psi0: Vector3 = (0.0, 0.0, 0.0), d_omega: Vector3 = (0.0, 0.0, 0.0),
+                   d_f: Vector3 = (0.0, 0.0, 0.0), g: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (12): latitude and east position-error angles (rad) at times t (s).
 
     psi0: initial attitude error Psi_0^e (rad); d_omega: constant drift
@@ -46,13 +53,14 @@ def position_error(t, L, psi0=(0.0, 0.0, 0.0), d_omega=(0.0, 0.0, 0.0), d_f=(0.0
     return dL, dE
 
 
-def divergent_error(t, L, eps=(0.0, 0.0, 0.0), alpha_xz=0.0, alpha_yz=0.0, dS_z=0.0):
+def divergent_error(t: float | np.ndarray, L: float, eps: Vector3 = (0.0, 0.0, 0.0), alpha_xz: float = 0.0,
+                    alpha_yz: float = 0.0, dS_z: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (14): the divergent part, from Eq. (12) with Eq. (13) and omega_ie^e = [0, 0, omega_ie]."""
     d_omega = (alpha_xz * OMEGA + eps[0], alpha_yz * OMEGA + eps[1], dS_z * OMEGA + eps[2])
     return position_error(t, L, d_omega=d_omega)
 
 
-def to_nmile(dL, dE, L, h=0.0):
+def to_nmile(dL: np.ndarray, dE: np.ndarray, L: float, h: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Position-error angles -> (latitude error, east error) in nautical miles."""
     R_M, R_N = earth.radii(L)
     return units.to_nmile(dL * (R_M + h)), units.to_nmile(dE * (R_N + h))
@@ -69,10 +77,11 @@ TABLE1 = {
 }
 
 
-def table1_law(term, t, L):
+def table1_law(term: str, t: float | np.ndarray, L: float) -> tuple[np.ndarray, np.ndarray]:
     """Latitude and east error angles per unit error (rad per rad/s, or per rad) for a Table-1 term."""
-    unit = {"eps_x": dict(eps=(1, 0, 0)), "eps_y": dict(eps=(0, 1, 0)), "eps_z": dict(eps=(0, 0, 1)),
-            "alpha_xz": dict(alpha_xz=1.0), "alpha_yz": dict(alpha_yz=1.0), "dS_z": dict(dS_z=1.0)}
+    unit: dict[str, dict[str, Any]] = {
+        "eps_x": dict(eps=(1, 0, 0)), "eps_y": dict(eps=(0, 1, 0)), "eps_z": dict(eps=(0, 0, 1)),
+        "alpha_xz": dict(alpha_xz=1.0), "alpha_yz": dict(alpha_yz=1.0), "dS_z": dict(dS_z=1.0)}
     if term not in unit:
         raise KeyError(f"unknown Table-1 term {term!r}; use one of {sorted(unit)}")
     return divergent_error(t, L, **unit[term])

@@ -16,8 +16,12 @@ with ``servo.PlatformController`` does.  Without ``platform:`` the servo is
 ideal (the comagnetometers indicate no residual) and nothing of this runs.
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
@@ -27,6 +31,10 @@ from . import analytic, comagnetometer, earth, mechanization, platform, sensors,
 from .noise import CHUNK_S, NoiseStream
 from .trajectory import hull_cache, hull_grid_step, hull_sample, hull_state, integrated_specific_force_i
 from .transform import matmul3_into, rotvec_into, rotvec_to_matrix
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
+    from .trajectory import Trajectory
 
 LON_CONVENTION = "east distance (R_N + h) cos(L) d_lambda"
 
@@ -43,11 +51,11 @@ class BatchResult:
     analytic_lat_nmi: np.ndarray
     analytic_lon_nmi: np.ndarray
     scenario: object
-    nav_euler: np.ndarray = None    # (n, 3) rad: Eq. (8) roll, pitch, heading of the navigation computer
-    true_euler: np.ndarray = None   # (n, 3) rad: the vehicle's roll, pitch, heading
-    platform: object = None  # PlatformRunStats with the servo on
+    nav_euler: np.ndarray | None = None    # (n, 3) rad: Eq. (8) roll, pitch, heading of the navigation computer
+    true_euler: np.ndarray | None = None   # (n, 3) rad: the vehicle's roll, pitch, heading
+    platform: PlatformRunStats | None = None  # PlatformRunStats with the servo on
 
-    def summary(self):
+    def summary(self) -> dict[str, float]:
         """Max |error| figures and the '1 nmile per N hours' accuracy figure."""
         radial = np.hypot(self.lat_err_nmi, self.lon_err_nmi)
         hours = self.t / units.HOUR
@@ -59,19 +67,19 @@ class BatchResult:
                 "hours_per_nmile": hours_per_nmile(hours, radial)}
 
 
-def hours_per_nmile(hours, radial_nmi):
+def hours_per_nmile(hours: np.ndarray, radial_nmi: np.ndarray) -> float:
     """Accuracy in the paper's terms, "1 nmile per N hours": N = duration / max radial error."""
     worst = float(np.max(radial_nmi)) if len(radial_nmi) else 0.0
     return float(hours[-1] / worst) if worst > 0 else float("inf")
 
 
-def nominal_C_pi(lam0):
+def nominal_C_pi(lam0: float) -> np.ndarray:
     """Computer's C_p^i: x_p in the initial meridian plane on the equator, z_p the polar axis."""
     c, s = np.cos(lam0), np.sin(lam0)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def position_errors_m(nav_llh, true_llh):
+def position_errors_m(nav_llh: tuple, true_llh: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """North (latitude), east and altitude errors (m) of geodetic positions against the truth.
 
     ``nav_llh``, ``true_llh``: (L, lambda, h) in rad, rad, m (arrays or
@@ -86,7 +94,8 @@ def position_errors_m(nav_llh, true_llh):
     return (L - Lt) * (R_M + ht), dlam * np.cos(Lt) * (R_N + ht), h - ht
 
 
-def errors_vs_truth(t, nav_r, traj):
+def errors_vs_truth(t: np.ndarray, nav_r: np.ndarray,
+                    traj: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Latitude and east position errors (nmile) of ECEF positions ``nav_r`` against the truth."""
     L, lam, h = earth.ecef_to_geodetic(nav_r)
     Lt, lamt, ht = traj.geodetic(t)
@@ -96,7 +105,7 @@ def errors_vs_truth(t, nav_r, traj):
     return lat, lon, np.stack([L, lam, h], -1), np.stack([Lt, lamt, ht], -1)
 
 
-def analytic_prediction(scn, t):
+def analytic_prediction(scn: Scenario, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (12) with Eq. (13) for the scenario's constant errors, in nmile (lat, east)."""
     L = scn.trajectory.L0
     d_omega = sensors.drift_rate(scn.errors)
@@ -119,19 +128,19 @@ class NavChunk:
     v_ref: np.ndarray        # (steps, 3) e-frame velocity reference of the horizontal damping (zeros without)
 
     @property
-    def progress(self):
+    def progress(self) -> float:
         return (self.index + 1) / self.count
 
 
-def steps_per_chunk(scn):
+def steps_per_chunk(scn: Scenario) -> int:
     return round(CHUNK_S * scn.nav_rate)
 
 
-def chunk_count(scn):
+def chunk_count(scn: Scenario) -> int:
     return -(-scn.n_nav // steps_per_chunk(scn))
 
 
-def nav_chunks(scn):
+def nav_chunks(scn: Scenario) -> Iterator[NavChunk]:
     """The run's navigation steps in 600-s chunks (the grid of the noise streams), truth per chunk."""
     traj = scn.trajectory
     T = 1.0 / scn.nav_rate
@@ -147,7 +156,7 @@ def nav_chunks(scn):
                        np.full(steps, traj.h0), v_ref)
 
 
-def initial_state(scn):
+def initial_state(scn: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """C_p^i of the navigation computer (nominal), of the true stable element (psi0 off
     it), and the navigation state (Eq. 5) at t = 0."""
     traj = scn.trajectory
@@ -157,7 +166,8 @@ def initial_state(scn):
     return C_comp, C_true, mechanization.initial_state(r0[0], v0[0], C_comp)
 
 
-def run(scn, progress=None, extra_gyro_noise=None):
+def run(scn: Scenario, progress: Callable[[float], None] | None = None,
+        extra_gyro_noise: Callable[[int, int], np.ndarray] | None = None) -> BatchResult:
     """Run scenario ``scn``; ``progress(fraction)`` is called once per chunk.
 
     ``extra_gyro_noise(chunk, n_samples)`` may return (n_samples, 3) rad/s of
@@ -227,7 +237,8 @@ def _noise_sums(stream, white, pool, c, n_chunks, steps, m, extra_gyro_noise):
     return sums
 
 
-def eq8_attitude(t, nav_llh, C_pi_comp, C_pi_true, traj):
+def eq8_attitude(t: np.ndarray, nav_llh: np.ndarray, C_pi_comp: np.ndarray, C_pi_true: np.ndarray,
+                 traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (8) roll, pitch, heading (rad, (n, 3)) the navigation computer outputs, and the truth.
 
     C_b^n = C_e^n(nav position) C_i^e(t) C_p^i(computer) C_b^p, with the gimbal angles
@@ -284,12 +295,12 @@ class PlatformRunStats:
                                      # instrument drift included
 
     @property
-    def drift_deg_h(self):
+    def drift_deg_h(self) -> float:
         """|least-squares slope| of the attitude knowledge error (deg/h): the platform's effective drift."""
         return knowledge_drift_deg_h(self.knowledge_t, self.knowledge_error)
 
 
-def knowledge_drift_deg_h(t, err):
+def knowledge_drift_deg_h(t: np.ndarray, err: np.ndarray) -> float:
     if len(t) < 2:
         return float("nan")
     A = np.column_stack([t, np.ones_like(t)])
@@ -385,13 +396,17 @@ def _platform_chunk(k0, n, m, dt, hh, hc, hp, seg, ps, pp, cs, cp, ring, C_pi, n
     return 0
 
 
-def run_platform(scn, progress=None, extra_gyro_noise=None, check=True, knowledge_every_s=10.0):
+def run_platform(scn: Scenario, progress: Callable[[float], None] | None = None,
+                 extra_gyro_noise: Callable[[int, int], np.ndarray] | None = None, check: bool = True,
+                 knowledge_every_s: float = 10.0) -> BatchResult:
     """:func:`run` with the servo on (``scn.platform``); raises platform.LoopStabilityError for a loop
     that is unstable or without margin (``check``), platform.PlatformDivergence when it diverges.
 
     The attitude knowledge error (navigation computer vs true stable element), averaged over every
     ``knowledge_every_s`` (a whole number of navigation steps), is in ``result.platform``."""
     cfg = scn.platform
+    if cfg is None:
+        raise ValueError("run_platform: the scenario has no platform: section")
     traj, err = scn.trajectory, scn.errors
     T = 1.0 / scn.nav_rate
     dt = 1.0 / scn.imu_rate

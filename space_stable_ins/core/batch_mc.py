@@ -22,8 +22,12 @@ the neglected terms are |dr|^2 / 2R (< 1 um) and 3 g |dr|^2 / 2R^2 (< 1e-6 ug)
 for the metres a navigation solution moves in a second.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
@@ -33,6 +37,9 @@ from .batch import errors_vs_truth, initial_state, nav_chunks, steps_per_chunk
 from .earth import OMEGA_IE, ecef_to_geodetic_warm, gravity_xyz
 from .mechanization import damp
 from .noise import CHUNK_S, SLOW_DT, NoiseStream
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 GEO_EVERY = 10
 
@@ -45,12 +52,12 @@ class RunErrors:
     lon_err_nmi: np.ndarray   # east distance (R_N + h) cos(L) d_lambda
 
 
-def white_sum_rng(seed, chunk):
+def white_sum_rng(seed: int, chunk: int) -> np.random.Generator:
     """Generator of the navigation-step white-noise sums of chunk ``chunk`` (a pure function of seed, chunk)."""
     return np.random.Generator(np.random.SFC64(np.random.SeedSequence([int(seed), int(chunk), 2])))
 
 
-def white_step_normals(seed, chunk, out):
+def white_step_normals(seed: int, chunk: int, out: np.ndarray) -> np.ndarray:
     """Standard normals of a chunk's white step sums, drawn into float32 ``out`` (steps, 6): the sum of
     m per-sample draws is N(0, m) per-sample variance (scaled in :func:`step_noise`).  float32 is
     ~25 % cheaper to draw and its 2^-24 resolution is immaterial to a noise sample."""
@@ -59,7 +66,8 @@ def white_step_normals(seed, chunk, out):
 
 
 @njit(cache=True, nogil=True)
-def step_noise(white, white_scale, knots, M_indptr, M_indices, M_data, out):
+def step_noise(white: np.ndarray, white_scale: np.ndarray, knots: np.ndarray, M_indptr: np.ndarray,
+               M_indices: np.ndarray, M_data: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Random sums per navigation step, (R, steps, 6) into ``out``: white standard normals times
     white_scale (R, 6) = sqrt(m) x per-sample std, plus the slow processes' knots (R, n_knots + 1, 6)
     interpolated and summed by the sparse matrix M (CSR arrays, ``NoiseStream._interp_matrix``;
@@ -78,7 +86,7 @@ def step_noise(white, white_scale, knots, M_indptr, M_indices, M_data, out):
 
 
 @njit(cache=True, nogil=True)
-def gravity_gradient(x, y, z, d=10.0):
+def gravity_gradient(x: float, y: float, z: float, d: float = 10.0) -> np.ndarray:
     """d g^e / d r^e (3, 3) at (x, y, z) by central differences of ``gravity_xyz`` (error < 1e-12 relative)."""
     G = np.empty((3, 3))
     for col in range(3):
@@ -195,13 +203,13 @@ class SlowBlock:
     run has its own stream SeedSequence([seed, chunk, 3]).
     """
 
-    def __init__(self, streams, seeds):
+    def __init__(self, streams: list[NoiseStream], seeds: Iterable[int]) -> None:
         self.streams, self.seeds = streams, [int(x) for x in seeds]
         self.active = any(st.has_slow for st in streams)
         self.phi = np.array([st.gm_phi for st in streams])
         self.q = np.array([st.gm_sigma * np.sqrt(1.0 - st.gm_phi ** 2) for st in streams])
         self.step = np.array([st.rrw_step for st in streams])
-        self.gm = None
+        self.gm: np.ndarray | None = None
         self.rw = np.zeros((len(streams), 6))
         self.chunk = 0
         n_knots = round(CHUNK_S / SLOW_DT)
@@ -210,7 +218,7 @@ class SlowBlock:
         self.w = np.empty((len(streams), 2, n_knots, 6))
         self.knots = np.empty((len(streams), n_knots + 1, 6))
 
-    def next_knots(self):
+    def next_knots(self) -> np.ndarray | None:
         """Knot values (R, n_knots + 1, 6) of the next chunk, or None without slow processes."""
         if not self.active:
             return None
@@ -237,7 +245,7 @@ def _check_common(scns):
             raise ValueError("run_many: raw-data replay is not supported by the Monte Carlo fast path")
 
 
-def run_many(scns, progress=None):
+def run_many(scns: Iterable[Scenario], progress: Callable[[float], None] | None = None) -> list[RunErrors]:
     """Run scenarios that differ only in their errors and seeds; returns a list of :class:`RunErrors`."""
     scns = list(scns)
     _check_common(scns)
@@ -294,7 +302,8 @@ def run_many(scns, progress=None):
     return out
 
 
-def errors_many(scns, progress=None):
+def errors_many(scns: Iterable[Scenario],
+                progress: Callable[[float], None] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Latitude and east errors (nmile) of :func:`run_many`: t (n,), lat (R, n), lon (R, n)."""
     res = run_many(scns, progress)
     return res[0].t, np.array([r.lat_err_nmi for r in res]), np.array([r.lon_err_nmi for r in res])

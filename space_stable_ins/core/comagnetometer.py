@@ -48,14 +48,14 @@ PROTOTYPE_RANGE = 5.0 * u.DEG            # rad/s
 DEFAULT_ANGLE_RANGE = 1.0 * u.DEG        # rad (assumption)
 
 
-def natural_frequency(bandwidth_hz, zeta):
+def natural_frequency(bandwidth_hz: float, zeta: float) -> float:
     """w_n (rad/s) of the stable Eq. (2) low pass whose -3 dB frequency is ``bandwidth_hz``."""
     z2 = zeta * zeta
     ratio = math.sqrt(1.0 - 2.0 * z2 + math.sqrt(4.0 * z2 * z2 - 4.0 * z2 + 2.0))
     return 2.0 * math.pi * bandwidth_hz / ratio
 
 
-def crosstalk_from_field(gamma_e, R_tot, dBz_plus_Lz):
+def crosstalk_from_field(gamma_e: float, R_tot: float, dBz_plus_Lz: float) -> float:
     """kappa = gamma_e (dB_z + L_z) / R_tot^e of Eq. (3) (SI: rad/s/T, 1/s, T)."""
     return gamma_e * dBz_plus_Lz / R_tot
 
@@ -74,7 +74,7 @@ class Comagnetometer:
     crosstalk_polar: float = 0.0                   # kappa of the polar gyro (x, y)
     crosstalk_equator: float = 0.0                 # kappa of the equator gyro (y into z)
 
-    def check(self):
+    def check(self) -> "Comagnetometer":
         if self.mode not in MODES:
             raise ValueError(f"mode {self.mode!r} is not one of {MODES}")
         if not self.bandwidth_hz > 0:
@@ -88,35 +88,35 @@ class Comagnetometer:
         return self
 
     @property
-    def ideal(self):
+    def ideal(self) -> bool:
         return math.isinf(self.bandwidth_hz)
 
     @property
-    def mode_code(self):
+    def mode_code(self) -> int:
         return MODE_RATE if self.mode == "rate" else MODE_ANGLE
 
     @property
-    def omega_n(self):
+    def omega_n(self) -> float:
         return math.inf if self.ideal else natural_frequency(self.bandwidth_hz, self.zeta)
 
-    def transfer_function(self):
+    def transfer_function(self) -> tuple[list[float], list[float]]:
         """(num, den) of the stable Eq. (2) in s (unit gain k = 1), for scipy.signal."""
         w = self.omega_n
         return [w * w], [1.0, 2.0 * self.zeta * w, w * w]
 
-    def discrete(self, dt):
+    def discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Exact zero-order-hold discretisation of Eq. (2) at step dt: (Ad (2, 2), Bd (2,)), C = [1, 0].
 
         An ideal sensor gives Ad = 0, Bd = [1, 0] (output = input)."""
         Ad, Bd = _discrete(self.bandwidth_hz, self.zeta, float(dt))
         return Ad.copy(), Bd.copy()
 
-    def discrete_tf(self, dt):
+    def discrete_tf(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(b, a) in powers of z^-1 of the sampled read-out y_k = C x_k+1 (x_k+1 = Ad x_k + Bd s_k)."""
         b, a = _discrete_tf(self.bandwidth_hz, self.zeta, float(dt))
         return b.copy(), a.copy()
 
-    def coupling_matrix(self):
+    def coupling_matrix(self) -> np.ndarray:
         """I + diag(scale factor error) + cross-talk (Eq. 3): sensed input = this @ true input."""
         K = np.eye(3) + np.diag(np.asarray(self.scale_factor, float))
         K[0, 1] -= self.crosstalk_polar
@@ -124,11 +124,11 @@ class Comagnetometer:
         K[2, 1] += self.crosstalk_equator
         return K
 
-    def noise_std(self, dt):
+    def noise_std(self, dt: float) -> float:
         """Standard deviation of the white read-out noise of one sample of length dt."""
         return self.noise / math.sqrt(dt)
 
-    def params(self, dt):
+    def params(self, dt: float) -> np.ndarray:
         """Flat float64 parameter vector for :func:`sensor_step` (layout ``S_*``)."""
         Ad, Bd = self.discrete(dt)
         p = np.zeros(S_SIZE)
@@ -170,7 +170,7 @@ S_SIZE = 21
 
 
 @njit(cache=True, nogil=True)
-def sensor_step(p, x, s_in, noise, y_out):
+def sensor_step(p: np.ndarray, x: np.ndarray, s_in: np.ndarray, noise: np.ndarray, y_out: np.ndarray) -> int:
     """One sample of the read-out: true input ``s_in`` (3) -> output ``y_out`` (3); filter state ``x`` (6).
 
     s' = (I + dS + cross-talk) s_in; per axis x <- Ad x + Bd s', y = x[0]
@@ -206,16 +206,16 @@ class ReadoutNoise:
     Chunk c draws from SeedSequence([seed, c, 2]) (part 2; the instrument noise of
     noise.py uses parts 0 and 1), so the stepper and the batch engine see the same samples."""
 
-    def __init__(self, std, n_chunk, seed):
+    def __init__(self, std: float, n_chunk: int, seed: int) -> None:
         self.std = float(std)
         self.n_chunk = int(n_chunk)
         self.seed = int(seed)
 
     @property
-    def enabled(self):
+    def enabled(self) -> bool:
         return self.std > 0
 
-    def chunk(self, c):
+    def chunk(self, c: int) -> np.ndarray:
         if not self.enabled:
             return np.zeros((self.n_chunk, 3))
         rng = np.random.Generator(np.random.SFC64(np.random.SeedSequence([self.seed, c, 2])))

@@ -32,7 +32,11 @@ tau = 100 s, e^36 at dt = 1 h, and the noise block loses every digit to
 cancellation (the covariance went indefinite: sigma 0, correlations of 1e153).
 """
 
+from __future__ import annotations
+
 import dataclasses
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.linalg import expm
@@ -41,6 +45,9 @@ from . import earth
 from .batch import nominal_C_pi
 from .batch_mc import gravity_gradient
 from .transform import skew
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 N_STATES = 37
 R_, V_, B_, PSI = slice(0, 3), slice(3, 6), 6, slice(7, 10)
@@ -59,7 +66,7 @@ def _single_tau(tau: np.ndarray, where: str, largest: bool) -> float:
     return float(tau[0])
 
 
-def system(scn, draw: str = "normal", largest_tau: bool = False) -> tuple:
+def system(scn: Scenario, draw: str = "normal", largest_tau: bool = False) -> tuple:
     """(A, P0, noise groups, C_p^i, up unit vector u) of the linear error model of scenario ``scn`` at rest.
 
     ``largest_tau``: a triad whose axes have different bias-instability time constants is modelled with the
@@ -131,7 +138,7 @@ def _rot(theta: float) -> np.ndarray:
     return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def trig_weights(theta) -> np.ndarray:
+def trig_weights(theta: float | np.ndarray) -> np.ndarray:
     """The basis f(theta) = (1, cos, sin, cos 2, sin 2) of the process noise's Earth-angle dependence, (..., 5)."""
     th = np.asarray(theta, float)
     return np.stack([np.ones_like(th), np.cos(th), np.sin(th), np.cos(2 * th), np.sin(2 * th)], -1)
@@ -208,11 +215,11 @@ def discretise(A: np.ndarray, basis: np.ndarray, dt: float) -> tuple:
 class Propagator:
     """The state covariance P of a scenario's error model, stepped in time from P(0) (Eq. 9 at rest)."""
 
-    def __init__(self, scn, draw: str = "normal", largest_tau: bool = False):
+    def __init__(self, scn: Scenario, draw: str = "normal", largest_tau: bool = False) -> None:
         self.A, self.P, noises, _C, self.u = system(scn, draw, largest_tau)
         self.basis = trig_basis(noises, _C)
         self.t = 0.0
-        self._steps = {}
+        self._steps: dict[float, tuple] = {}
 
     def transition(self, dt: float) -> tuple:
         """(Phi, D) of a step dt (cached)."""
@@ -220,7 +227,7 @@ class Propagator:
             self._steps[dt] = discretise(self.A, self.basis, dt)
         return self._steps[dt]
 
-    def steps(self, dt: float, n: int):
+    def steps(self, dt: float, n: int) -> Iterator[np.ndarray]:
         """Yield P after each of ``n`` steps of ``dt`` from the current time (symmetric by construction)."""
         Phi, D = self.transition(dt)
         t0 = self.t
@@ -234,13 +241,13 @@ class Propagator:
             yield P
 
 
-def lat_east_matrix(scn) -> np.ndarray:
+def lat_east_matrix(scn: Scenario) -> np.ndarray:
     """H (2, 3): e-frame position error (m) -> (latitude, east) error (m) at the start point."""
     traj = scn.trajectory
     return earth.C_en(traj.L0, traj.lam0)[:2]
 
 
-def horizontal_covariances(scn, dt: float, n: int, draw: str = "normal") -> np.ndarray:
+def horizontal_covariances(scn: Scenario, dt: float, n: int, draw: str = "normal") -> np.ndarray:
     """(n, 2, 2) covariance (m^2) of the (latitude, east) position error at t = dt, 2 dt, ... n dt."""
     H = lat_east_matrix(scn)
     return np.array([H @ P[R_, R_] @ H.T for P in Propagator(scn, draw).steps(dt, n)]).reshape(n, 2, 2)
@@ -282,7 +289,7 @@ class FixCovariance:
     vehicle (the model at rest at the start point), per-axis bias-instability time constants (the largest).
     """
 
-    def __init__(self, scn):
+    def __init__(self, scn: Scenario) -> None:
         self.approximations = []
         traj = scn.trajectory
         if not traj.stationary:
@@ -319,7 +326,7 @@ class FixCovariance:
             n = int(np.ceil((until_s + ahead_s - self.t[-1]) / FIX_STEP_S - 1e-9))
             self._append(FIX_STEP_S, n)
 
-    def variances(self, t) -> tuple:
+    def variances(self, t: float | np.ndarray) -> tuple:
         """(east, north, up) variances (m^2) at the times ``t`` (s, scalar or array): a NavSatFix's diagonal."""
         t_max = float(np.max(t))
         if t_max > self.t[-1]:

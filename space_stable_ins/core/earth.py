@@ -16,6 +16,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .units import Value
+
 A = 6378137.0                       # m, semi-major axis
 F = 1.0 / 298.257223563             # flattening
 B = A * (1.0 - F)                   # m, semi-minor axis
@@ -37,7 +39,7 @@ K_SOMIGLIANA = (B * GAMMA_P) / (A * GAMMA_E) - 1.0
 omega_ie_e = np.array([0.0, 0.0, OMEGA_IE])
 
 
-def radii(L):
+def radii(L: Value) -> tuple[Value, Value]:
     """Meridian and prime-vertical radii of curvature R_M, R_N (Eq. 10) at latitude L."""
     s2 = np.sin(L) ** 2
     w = np.sqrt(1.0 - E2 * s2)
@@ -46,14 +48,14 @@ def radii(L):
     return R_M, R_N
 
 
-def normal_gravity_somigliana(L):
+def normal_gravity_somigliana(L: Value) -> Value:
     """Magnitude of WGS-84 normal gravity on the ellipsoid (Somigliana), m/s^2."""
     s2 = np.sin(L) ** 2
     return GAMMA_E * (1.0 + K_SOMIGLIANA * s2) / np.sqrt(1.0 - E2 * s2)
 
 
 @njit(cache=True)
-def gravity_xyz(x, y, z):
+def gravity_xyz(x: float, y: float, z: float) -> tuple[float, float, float]:
     """Gravity g^e (gravitation J2..J6 + centrifugal) at ECEF (x, y, z): tuple (gx, gy, gz)."""
     r2 = x * x + y * y + z * z
     r = math.sqrt(r2)
@@ -76,13 +78,13 @@ def gravity_xyz(x, y, z):
 
 
 @njit(cache=True)
-def gravity_e(r_e):
+def gravity_e(r_e: np.ndarray) -> np.ndarray:
     """Gravity g^e at ECEF position ``r_e`` (3,), as an array."""
     gx, gy, gz = gravity_xyz(r_e[0], r_e[1], r_e[2])
     return np.array([gx, gy, gz])
 
 
-def gravity_e_array(r_e):
+def gravity_e_array(r_e: np.ndarray) -> np.ndarray:
     """Vectorised :func:`gravity_e` for positions of shape (..., 3)."""
     r_e = np.asarray(r_e, dtype=float)
     flat = r_e.reshape(-1, 3)
@@ -92,7 +94,7 @@ def gravity_e_array(r_e):
     return out.reshape(r_e.shape)
 
 
-def geodetic_to_ecef(L, lam, h):
+def geodetic_to_ecef(L: float | np.ndarray, lam: float | np.ndarray, h: float | np.ndarray) -> np.ndarray:
     """Geodetic latitude, longitude (rad), height (m) -> ECEF r^e (..., 3)."""
     L, lam, h = np.broadcast_arrays(np.asarray(L, float), np.asarray(lam, float),
                                     np.asarray(h, float))
@@ -104,13 +106,13 @@ def geodetic_to_ecef(L, lam, h):
 
 
 @njit(cache=True)
-def ecef_to_geodetic_scalar(x, y, z):
+def ecef_to_geodetic_scalar(x: float, y: float, z: float) -> tuple[float, float, float]:
     """Exact ECEF -> (L, lambda, h); see :func:`ecef_to_geodetic_warm`."""
     return ecef_to_geodetic_warm(x, y, z, math.atan2(z, math.sqrt(x * x + y * y) * (1.0 - E2)), 6)
 
 
 @njit(cache=True)
-def ecef_to_geodetic_warm(x, y, z, L, iterations):
+def ecef_to_geodetic_warm(x: float, y: float, z: float, L: float, iterations: int) -> tuple[float, float, float]:
     """Exact ECEF -> (L, lambda, h), iterating Eq. (6) to machine precision.
 
     Eq. (6): tan L = r_z / p * (1 + e^2 R_N sin L / r_z), p = sqrt(r_x^2 + r_y^2).
@@ -132,7 +134,7 @@ def ecef_to_geodetic_warm(x, y, z, L, iterations):
     return L, lam, h
 
 
-def ecef_to_geodetic(r_e):
+def ecef_to_geodetic(r_e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Vectorised exact ECEF -> geodetic.  Returns arrays L, lambda, h."""
     r_e = np.asarray(r_e, dtype=float)
     flat = r_e.reshape(-1, 3)
@@ -143,7 +145,7 @@ def ecef_to_geodetic(r_e):
     return out[..., 0], out[..., 1], out[..., 2]
 
 
-def C_en(L, lam):
+def C_en(L: float | np.ndarray, lam: float | np.ndarray) -> np.ndarray:
     """C_e^n of Eq. (7): rotation from the e-frame to the NED n-frame, shape (..., 3, 3)."""
     L = np.asarray(L, float)
     lam = np.asarray(lam, float)
@@ -154,7 +156,7 @@ def C_en(L, lam):
                      np.stack([-cl * cL, -sl * cL, -sL + z], -1)], -2)
 
 
-def C_ie(t):
+def C_ie(t: float | np.ndarray) -> np.ndarray:
     """C_i^e: i-frame -> e-frame, a rotation by -omega_ie t about Z (i and e coincide at t = 0)."""
     t = np.asarray(t, float)
     c, s = np.cos(OMEGA_IE * t), np.sin(OMEGA_IE * t)

@@ -61,12 +61,12 @@ class TriadErrors:
     rrw: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @property
-    def dS_plus_M(self):
+    def dS_plus_M(self) -> np.ndarray:
         """(delta S + M) of Eq. (13)."""
         return np.diag(self.scale_factor) + self.misalignment
 
     @property
-    def has_random(self):
+    def has_random(self) -> bool:
         return bool(np.any(self.white) or np.any(self.markov_sigma) or np.any(self.rrw))
 
 
@@ -78,18 +78,18 @@ class ErrorModel:
     psi0: np.ndarray = field(default_factory=lambda: np.zeros(3))   # initial attitude error Psi_0^e, rad
 
     @property
-    def has_random(self):
+    def has_random(self) -> bool:
         return self.gyro.has_random or self.accel.has_random
 
-    def drift_constant(self, omega_in_p):
+    def drift_constant(self, omega_in_p: np.ndarray) -> np.ndarray:
         """Deterministic part of delta_omega_d^p (Eq. 13) for the sensed rate ``omega_in_p``."""
         return self.gyro.dS_plus_M @ np.asarray(omega_in_p) + self.gyro.bias
 
-    def paper_drift(self):
+    def paper_drift(self) -> np.ndarray:
         """Eq. (13) with omega_ie^e = [0, 0, omega_ie] (the ``paper`` input model)."""
         return self.drift_constant(omega_ie_e)
 
-    def sample_variances(self, dt):
+    def sample_variances(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Per-sample variances of the random errors of one IMU sample of length ``dt``.
 
         Returns (gyro_var (3,) (rad/s)^2, accel_var (3,) (m/s^2)^2):
@@ -155,7 +155,7 @@ def _tau(cfg, where):
     return tau
 
 
-def from_config(cfg):
+def from_config(cfg: dict | None) -> ErrorModel:
     """Build an :class:`ErrorModel` from the ``errors:`` mapping of a scenario (users' units).
 
     Gyro: bias_deg_h, scale_factor_ppm, misalignment_arcsec {xy,xz,yx,yz,zx,zy},

@@ -53,14 +53,14 @@ class Damping:
     horizontal: bool = False
     horizontal_zeta: float = 0.1      # damping ratio of the Schuler loop (see module docstring)
 
-    def params(self, T):
+    def params(self, T: float) -> np.ndarray:
         tau = self.vertical_tau
         c_h = 2.0 * self.horizontal_zeta * math.sqrt(OMEGA_S2)
         return np.array([T, 3.0 / tau, 3.0 / tau ** 2 + 2.0 * OMEGA_S2, 1.0 / tau ** 3,
                          c_h, float(self.vertical), float(self.horizontal)])
 
 
-def initial_state(r_e, v_e, C_pi):
+def initial_state(r_e: np.ndarray, v_e: np.ndarray, C_pi: np.ndarray) -> np.ndarray:
     """Navigation state vector from position, velocity and the computer's C_p^i."""
     x = np.zeros(STATE_SIZE)
     x[R_] = r_e
@@ -70,7 +70,8 @@ def initial_state(r_e, v_e, C_pi):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def damp(rx, ry, rz, vx, vy, vz, b, dh, v_ref, ux, uy, uz, p):
+def damp(rx: float, ry: float, rz: float, vx: float, vy: float, vz: float, b: float, dh: float, v_ref: np.ndarray,
+         ux: float, uy: float, uz: float, p: np.ndarray) -> tuple[float, float, float, float, float, float, float]:
     """One step of the vertical and horizontal damping loops (module docstring), after the Heun step:
     dh = h - h_ref, v_ref^e the velocity reference, u the local up.  Returns r^e, v^e and the loop state b."""
     T, k1, k2, k3, c_h = p[0], p[1], p[2], p[3], p[4]
@@ -93,7 +94,8 @@ def damp(rx, ry, rz, vx, vy, vz, b, dh, v_ref, ux, uy, uz, p):
 
 
 @njit(cache=True, nogil=True)
-def propagate(x, dv_p, dth_p, t0, h_ref, v_ref_e, p, out_every, out_r, out_v, k_first=0):
+def propagate(x: np.ndarray, dv_p: np.ndarray, dth_p: np.ndarray, t0: float, h_ref: np.ndarray, v_ref_e: np.ndarray,
+              p: np.ndarray, out_every: int, out_r: np.ndarray, out_v: np.ndarray, k_first: int = 0) -> int:
     """Advance state ``x`` (in place) by len(dv_p) steps from time t0 (Eq. 5).
 
     Writes r^e, v^e after every ``out_every``-th step of the run into out_r/out_v
@@ -155,7 +157,7 @@ def propagate(x, dv_p, dth_p, t0, h_ref, v_ref_e, p, out_every, out_r, out_v, k_
     return n_out
 
 
-def attitude_bn(r_e, t, C_pi, C_bp):
+def attitude_bn(r_e: np.ndarray, t: float | np.ndarray, C_pi: np.ndarray, C_bp: np.ndarray) -> np.ndarray:
     """Eq. (8): C_b^n = C_e^n C_p^e C_b^p, with C_p^e = C_i^e(t) C_p^i."""
     L, lam, _ = earth.ecef_to_geodetic(r_e)
     return earth.C_en(L, lam) @ earth.C_ie(t) @ C_pi @ C_bp

@@ -15,7 +15,11 @@ them one by one) see bit-identical samples.
   long 200 Hz runs.
 """
 
+from typing import Any
+
 import numpy as np
+
+from .errors import ErrorModel
 
 CHUNK_S = 600.0
 SLOW_DT = 1.0
@@ -25,7 +29,7 @@ N_CH = 6
 class NoiseStream:
     """Sequential generator of per-sample random errors, shape (n, 6) per chunk."""
 
-    def __init__(self, errors, imu_rate, seed):
+    def __init__(self, errors: ErrorModel, imu_rate: float, seed: int) -> None:
         self.dt = 1.0 / imu_rate
         self.n_chunk = round(CHUNK_S * imu_rate)
         if abs(self.n_chunk * self.dt - CHUNK_S) > 1e-9:
@@ -39,10 +43,10 @@ class NoiseStream:
         self.enabled = bool(np.any(self.white) or np.any(self.gm_sigma) or np.any(self.rrw_step))
         self._chunk = 0          # next slow chunk
         self._served = 0         # next chunk of next_chunk()
-        self._gm = None          # Gauss-Markov state at the last knot
+        self._gm: np.ndarray | None = None          # Gauss-Markov state at the last knot
         self._rw = np.zeros(N_CH)
         self._n_knots = round(CHUNK_S / SLOW_DT)
-        self._interp = {}
+        self._interp: dict[int, Any] = {}
 
     def _interp_matrix(self, group):
         from scipy.sparse import coo_matrix  # here, not at import: a node's start-up does not need it
@@ -63,14 +67,14 @@ class NoiseStream:
         return np.random.Generator(np.random.SFC64(np.random.SeedSequence([self.seed, chunk, part])))
 
     @property
-    def has_white(self):
+    def has_white(self) -> bool:
         return bool(np.any(self.white))
 
     @property
-    def has_slow(self):
+    def has_slow(self) -> bool:
         return bool(np.any(self.gm_sigma) or np.any(self.rrw_step))
 
-    def white_normals(self, chunk):
+    def white_normals(self, chunk: int) -> np.ndarray:
         """Unit normals (n_chunk, 6) float32 of chunk ``chunk``: a pure function of (seed, chunk).
 
         Thread-safe: the batch engine draws chunks ahead in worker threads
@@ -78,12 +82,12 @@ class NoiseStream:
         """
         return self._rng(chunk, 0).standard_normal((self.n_chunk, N_CH), dtype=np.float32)
 
-    def white_sums(self, chunk, group):
+    def white_sums(self, chunk: int, group: int) -> np.ndarray:
         """Sums of :meth:`white_normals` over groups of ``group`` samples, float64 (worker threads)."""
         normals = self.white_normals(chunk)
         return normals.reshape(-1, group, N_CH).sum(axis=1, dtype=np.float64)
 
-    def next_slow(self, group=1):
+    def next_slow(self, group: int = 1) -> np.ndarray | None:
         from scipy.signal import lfilter  # here, not at import (seconds of scipy.signal)
         """Bias instability + rate random walk of the next chunk, (n_chunk / group, 6); sequential.
 
@@ -105,7 +109,7 @@ class NoiseStream:
         self._gm, self._rw = gm[-1].copy(), rw[-1].copy()
         return self._interp_matrix(group) @ (gm + rw)
 
-    def next_chunk(self, white_normals=None):
+    def next_chunk(self, white_normals: np.ndarray | None = None) -> np.ndarray:
         """Random errors of the next ``CHUNK_S`` seconds of samples, float64 (n_chunk, 6).
 
         ``white_normals``: that chunk's :meth:`white_normals`, if drawn ahead (in a thread)."""

@@ -50,6 +50,7 @@ diverged (:class:`PlatformDivergence`), before the mechanization sees it.
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -68,7 +69,7 @@ class PlatformError(ValueError):
 class LoopStabilityError(PlatformError):
     """The servo loop is unstable or has less than the minimum margins; ``margins`` holds them."""
 
-    def __init__(self, message, margins):
+    def __init__(self, message: str, margins: sv.LoopMargins | None) -> None:
         super().__init__(message)
         self.margins = margins
 
@@ -76,7 +77,7 @@ class LoopStabilityError(PlatformError):
 class PlatformDivergence(PlatformError):
     """The platform loop diverged at run time (``code``, ``t`` s)."""
 
-    def __init__(self, message, code, t):
+    def __init__(self, message: str, code: int, t: float) -> None:
         super().__init__(message)
         self.code, self.t = code, t
 
@@ -84,12 +85,12 @@ class PlatformDivergence(PlatformError):
 # ---------------------------------------------------------------------------------------------
 # kinematics (numpy, for the nodes, reports and tests)
 
-def C_bp_from_gimbals(se, inner, middle, outer):
+def C_bp_from_gimbals(se: float, inner: float, middle: float, outer: float) -> np.ndarray:
     """C_b^p = R_z(se) R_x(inner) R_y(middle) R_z(outer) (Eq. 8's matrix from the four pick-offs)."""
     return (Rotation.from_euler("ZXY", [se, inner, middle]) * Rotation.from_euler("Z", outer)).as_matrix()
 
 
-def gimbals_from_C_bp(C_bp, outer):
+def gimbals_from_C_bp(C_bp: np.ndarray, outer: float) -> tuple[float, float, float]:
     """(se, inner, middle) for a given outer angle; inner in [-90, 90] deg (ZXY decomposition)."""
     c, s = math.cos(outer), math.sin(outer)
     M = np.asarray(C_bp, float) @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -97,20 +98,20 @@ def gimbals_from_C_bp(C_bp, outer):
     return math.atan2(-M[0, 1], M[1, 1]), inner, math.atan2(-M[2, 0], M[2, 2])
 
 
-def outer_for_zero_inner(C_bp):
+def outer_for_zero_inner(C_bp: np.ndarray) -> float:
     """Outer angle that puts the inner gimbal at 0 for this C_b^p (the outer servo's target)."""
     c = np.asarray(C_bp, float)[2]
     return math.atan2(-c[1], c[0])
 
 
-def gimbal_axes(se, inner, middle, outer):
+def gimbal_axes(se: float, inner: float, middle: float, outer: float) -> np.ndarray:
     """Axes (3, 4) in the p-frame, columns SE, inner, middle, outer."""
     Rz, Rx, Ry = (Rotation.from_euler(a, v) for a, v in (("Z", se), ("X", inner), ("Y", middle)))
     ez, ex, ey = np.eye(3)[2], np.eye(3)[0], np.eye(3)[1]
     return np.column_stack([ez, Rz.apply(ex), (Rz * Rx).apply(ey), (Rz * Rx * Ry).apply(ez)])
 
 
-def lock_metric(se, inner, middle, outer=0.0):
+def lock_metric(se: float, inner: float, middle: float, outer: float = 0.0) -> float:
     """|det [a_se a_inner a_middle]| = |cos inner|: 1 orthogonal, 0 gimbal lock of the torquing axes."""
     return abs(np.linalg.det(gimbal_axes(se, inner, middle, outer)[:, :3]))
 
@@ -133,7 +134,7 @@ class GimbalPlant:
     outer_gain: float = 2.0                   # 1/s, outer servo: rate = gain inner / sin(middle)
     outer_rate_limit: float = 0.5             # rad/s
 
-    def check(self):
+    def check(self) -> "GimbalPlant":
         if self.gimbals not in (3, 4):
             raise ValueError(f"gimbals must be 3 or 4, got {self.gimbals!r}")
         if len(self.inertia) != 3 or not all(j > 0 for j in self.inertia):
@@ -173,11 +174,11 @@ class PlatformConfig:
     settle_s: float = 60.0                    # isolation statistics start after this
 
     @property
-    def dt(self):
+    def dt(self) -> float:
         return 1.0 / self.sample_rate_hz
 
     @classmethod
-    def legacy(cls, gains, plant, sample_rate_hz):
+    def legacy(cls, gains: sv.ServoGains, plant: Any, sample_rate_hz: float) -> "PlatformConfig":
         """The single-inertia ServoPlant + ServoController loop (ideal sensor) as a config, for check_loop."""
         J = float(plant.inertia)
         return cls(plant=GimbalPlant(inertia=(J, J, J), viscous_friction=float(plant.friction),
@@ -188,24 +189,24 @@ class PlatformConfig:
                    sample_rate_hz=float(sample_rate_hz))
 
 
-def replace_servo(config, **changes):
+def replace_servo(config: PlatformConfig, **changes: Any) -> PlatformConfig:
     """A copy of ``config`` with servo design fields changed (e.g. ``loop_hz``)."""
     return replace(config, servo=replace(config.servo, **changes))
 
 
-def replace_sensor(config, **changes):
+def replace_sensor(config: PlatformConfig, **changes: Any) -> PlatformConfig:
     """A copy of ``config`` with comagnetometer fields changed (e.g. ``bandwidth_hz``, ``mode``)."""
     return replace(config, sensor=replace(config.sensor, **changes))
 
 
-def loop_margins(config, command_delay_s=None):
+def loop_margins(config: PlatformConfig, command_delay_s: float | None = None) -> sv.LoopMargins:
     """:class:`servo.LoopMargins` of the configured loop (worst axis) for a command delay (s)."""
     d = config.command_delay_samples if command_delay_s is None else delay_samples(config, command_delay_s)
     return sv.margins(config.plant.inertia, config.plant.viscous_friction, config.sensor, config.servo,
                          config.dt, d)
 
 
-def delay_samples(config, command_delay_s):
+def delay_samples(config: PlatformConfig, command_delay_s: float) -> int:
     d = command_delay_s * config.sample_rate_hz
     if abs(d - round(d)) > 1e-6 or round(d) < 1:
         raise PlatformError(f"command delay {command_delay_s!r} s is not a whole number >= 1 of samples "
@@ -213,7 +214,7 @@ def delay_samples(config, command_delay_s):
     return round(d)
 
 
-def check_loop(config, command_delay_s):
+def check_loop(config: PlatformConfig, command_delay_s: float | None) -> sv.LoopMargins:
     """Margins of the loop for this command delay; raises :class:`LoopStabilityError` if unusable.
 
     Unusable: closed loop unstable, phase margin < ``min_phase_margin_deg`` or
@@ -233,7 +234,7 @@ def check_loop(config, command_delay_s):
     return m
 
 
-def describe(config):
+def describe(config: PlatformConfig) -> str:
     s = config.sensor
     bw = "ideal" if s.ideal else f"{s.bandwidth_hz:g} Hz"
     return (f"comagnetometer {s.mode} mode, bandwidth {bw}, servo loop {config.servo.loop_hz:.4g} Hz "
@@ -258,7 +259,7 @@ LIM_ANGLE, LIM_LOCK, LIM_SAT, LIM_TSAT, LIM_ON = 0, 1, 2, 3, 4
 STATUS_OK, STATUS_ANGLE, STATUS_LOCK, STATUS_SATURATED, STATUS_TORQUER, STATUS_NONFINITE, STATUS_ESTIMATE = range(7)
 
 
-def plant_params(config):
+def plant_params(config: PlatformConfig) -> np.ndarray:
     p, dt = config.plant, config.dt
     out = np.zeros(PP_SIZE)
     out[0:3] = p.inertia
@@ -270,13 +271,13 @@ def plant_params(config):
     return out
 
 
-def monitor_limits(config):
+def monitor_limits(config: PlatformConfig) -> np.ndarray:
     m = config.monitor
     return np.array([m.max_angle, m.min_lock_metric, round(m.max_saturated_s * config.sample_rate_hz),
                      round(m.max_torquer_saturated_s * config.sample_rate_hz), float(m.enabled)])
 
 
-def initial_state(config, C_bp):
+def initial_state(config: PlatformConfig, C_bp: np.ndarray) -> np.ndarray:
     """Plant state at rest, the outer gimbal where the inner is at 0 (also the locked angle of 3 gimbals)."""
     s = np.zeros(PS_SIZE)
     s[PS_OUT] = outer_for_zero_inner(C_bp)
@@ -312,13 +313,15 @@ def _relative_rotvec(ax, ay, az, bvec, Ra, Rb, M, out):
     out[0], out[1], out[2] = k * vx, k * vy, k * vz
 
 
-def workspace():
+def workspace() -> tuple[np.ndarray, np.ndarray]:
     """Scratch arrays for :func:`plant_step` (allocate once per run, not per sample)."""
     return np.empty((4, 3, 3)), np.empty((8, 3))
 
 
 @njit(cache=True, nogil=True)
-def plant_step(s, p, C_pi, C_bi, w_ib_b, tau_cmd, f_p, noise, dt, wm, wv):
+def plant_step(s: np.ndarray, p: np.ndarray, C_pi: np.ndarray, C_bi: np.ndarray, w_ib_b: np.ndarray,
+               tau_cmd: np.ndarray, f_p: np.ndarray, noise: np.ndarray, dt: float, wm: np.ndarray,
+               wv: np.ndarray) -> None:
     """Advance the platform one sample (see module docstring); updates state ``s`` in place.
 
     C_pi: true SE attitude (start of the sample); C_bi, w_ib_b: hull attitude
@@ -445,7 +448,7 @@ def plant_step(s, p, C_pi, C_bi, w_ib_b, tau_cmd, f_p, noise, dt, wm, wv):
 
 
 @njit(cache=True, nogil=True)
-def status_code(s, lim, theta_hat):
+def status_code(s: np.ndarray, lim: np.ndarray, theta_hat: np.ndarray) -> int:
     """Run-time divergence detector on one sample's state: STATUS_* code (0 = fine)."""
     for i in range(35):
         if not math.isfinite(s[i]):
@@ -467,7 +470,8 @@ def status_code(s, lim, theta_hat):
     return 0
 
 
-def divergence_message(code, t, s, config, theta_hat=None):
+def divergence_message(code: int, t: float, s: np.ndarray, config: PlatformConfig,
+                       theta_hat: np.ndarray | None = None) -> str:
     """One line naming why the platform run was stopped (for :class:`PlatformDivergence`)."""
     th = np.linalg.norm(s[PS_TH]) / u.ARCSEC
     y = s[PS_Y]
@@ -507,7 +511,7 @@ class PlatformPlant:
     theta_res, rad), ``lock_metric``.
     """
 
-    def __init__(self, config, C_bp0):
+    def __init__(self, config: PlatformConfig, C_bp0: np.ndarray) -> None:
         self.config = config
         self.dt = config.dt
         self.params = plant_params(config)
@@ -518,7 +522,8 @@ class PlatformPlant:
         self._zero = np.zeros(3)
         self._wm, self._wv = workspace()
 
-    def step(self, C_pi, C_bi, w_ib_b, tau_cmd, f_p, noise=None, t_end=0.0):
+    def step(self, C_pi: np.ndarray, C_bi: np.ndarray, w_ib_b: np.ndarray, tau_cmd: np.ndarray | None,
+             f_p: np.ndarray, noise: np.ndarray | None = None, t_end: float = 0.0) -> None:
         self._tau[:] = 0.0 if tau_cmd is None else tau_cmd
         self._noise[:] = 0.0 if noise is None else noise
         plant_step(self.state, self.params, C_pi, C_bi, w_ib_b, self._tau, np.asarray(f_p, float),
@@ -528,50 +533,50 @@ class PlatformPlant:
             raise PlatformDivergence(divergence_message(code, t_end, self.state, self.config), code, t_end)
 
     @property
-    def omega_res(self):
+    def omega_res(self) -> np.ndarray:
         return self.state[PS_W].copy()
 
     @property
-    def residual(self):
+    def residual(self) -> np.ndarray:
         return self.state[PS_TH].copy()
 
     @property
-    def signal(self):
+    def signal(self) -> np.ndarray:
         return self.state[PS_Y].copy()
 
     @property
-    def omega_ind(self):
+    def omega_ind(self) -> np.ndarray:
         return self.state[PS_WIND].copy()
 
     @property
-    def outer(self):
+    def outer(self) -> float:
         return float(self.state[PS_OUT])
 
     @property
-    def gimbal_rates(self):
+    def gimbal_rates(self) -> np.ndarray:
         r_se, r_in, r_mid = self.state[PS_GR]
         return np.array([r_in, r_mid, r_se, self.state[PS_OUTR]])
 
     @property
-    def lock_metric(self):
+    def lock_metric(self) -> float:
         return float(self.state[PS_LOCK])
 
     @property
-    def saturated(self):
+    def saturated(self) -> bool:
         return bool(self.state[PS_NSAT] > 0)
 
 
 class ControllerMonitor:
     """Divergence check on what the gimbal_controller sees (its angle estimate, the sensor's range)."""
 
-    def __init__(self, config):
+    def __init__(self, config: PlatformConfig) -> None:
         self.config = config
         self.max_angle = config.monitor.max_angle
         self.max_run = round(config.monitor.max_saturated_s * config.sample_rate_hz)
         self.enabled = config.monitor.enabled
         self.run = 0
 
-    def check(self, signal, theta_hat, t):
+    def check(self, signal: np.ndarray, theta_hat: np.ndarray, t: float) -> None:
         signal = np.asarray(signal, float)
         if not (np.all(np.isfinite(signal)) and np.all(np.isfinite(theta_hat))):
             raise PlatformDivergence(f"platform loop diverged at t = {t:.3f} s: non-finite servo signal; "

@@ -31,6 +31,7 @@ sample period for the gap check is ``1 / --rate``, else the median interval of t
 (reported as estimated).
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,8 +53,8 @@ class ClassCount:
     """What one check class found and did."""
     action: str
     count: int = 0
-    first: int = None           # position (line or row) of the first occurrence
-    first_t_s: float = None     # its time from the first stamp, s (when known)
+    first: int | None = None    # position (line or row) of the first occurrence
+    first_t_s: float | None = None  # its time from the first stamp, s (when known)
     done: int = 0               # rows dropped / values or samples filled
     detail: dict = field(default_factory=dict)
 
@@ -72,7 +73,7 @@ class Chunk:
     t_ns: np.ndarray
     values: np.ndarray
 
-    def __len__(self):
+    def __len__(self) -> int:
         return int(self.t_ns.shape[0])
 
 
@@ -111,7 +112,7 @@ class StreamChecker:
         self.period_estimated = False
         self.rows_in = 0
         self.rows_out = 0
-        self.t_first_ns = None
+        self.t_first_ns: float | None = None
         self.t_last_ns = None
         self._last_a = None              # last stamp kept by the non-monotonic check
         self._held = None                # rows waiting for a finite right neighbour (fill)
@@ -137,7 +138,7 @@ class StreamChecker:
         return None if self.t_first_ns is None else (np.asarray(t_ns, np.float64) - self.t_first_ns) * 1e-9
 
     # ------------------------------------------------------------------ input
-    def bad_rows(self, positions) -> None:
+    def bad_rows(self, positions: np.ndarray | list[int]) -> None:
         """Rows the parser found with a wrong number of fields (dropped there; counted here)."""
         positions = np.asarray(positions, np.int64)
         c = self.counts["bad_rows"]
@@ -399,7 +400,8 @@ def _done(name, c, stamps_from_rate, checker):
     return str(c.done)
 
 
-def format_table(checker: StreamChecker, position, stamps_from_rate: bool = False) -> list[str]:
+def format_table(checker: StreamChecker, position: Callable[[ClassCount], str],
+                 stamps_from_rate: bool = False) -> list[str]:
     """The check table (lines): class, count, first position, action, what was done.
 
     ``position(ClassCount)`` formats a first position (the caller knows lines from rows)."""

@@ -65,7 +65,9 @@ Gauss-Markov 1e-3, 300 s), generated on a 1-s grid and linearly interpolated.
 """
 
 import math
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field, fields
+from typing import Any
 
 import numpy as np
 from scipy import signal
@@ -95,7 +97,7 @@ class Cell:
     T_cell0: float = 463.15               # K, cell temperature (190 degC)
     pump_power0: float = 0.2              # W
 
-    def calibration(self):
+    def calibration(self) -> "Calibration":
         """Scale factors, cross-couplings (1/(rad/s)) and biases (dimensionless) of Eq. (4)."""
         ge, g_n = self.gamma_e, self.gamma_n
         gamma = ge * g_n / (ge - self.Q * g_n)
@@ -120,22 +122,22 @@ class Calibration:
     eps_y: float
 
     @property
-    def C(self):
+    def C(self) -> np.ndarray:
         return np.array([[self.S_x, self.alpha_xy], [self.alpha_yx, self.S_y]])
 
-    def probes(self, rate_x, rate_y):
+    def probes(self, rate_x: np.ndarray, rate_y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(P_x^e, P_y^e) for the rates (rad/s) sensed by the cell."""
         p_y = self.S_x * rate_x + self.alpha_xy * rate_y + self.eps_x
         p_x = self.S_y * rate_y + self.alpha_yx * rate_x + self.eps_y
         return p_x, p_y
 
-    def rates(self, p_x, p_y):
+    def rates(self, p_x: np.ndarray, p_y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Inverse of :meth:`probes`: calibrated (rate_x, rate_y) in rad/s."""
         a, b = np.asarray(p_y) - self.eps_x, np.asarray(p_x) - self.eps_y
         det = self.S_x * self.S_y - self.alpha_xy * self.alpha_yx
         return (self.S_y * a - self.alpha_xy * b) / det, (self.S_x * b - self.alpha_yx * a) / det
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, float]:
         return {k: float(v) for k, v in asdict(self).items()}
 
 
@@ -155,7 +157,7 @@ class RawModel:
     input_rate_deg_h: tuple = (0.0, 0.0)          # true rates sensed (x, y); 0: space-stable element
     cell: Cell = field(default_factory=Cell)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for f in ("arw_deg_sqrt_h", "bias_instability_deg_h", "rrw_deg_h_sqrt_h", "periodic_amp_deg_h",
                   "bandwidth_hz"):
             v = getattr(self, f)
@@ -173,28 +175,28 @@ class RawModel:
 
     # --- SI figures
     @property
-    def arw(self):
+    def arw(self) -> float:
         return self.arw_deg_sqrt_h * u.DEG_PER_SQRT_HOUR
 
     @property
-    def bias_instability(self):
+    def bias_instability(self) -> float:
         return self.bias_instability_deg_h * u.DEG_PER_HOUR
 
     @property
-    def rrw(self):
+    def rrw(self) -> float:
         return self.rrw_deg_h_sqrt_h * u.DEG_PER_HOUR_SQRT_HOUR
 
     @property
-    def flicker_ratio(self):
+    def flicker_ratio(self) -> float:
         t = self.flicker_taus_s
         return t[1] / t[0] if len(t) > 1 else 10.0
 
     @property
-    def flicker_sigma(self):
+    def flicker_sigma(self) -> float:
         """Standard deviation q (rad/s) of each Gauss-Markov term: q^2 = B^2 ln(r) / pi."""
         return self.bias_instability * math.sqrt(math.log(self.flicker_ratio) / math.pi)
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "cell"}
         d["flicker_taus_s"] = list(d["flicker_taus_s"])
         d["input_rate_deg_h"] = list(d["input_rate_deg_h"])
@@ -209,7 +211,7 @@ def _lowpass(model, rate):
     return signal.butter(2, model.bandwidth_hz, fs=rate, output="sos")
 
 
-def white_gain(model, rate):
+def white_gain(model: RawModel, rate: float) -> float:
     """sum h_k^2 of the band-limiting filter (1 without filter): white variance = N^2/dt * gain."""
     sos = _lowpass(model, rate)
     if sos is None:
@@ -236,7 +238,7 @@ def _detrend_loss(r):
     return float(loss)
 
 
-def expected_rms(model, rate=DEFAULT_RATE_HZ, duration_h=DEFAULT_DURATION_H):
+def expected_rms(model: RawModel, rate: float = DEFAULT_RATE_HZ, duration_h: float = DEFAULT_DURATION_H) -> float:
     """Expected RMS (deg/h) of one rate channel after removing the mean and linear trend.
 
     Sum of: band-limited white noise N^2/dt * sum h^2; each Gauss-Markov term
@@ -334,7 +336,8 @@ class _Housekeeping:
                 "pump_power": c.pump_power0 * (1.0 + dev[:, 2])}
 
 
-def generate(model=None, rate=DEFAULT_RATE_HZ, duration_h=DEFAULT_DURATION_H, seed=1):
+def generate(model: RawModel | None = None, rate: float = DEFAULT_RATE_HZ, duration_h: float = DEFAULT_DURATION_H,
+             seed: int = 1) -> Iterator[dict[str, np.ndarray]]:
     """Yield blocks (``BLOCK_S`` seconds) of raw data as dicts of arrays (SI).
 
     Keys: ``k`` (sample numbers), ``t`` (s, end of each sample interval from
@@ -370,9 +373,10 @@ def generate(model=None, rate=DEFAULT_RATE_HZ, duration_h=DEFAULT_DURATION_H, se
         yield out
 
 
-def synthesize(model=None, rate=DEFAULT_RATE_HZ, duration_h=DEFAULT_DURATION_H, seed=1, keys=None):
+def synthesize(model: RawModel | None = None, rate: float = DEFAULT_RATE_HZ, duration_h: float = DEFAULT_DURATION_H,
+               seed: int = 1, keys: Iterable[str] | None = None) -> dict[str, np.ndarray]:
     """The whole record as one dict of arrays (see :func:`generate`); ``keys`` limits what is kept."""
-    parts = {}
+    parts: dict[str, list[np.ndarray]] = {}
     for blk in generate(model, rate, duration_h, seed):
         for key, v in blk.items():
             if keys is None or key in keys:
@@ -383,13 +387,13 @@ def synthesize(model=None, rate=DEFAULT_RATE_HZ, duration_h=DEFAULT_DURATION_H, 
 class RmsAccumulator:
     """Streaming least-squares fit of a + b t per column; RMS of the residual."""
 
-    def __init__(self, m):
+    def __init__(self, m: int) -> None:
         self.S = np.zeros((3, 3))        # sums of [1, t, t^2] products
         self.Sy = np.zeros((2, m))
         self.Syy = np.zeros(m)
-        self.t0 = None
+        self.t0: float | None = None
 
-    def add(self, t, y):
+    def add(self, t: np.ndarray, y: np.ndarray) -> None:
         if self.t0 is None:
             self.t0 = float(t[0])
         x = (t - self.t0) / 3600.0
@@ -397,7 +401,7 @@ class RmsAccumulator:
         self.Sy += np.stack([y.sum(0), (x[:, None] * y).sum(0)])
         self.Syy += (y * y).sum(0)
 
-    def rms(self):
+    def rms(self) -> np.ndarray:
         A = self.S[:2, :2]
         coef = np.linalg.solve(A, self.Sy)                  # (2, m)
         resid2 = self.Syy - np.einsum("im,im->m", coef, self.Sy)

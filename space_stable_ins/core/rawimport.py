@@ -10,6 +10,7 @@ reading the files is :mod:`space_stable_ins.labdata`.
 import math
 import re
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -71,15 +72,15 @@ class ColumnCal:
     unit_from: str                # "header", "option", "header = option" or "SI field"
     factor: float
     offset: float = 0.0
-    scale: float = None           # V per scale_unit (columns in volts)
-    scale_unit: str = None
+    scale: float | None = None    # V per scale_unit (columns in volts)
+    scale_unit: str | None = None
 
     def convert(self, values: np.ndarray) -> np.ndarray:
         """The column in SI (rad/s for rates)."""
         return (values - self.offset) * self.factor if self.offset else values * self.factor
 
     def as_dict(self) -> dict:
-        d = {"column": self.column, "unit": self.unit, "unit_from": self.unit_from}
+        d: dict[str, Any] = {"column": self.column, "unit": self.unit, "unit_from": self.unit_from}
         if self.offset:
             d["offset"] = self.offset
         if self.scale is not None:

@@ -122,15 +122,15 @@ class ReplayReport:
     thermal_regression: bool = False
     removed: dict = field(default_factory=dict)             # field -> coefficients (users' units)
     measured_rms_deg_h: dict = field(default_factory=dict)  # after extraction (and resampling)
-    level_deg_h: float = None
+    level_deg_h: float | None = None
     scale: dict = field(default_factory=dict)
     imu_rate_hz: float = 0.0
-    resample: tuple = None              # (up, down) or None
+    resample: tuple | None = None       # (up, down) or None
     recycle: str = "mirror"
     copies: float = 0.0                 # run length / record length
     axes: dict = field(default_factory=dict)                # axis -> (field, start offset s)
 
-    def format(self):
+    def format(self) -> str:
         L = [f"raw data   {self.file}  topic {self.topic} ({self.msgtype}), stamps from {self.time_source}",
              f"samples    {self.n_read} read, {self.n_samples} on the grid, {self.duration_s / 3600:.3f} h "
              f"at {self.bag_rate_hz:.6g} Hz (max jitter {self.max_jitter_s * 1e6:.3g} us)"]
@@ -165,7 +165,7 @@ def _bool(cfg, key, default):
     return v
 
 
-def parse_config(cfg):
+def parse_config(cfg: dict | None) -> dict:
     """Validate a ``replay:`` mapping; returns a normalised dict (SI where it matters)."""
     if not isinstance(cfg, dict):
         raise ReplayError(f"replay: expected a mapping, got {type(cfg).__name__}")
@@ -227,8 +227,9 @@ REPLAY_OPTIONS = {"allow_reorder": "replay.allow_reorder: true", "allow_duplicat
                   "max_gap_s": "replay.max_gap_s"}
 
 
-def check_timestamps(t_ns, *, allow_reorder=False, allow_duplicates=False, max_gap_s=DEFAULT_MAX_GAP_S,
-                     report=None, what="raw data", options=None):
+def check_timestamps(t_ns: np.ndarray, *, allow_reorder: bool = False, allow_duplicates: bool = False,
+                     max_gap_s: float = DEFAULT_MAX_GAP_S, report: ReplayReport | None = None,
+                     what: str = "raw data", options: dict | None = None) -> Grid:
     """Detect out-of-order stamps, duplicates, jitter and gaps (see module docstring).
 
     Returns a :class:`Grid`; fills ``report`` (a :class:`ReplayReport`).  Raises
@@ -309,7 +310,7 @@ def check_timestamps(t_ns, *, allow_reorder=False, allow_duplicates=False, max_g
     return Grid(order=order, k=k, dt=dt, t0_ns=t0)
 
 
-def check_finite(values, what: str, option: str) -> None:
+def check_finite(values: np.ndarray, what: str, option: str) -> None:
     """ReplayError naming the NaN / inf in a field (a field nothing measured, e.g. one that
     ``ssins raw import`` had no column for, is NaN); ``option`` is how to choose other fields."""
     bad = ~np.isfinite(np.asarray(values, np.float64))
@@ -319,7 +320,7 @@ def check_finite(values, what: str, option: str) -> None:
                           f"a field that was not measured? choose the fields with {option}")
 
 
-def to_grid(values, grid):
+def to_grid(values: np.ndarray, grid: Grid) -> np.ndarray:
     """Values on the full uniform grid 0 .. k[-1]; gaps linearly interpolated."""
     v = np.asarray(values, np.float64)[grid.order]
     n = int(grid.k[-1] + 1)
@@ -328,7 +329,8 @@ def to_grid(values, grid):
     return np.interp(np.arange(n), grid.k, v)
 
 
-def extract_random_error(y, dt, detrend="linear", regressors=None):
+def extract_random_error(y: np.ndarray, dt: float, detrend: str = "linear",
+                         regressors: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, dict[str, float]]:
     """Subtract the least-squares fit of [1, t, (t^2), regressors...] from ``y``.
 
     ``regressors``: ``{name: array}`` (e.g. cell temperature), centred before
@@ -372,12 +374,12 @@ def extract_random_error(y, dt, detrend="linear", regressors=None):
     return e, out
 
 
-def rms(e):
+def rms(e: np.ndarray) -> float:
     e = np.asarray(e, np.float64)
     return float(np.sqrt(np.dot(e, e) / e.shape[0])) if e.size else 0.0
 
 
-def scale_to_level(e, level):
+def scale_to_level(e: np.ndarray, level: float) -> tuple[np.ndarray, float]:
     """``(e * level / RMS(e), factor)`` -- the paper's "proportional" scaling."""
     r = rms(e)
     if r == 0:
@@ -386,7 +388,7 @@ def scale_to_level(e, level):
     return e * f, f
 
 
-def resample(e, from_rate, to_rate):
+def resample(e: np.ndarray, from_rate: float, to_rate: float) -> tuple[np.ndarray, tuple[int, int] | None]:
     """``(e at to_rate, (up, down) or None)``: resample_poly for a rational rate ratio."""
     ratio = to_rate / from_rate
     if abs(ratio - 1.0) <= RATE_TOLERANCE:
@@ -398,7 +400,7 @@ def resample(e, from_rate, to_rate):
     return signal.resample_poly(e, frac.numerator, frac.denominator), (frac.numerator, frac.denominator)
 
 
-def mirror_index(i, n):
+def mirror_index(i: np.ndarray, n: int) -> np.ndarray:
     """Index into a record of n samples for global sample numbers ``i`` (mirror recycling)."""
     i = np.asarray(i, np.int64)
     if n == 1:
@@ -416,13 +418,14 @@ class ReplayNoise:
     ``chunk`` (samples chunk * n_samples ...), recycled as configured.
     """
 
-    def __init__(self, series, imu_rate, recycle="mirror", report=None):
+    def __init__(self, series: dict[int, tuple[np.ndarray, int]], imu_rate: float, recycle: str = "mirror",
+                 report: ReplayReport | None = None) -> None:
         self.series = series
         self.imu_rate = float(imu_rate)
         self.recycle = recycle
         self.report = report
 
-    def samples(self, i0, n):
+    def samples(self, i0: int, n: int) -> np.ndarray:
         out = np.zeros((n, 3))
         i = i0 + np.arange(n, dtype=np.int64)
         for a, (e, off) in self.series.items():
@@ -437,5 +440,5 @@ class ReplayNoise:
             out[:, AXES.index(a)] = -e[idx]
         return out
 
-    def __call__(self, chunk, n_samples):
+    def __call__(self, chunk: int, n_samples: int) -> np.ndarray:
         return self.samples(int(chunk) * int(n_samples), int(n_samples))

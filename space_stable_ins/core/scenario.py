@@ -23,6 +23,8 @@ Example (all keys optional except where noted)::
 import copy
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -54,20 +56,20 @@ class Scenario:
     seed: int
     damping: Damping
     errors: errmod.ErrorModel
-    replay: dict = None
+    replay: dict | None = None
     raw: dict = field(default_factory=dict)    # the mapping it came from, users' units
-    platform: object = None    # platform.PlatformConfig, or None: the single-inertia servo / ideal batch servo
+    platform: pf.PlatformConfig | None = None    # or None: the single-inertia servo / ideal batch servo
 
     @property
-    def samples_per_nav(self):
+    def samples_per_nav(self) -> int:
         return round(self.imu_rate / self.nav_rate)
 
     @property
-    def nav_per_output(self):
+    def nav_per_output(self) -> int:
         return round(self.output_interval * self.nav_rate)
 
     @property
-    def n_nav(self):
+    def n_nav(self) -> int:
         return round(self.duration * self.nav_rate)
 
     @property
@@ -75,7 +77,7 @@ class Scenario:
         """IMU samples of the run: whole navigation steps (what the simulator publishes)."""
         return self.n_nav * self.samples_per_nav
 
-    def with_changes(self, **changes):
+    def with_changes(self, **changes: Any) -> "Scenario":
         """A new scenario from this one's mapping with top-level keys replaced (users' units)."""
         raw = copy.deepcopy(self.raw)
         raw.update(changes)
@@ -185,7 +187,7 @@ _SERVO_KEYS = {"loop_hz", "zeta", "integral_ratio", "derivative_filter_hz", "com
 _MONITOR_KEYS = {"enabled", "max_angle_arcsec", "lock_limit_deg", "max_saturated_s", "max_torquer_saturated_s"}
 
 
-def platform_from_mapping(raw, sample_rate_hz):
+def platform_from_mapping(raw: dict | None, sample_rate_hz: float) -> pf.PlatformConfig | None:
     """The ``platform:`` section (users' units) -> :class:`platform.PlatformConfig` (SI), loop checked.
 
     Example (all keys optional; these are the defaults)::
@@ -336,7 +338,7 @@ def _trajectory(start, motion, lat):
         raise ScenarioError(f"motion.manoeuvres: {exc}") from None
 
 
-def from_mapping(raw):
+def from_mapping(raw: dict) -> Scenario:
     """Validate a scenario mapping and convert it to SI."""
     if not isinstance(raw, dict):
         raise ScenarioError(f"scenario: expected a mapping, got {type(raw).__name__}")
@@ -388,7 +390,7 @@ def from_mapping(raw):
                     damping=damping, errors=errors, replay=replay, raw=copy.deepcopy(raw), platform=platform)
 
 
-def load(path):
+def load(path: str | Path) -> Scenario:
     """Load and validate a scenario: a YAML file, or the name of a shipped one (``default``, ``paper_168h`` ...).
 
     Files that are not UTF-8 text (binary, Latin-1), larger than ``checks.MAX_YAML_BYTES``, nested too
@@ -411,7 +413,7 @@ def load(path):
     return from_mapping(raw)
 
 
-def loads(text):
+def loads(text: str | bytes) -> Scenario:
     """Validate a scenario given as YAML text or bytes (as stored in a bag), checked as :func:`load` checks files."""
     from .. import checks
     try:

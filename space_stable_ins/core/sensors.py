@@ -14,11 +14,12 @@ navigation step are then exact integrals, whatever the step.
 import numpy as np
 from numba import njit
 
+from .errors import ErrorModel
 from .transform import matmul3_into, rotvec_into
 
 
 @njit(cache=True, nogil=True)
-def platform_increments(C_pi, dtheta, F_i, dv_out):
+def platform_increments(C_pi: np.ndarray, dtheta: np.ndarray, F_i: np.ndarray, dv_out: np.ndarray) -> None:
     """Propagate the true C_p^i (in place) and give true dv^p for each step.
 
     dtheta: (n, 3) true rotation of the stable element per step (p-frame);
@@ -29,7 +30,8 @@ def platform_increments(C_pi, dtheta, F_i, dv_out):
 
 
 @njit(cache=True, nogil=True)
-def platform_increments_sampled(C_pi, dtheta, F_i, dv_out, k_first, every, C_out):
+def platform_increments_sampled(C_pi: np.ndarray, dtheta: np.ndarray, F_i: np.ndarray, dv_out: np.ndarray,
+                                k_first: int, every: int, C_out: np.ndarray) -> int:
     """:func:`platform_increments`, also saving the true C_p^i after every ``every``-th step.
 
     Step k of this call is step ``k_first + k`` of the run; after each step with
@@ -55,7 +57,7 @@ def platform_increments_sampled(C_pi, dtheta, F_i, dv_out, k_first, every, C_out
     return n_out
 
 
-def drift_rate(errors, omega_res=None):
+def drift_rate(errors: ErrorModel, omega_res: np.ndarray | None = None) -> np.ndarray:
     """Deterministic drift delta_omega_d^p (rad/s) of Eq. (13) for the configured input model."""
     if errors.input_model == "paper":
         return errors.paper_drift()
@@ -63,7 +65,7 @@ def drift_rate(errors, omega_res=None):
     return errors.drift_constant(omega)
 
 
-def measured_dv(errors, dv_true, T, noise_sum):
+def measured_dv(errors: ErrorModel, dv_true: np.ndarray, T: float, noise_sum: np.ndarray) -> np.ndarray:
     """Accelerometer increments: (I + dS_a + M_a) dv_true + bias T + int noise."""
     K = errors.accel.dS_plus_M
     return dv_true + dv_true @ K.T + errors.accel.bias * T + noise_sum

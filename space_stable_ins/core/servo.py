@@ -35,14 +35,20 @@ study designs with it.  :class:`LoopMargins` has the upper and the lower gain
 margin (a loop with integrators is conditionally stable) and the delay margin.
 """
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass, replace
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from .comagnetometer import MODE_ANGLE, Comagnetometer
+
+if TYPE_CHECKING:
+    from .platform import PlatformConfig
 
 
 @dataclass
@@ -52,7 +58,7 @@ class ServoGains:
     zeta: float = 0.7
     integral_ratio: float = 0.1   # w_i / w_n
 
-    def check(self):
+    def check(self) -> ServoGains:
         for name in ("inertia", "bandwidth_hz", "zeta"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"servo gain {name} must be > 0, got {getattr(self, name)!r}")
@@ -64,12 +70,12 @@ class ServoGains:
 class ServoController:
     """Discrete PID on the indicated residual rotation of the stable element."""
 
-    def __init__(self, gains=None):
+    def __init__(self, gains: ServoGains | None = None) -> None:
         self.g = (gains or ServoGains()).check()
         self.theta = np.zeros(3)
         self.integral = np.zeros(3)
 
-    def update(self, omega_ind, dt):
+    def update(self, omega_ind: np.ndarray, dt: float) -> np.ndarray:
         """One indicated-rate sample (rad/s) -> torque command (N m, p-frame axes)."""
         g = self.g
         w_n = 2.0 * np.pi * g.bandwidth_hz
@@ -92,7 +98,7 @@ class ServoDesign:
     integral_ratio: float = 0.1
     derivative_filter_hz: float = 0.0     # angle mode; 0 = min(10 loop_hz, 0.3 sample rate)
 
-    def check(self):
+    def check(self) -> ServoDesign:
         for name in ("loop_hz", "zeta"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"servo {name} must be > 0, got {getattr(self, name)!r}")
@@ -102,11 +108,11 @@ class ServoDesign:
             raise ValueError(f"servo derivative_filter_hz must be >= 0, got {self.derivative_filter_hz!r}")
         return self
 
-    def gains(self):
+    def gains(self) -> tuple[float, float, float]:
         w = 2.0 * math.pi * self.loop_hz
         return w * w, 2.0 * self.zeta * w, self.integral_ratio * w ** 3
 
-    def filter_coefficient(self, dt):
+    def filter_coefficient(self, dt: float) -> float:
         f = self.derivative_filter_hz or min(10.0 * self.loop_hz, 0.3 / dt)
         return math.exp(-2.0 * math.pi * f * dt)
 
@@ -118,7 +124,7 @@ CS_TH, CS_INT, CS_W, CS_YP = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 CS_SIZE = 12
 
 
-def controller_params(design, mode_code, inertia, dt):
+def controller_params(design: ServoDesign, mode_code: int, inertia: float | tuple | np.ndarray, dt: float) -> np.ndarray:
     kp, kd, ki = design.gains()
     p = np.zeros(C_SIZE)
     p[C_MODE], p[C_DT] = mode_code, dt
@@ -129,7 +135,7 @@ def controller_params(design, mode_code, inertia, dt):
 
 
 @njit(cache=True, nogil=True)
-def controller_step(s, p, y, tau_out):
+def controller_step(s: np.ndarray, p: np.ndarray, y: np.ndarray, tau_out: np.ndarray) -> None:
     """One sample: comagnetometer output y (rate or angle) -> torque command tau_out (N m, p-frame)."""
     dt = p[1]
     a = p[8]
@@ -155,7 +161,7 @@ class PlatformController:
     estimate of the stable element's angle off its reference.
     """
 
-    def __init__(self, config):
+    def __init__(self, config: PlatformConfig) -> None:
         self.config = config
         self.dt = 1.0 / config.sample_rate_hz
         self.params = controller_params(config.servo, config.sensor.mode_code, config.plant.inertia, self.dt)
@@ -164,10 +170,10 @@ class PlatformController:
         self._y = np.zeros(3)
 
     @property
-    def theta_hat(self):
+    def theta_hat(self) -> np.ndarray:
         return self.state[CS_TH].copy()
 
-    def update(self, signal):
+    def update(self, signal: np.ndarray) -> np.ndarray:
         self._y[:] = signal
         controller_step(self.state, self.params, self._y, self._tau)
         return self._tau.copy()
@@ -191,7 +197,8 @@ class AxisLoop:
     whose eigenvalues are its poles.
     """
 
-    def __init__(self, inertia, viscous, sensor, design, dt, delay_samples):
+    def __init__(self, inertia: float, viscous: float, sensor: Comagnetometer, design: ServoDesign, dt: float,
+                 delay_samples: int) -> None:
         self.J, self.c, self.sensor, self.design = float(inertia), float(viscous), sensor, design
         self.dt, self.d = float(dt), int(delay_samples)
         if self.d < 1:
@@ -201,7 +208,7 @@ class AxisLoop:
         self.kp, self.kd, self.ki = design.gains()
         self.a = design.filter_coefficient(dt)
 
-    def response(self, f):
+    def response(self, f: float | np.ndarray) -> complex | np.ndarray:
         """L(exp(j 2 pi f dt)) for frequencies f (Hz)."""
         from scipy.signal import freqz
         dt, J = self.dt, self.J
@@ -237,11 +244,11 @@ class AxisLoop:
         th_hat, integ, w_hat, y_prev, tau = controller_update(self, y, th_hat, integ, w_hat, y_prev)
         return np.concatenate([[w, th, s0, s1, th_hat, integ, w_hat, y_prev], buf[1:], [tau]])
 
-    def closed_loop_matrix(self):
+    def closed_loop_matrix(self) -> np.ndarray:
         n = 8 + self.d
         return np.column_stack([self._step(e) for e in np.eye(n)])
 
-    def max_pole_radius(self):
+    def max_pole_radius(self) -> float:
         """Largest |eigenvalue| of the closed loop.  States outside the loop are left out: in rate mode the
         true angle theta (the integral of the rate the loop nulls: an eigenvalue of exactly 1) and y_prev,
         with an ideal sensor its filter states."""
@@ -414,14 +421,14 @@ def controller_response(loop: AxisLoop | SampledLoop, q: np.ndarray, one_q: np.n
     return J * (loop.kp * integ + loop.kd + loop.ki * integ * integ)
 
 
-def unwrapped_phase(h):
+def unwrapped_phase(h: np.ndarray) -> np.ndarray:
     """Phase (deg) of a frequency response on an ascending grid, unwrapped from the low end, first value
     in (-360, 0]."""
     ph = np.degrees(np.unwrap(np.angle(h)))
     return ph - 360.0 * np.ceil(ph[0] / 360.0)
 
 
-def frequency_grid(design, dt, n):
+def frequency_grid(design: ServoDesign, dt: float, n: int) -> np.ndarray:
     return np.geomspace(min(1e-4, 1e-3 * design.loop_hz), 0.5 / dt * (1 - 1e-9), n)
 
 
@@ -437,6 +444,7 @@ def margins(inertia: float | tuple, viscous: float, sensor: Comagnetometer, desi
         m = _margins_axis(model(J, viscous, sensor, design, dt, delay_samples), n, axis)
         if worst is None or (m.stable, m.phase_margin_deg) < (worst.stable, worst.phase_margin_deg):
             worst = m
+    assert worst is not None            # inertia has one axis at least
     return worst
 
 

@@ -22,8 +22,12 @@ comagnetometers indicate exactly omega_res (errors.py), the gimbal
 controller nulls it.
 """
 
+from __future__ import annotations
+
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -33,6 +37,9 @@ from .batch import nominal_C_pi
 from .noise import NoiseStream
 from .trajectory import hull_cache, hull_grid_step, hull_sample, hull_state, integrated_specific_force_i
 from .transform import rotvec_to_matrix
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 
 @dataclass
@@ -48,31 +55,31 @@ class Sample:
     t_end: float
     f_p: np.ndarray              # m/s^2, interval-mean specific force (measured)
     omega_ind: np.ndarray        # rad/s, comagnetometer indicated rate
-    gimbal_angles: np.ndarray    # rad, ZYX Euler angles of C_b^p: (x inner, y middle, z stable-element axis)
+    gimbal_angles: np.ndarray | None  # rad, ZYX Euler angles of C_b^p: (x inner, y middle, z stable-element axis)
     # four-gimbal platform only (PlatformSensorSimulatorCore), else None:
-    comag_signal: np.ndarray = None    # comagnetometer output: rad/s (rate mode) or rad (angle mode)
-    pickoffs: np.ndarray = None        # rad, gimbal angles at t_end: inner, middle, stable element, outer
-    gimbal_rates: np.ndarray = None    # rad/s, bearing rates: inner, middle, stable element, outer
-    residual: np.ndarray = None        # rad, true theta_res of the stable element off its reference
-    lock_metric: float = None          # |cos inner|: 1 orthogonal, 0 gimbal lock
-    saturated: bool = None             # comagnetometer at its range this sample
+    comag_signal: np.ndarray | None = None   # comagnetometer output: rad/s (rate mode) or rad (angle mode)
+    pickoffs: np.ndarray | None = None       # rad, gimbal angles at t_end: inner, middle, stable element, outer
+    gimbal_rates: np.ndarray | None = None   # rad/s, bearing rates: inner, middle, stable element, outer
+    residual: np.ndarray | None = None       # rad, true theta_res of the stable element off its reference
+    lock_metric: float | None = None   # |cos inner|: 1 orthogonal, 0 gimbal lock
+    saturated: bool | None = None      # comagnetometer at its range this sample
 
 
 BLOCK = 200     # samples of truth prepared at once
 
 
-def euler_zyx(C):
+def euler_zyx(C: np.ndarray) -> np.ndarray:
     """Angles [about x, about y, about z] of C = R_z(c) R_y(b) R_x(a) (the ZYX sequence)."""
     return np.array([np.arctan2(C[2, 1], C[2, 2]), -np.arcsin(np.clip(C[2, 0], -1.0, 1.0)),
                      np.arctan2(C[1, 0], C[0, 0])])
 
 
-def gimbal_angles(C_bp):
+def gimbal_angles(C_bp: np.ndarray) -> np.ndarray:
     """Gimbal pick-off angles of C_b^p: [x inner gimbal, y middle gimbal, z stable-element axis]."""
     return euler_zyx(C_bp)
 
 
-def C_bp_from_angles(angles):
+def C_bp_from_angles(angles: np.ndarray) -> np.ndarray:
     """Inverse of :func:`gimbal_angles`."""
     a = np.asarray(angles, float)
     return Rotation.from_euler("ZYX", a[..., ::-1]).as_matrix()
@@ -81,7 +88,8 @@ def C_bp_from_angles(angles):
 class SensorSimulatorCore:
     """Truth and instruments, stepped one IMU sample at a time."""
 
-    def __init__(self, scn, plant=None, extra_gyro_noise=None):
+    def __init__(self, scn: Scenario, plant: ServoPlant | None = None,
+                 extra_gyro_noise: Callable[[int, int], np.ndarray] | None = None) -> None:
         self.scn = scn
         self.plant = plant or ServoPlant()
         self.dt = 1.0 / scn.imu_rate
@@ -98,10 +106,10 @@ class SensorSimulatorCore:
         self._paper_drift = sensors.drift_rate(scn.errors) if scn.errors.input_model == "paper" else None
         self._F = np.empty((1, 3))
         self._dv = np.empty((1, 3))
-        self._block = None
+        self._block: tuple | None = None
 
     @property
-    def n_samples(self):
+    def n_samples(self) -> int:
         return round(self.scn.duration * self.scn.imu_rate)
 
     def _noise_row(self, k):
@@ -126,7 +134,7 @@ class SensorSimulatorCore:
         self._ahead = self._pool.submit(self._noise.white_normals, chunk_no + 1)
         return ahead
 
-    def hull_C_bi(self, t):
+    def hull_C_bi(self, t: np.ndarray) -> np.ndarray:
         """Hull attitude in inertial space C_b^i = C_e^i C_n^e C_b^n at times t, (n, 3, 3)."""
         traj = self.scn.trajectory
         t = np.atleast_1d(np.asarray(t, float))
@@ -135,7 +143,7 @@ class SensorSimulatorCore:
         C_ei = np.swapaxes(earth.C_ie(t), -1, -2)
         return C_ei @ C_ne @ traj.C_bn(t)
 
-    def _prepare_block(self, k0):
+    def _prepare_block(self, k0: int) -> tuple:
         """Vectorised truth for the next BLOCK samples: F_i, hull attitude and hull rate."""
         t0 = (k0 + np.arange(BLOCK)) * self.dt
         F = integrated_specific_force_i(self.scn.trajectory, t0, self.dt)
@@ -145,8 +153,10 @@ class SensorSimulatorCore:
         dR = self.hull_C_bi(tm + h) @ np.swapaxes(self.hull_C_bi(tm - h), -1, -2)
         w_ib_i = Rotation.from_matrix(dR).as_rotvec() / (2 * h)     # hull rate, i-frame
         self._block = (k0, F, H_end, w_ib_i)
+        return self._block
 
-    def step(self, torque_cmd=None, extra_drift=None, ideal_servo=False):
+    def step(self, torque_cmd: np.ndarray | None = None, extra_drift: np.ndarray | None = None,
+             ideal_servo: bool = False) -> Sample:
         """Advance one sample.
 
         ``torque_cmd`` (N m, p-frame) comes from the gimbal controller;
@@ -156,9 +166,10 @@ class SensorSimulatorCore:
         drift sample (raw-data replay), added like the configured noise.
         """
         k = self.index
-        if self._block is None or k - self._block[0] >= BLOCK:
-            self._prepare_block(k)
-        k0, F, H_end, w_ib_i = self._block
+        block = self._block
+        if block is None or k - block[0] >= BLOCK:
+            block = self._prepare_block(k)
+        k0, F, H_end, w_ib_i = block
         j = k - k0
         err = self.scn.errors
         noise = self._noise_row(k)
@@ -181,7 +192,7 @@ class SensorSimulatorCore:
         return Sample(index=k, t_end=self.index * self.dt, f_p=dv / self.dt,
                       omega_ind=self.omega_res.copy(), gimbal_angles=euler_zyx(self.C_pi.T @ H_end[j]))
 
-    def truth(self, t):
+    def truth(self, t: float) -> tuple[tuple[float, float, float], np.ndarray, np.ndarray]:
         """True (L, lambda, h), v^n and roll/pitch/heading at time t."""
         traj = self.scn.trajectory
         L, lam, h = traj.geodetic(t)
@@ -202,7 +213,7 @@ class PlatformSensorSimulatorCore(SensorSimulatorCore):
     integral split evenly over its samples).
     """
 
-    def __init__(self, scn, extra_gyro_noise=None):
+    def __init__(self, scn: Scenario, extra_gyro_noise: Callable[[int, int], np.ndarray] | None = None) -> None:
         super().__init__(scn, plant=None, extra_gyro_noise=extra_gyro_noise)
         if scn.platform is None:
             raise ValueError("scenario has no platform: section (use SensorSimulatorCore)")
@@ -218,7 +229,7 @@ class PlatformSensorSimulatorCore(SensorSimulatorCore):
         self._readout = comagnetometer.ReadoutNoise(self.config.sensor.noise_std(self.dt), self._noise.n_chunk,
                                                     scn.seed)
         self._readout_rows, self._readout_no = None, -1
-        self._Fblock = None
+        self._Fblock: tuple | None = None
 
     def _readout_row(self, k):
         c, row = divmod(k, self._readout.n_chunk)
@@ -226,7 +237,8 @@ class PlatformSensorSimulatorCore(SensorSimulatorCore):
             self._readout_rows, self._readout_no = self._readout.chunk(c), c
         return self._readout_rows[row]
 
-    def step(self, torque_cmd=None, extra_drift=None, angles=True):
+    def step(self, torque_cmd: np.ndarray | None = None, extra_drift: np.ndarray | None = None,
+             angles: bool = True) -> Sample:
         """One sample; ``angles=False`` skips the end-of-sample pick-offs (``gimbal_angles``, ``pickoffs``
         None), e.g. between the navigation steps at which the node publishes them."""
         k = self.index
@@ -264,7 +276,8 @@ class PlatformSensorSimulatorCore(SensorSimulatorCore):
                       residual=plant.residual, lock_metric=plant.lock_metric, saturated=plant.saturated)
 
 
-def make_sensor_simulator(scn, plant=None, extra_gyro_noise=None):
+def make_sensor_simulator(scn: Scenario, plant: ServoPlant | None = None,
+                          extra_gyro_noise: Callable[[int, int], np.ndarray] | None = None) -> SensorSimulatorCore:
     """The sensor-simulator stepper for a scenario: the four-gimbal platform if it has ``platform:``."""
     if scn.platform is not None:
         return PlatformSensorSimulatorCore(scn, extra_gyro_noise=extra_gyro_noise)
@@ -283,7 +296,7 @@ class NavOutput:
 class NavComputerCore:
     """The navigation computer: IMU samples in, one Eq.-5 step per navigation interval."""
 
-    def __init__(self, scn):
+    def __init__(self, scn: Scenario) -> None:
         self.scn = scn
         self.T = 1.0 / scn.nav_rate
         self.m = scn.samples_per_nav
@@ -299,10 +312,10 @@ class NavComputerCore:
         self._out_v = np.empty((1, 3))
 
     @property
-    def C_pi(self):
+    def C_pi(self) -> np.ndarray:
         return self.x[mechanization.C_].reshape(3, 3)
 
-    def add_sample(self, f_p, omega_ind, dt):
+    def add_sample(self, f_p: np.ndarray, omega_ind: np.ndarray, dt: float) -> NavOutput | None:
         """Accumulate one sample; returns a :class:`NavOutput` when a navigation step completes."""
         self._dv[0] += np.asarray(f_p, float) * dt
         self._dth[0] += np.asarray(omega_ind, float) * dt
@@ -325,7 +338,7 @@ class NavComputerCore:
         v_n = earth.C_en(L, lam) @ v
         return NavOutput(t=self.step_index * self.T, r_e=r, v_e=v, llh=(L, lam, h), v_n=v_n)
 
-    def attitude(self, t, gimbal_angles_rad):
+    def attitude(self, t: float, gimbal_angles_rad: np.ndarray) -> np.ndarray:
         """Eq. (8): roll, pitch, heading (rad) from C_p^e and the measured gimbal angles."""
         r = self.x[mechanization.R_]
         C_bn = mechanization.attitude_bn(r, t, self.C_pi, C_bp_from_angles(gimbal_angles_rad))

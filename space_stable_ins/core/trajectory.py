@@ -48,11 +48,11 @@ class Manoeuvre:
     rate: float
 
     @property
-    def t_end(self):
+    def t_end(self) -> float:
         return self.t_start + abs(self.change) / self.rate
 
 
-def build_segments(course, speed, manoeuvres):
+def build_segments(course: float, speed: float, manoeuvres: tuple) -> np.ndarray:
     """Pieces of constant turn rate and acceleration: (n, 7) [t_a, psi_a, r, v_a, a, N_a, E_a].
 
     Turns must not overlap turns and speed changes must not overlap speed
@@ -65,7 +65,7 @@ def build_segments(course, speed, manoeuvres):
                 raise ValueError(f"{kind} at {m1.t_start:g} s starts before the {kind} at {m0.t_start:g} s "
                                  f"ends ({m0.t_end:g} s)")
     cuts = sorted({0.0} | {m.t_start for m in events} | {m.t_end for m in events})
-    segs = []
+    segs: list = []
     psi, v, N, E = float(course), float(speed), 0.0, 0.0
     for t_a in cuts:
         if segs:
@@ -83,7 +83,8 @@ def _course_py(seg, tau):
 
 
 @njit(cache=True)
-def course_piece(psi_a, r, v_a, a, N_a, E_a, tau):
+def course_piece(psi_a: float, r: float, v_a: float, a: float, N_a: float, E_a: float,
+                 tau: float) -> tuple[float, float, float, float, float, float]:
     """(psi, r, v, a, N, E) at time tau into a piece of turn rate r and acceleration a (closed form)."""
     psi = psi_a + r * tau
     v = v_a + a * tau
@@ -97,7 +98,7 @@ def course_piece(psi_a, r, v_a, a, N_a, E_a, tau):
 
 
 @njit(cache=True)
-def course_state(seg, t):
+def course_state(seg: np.ndarray, t: float) -> tuple[float, float, float, float, float, float]:
     """Course, turn rate, speed, acceleration, north and east displacement at time t (m, rad, s)."""
     i = seg.shape[0] - 1
     while i > 0 and seg[i, 0] > t:
@@ -106,7 +107,7 @@ def course_state(seg, t):
 
 
 @njit(cache=True)
-def course_arrays(seg, t):
+def course_arrays(seg: np.ndarray, t: np.ndarray) -> np.ndarray:
     """:func:`course_state` for an array of times: (n, 6) columns psi, r, v, a, N, E."""
     out = np.empty((t.shape[0], 6))
     for k in range(t.shape[0]):
@@ -125,12 +126,12 @@ class Trajectory:
     pitch_amp: float = 0.0     # rad
     yaw_amp: float = 0.0       # rad
     wave_period: float = 10.0  # s
-    roll_period: float = None  # s, default wave_period
-    pitch_period: float = None
-    yaw_period: float = None
+    roll_period: float | None = None  # s, default wave_period
+    pitch_period: float | None = None
+    yaw_period: float | None = None
     manoeuvres: tuple = ()     # Manoeuvre items
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         R_M, R_N = earth.radii(self.L0)
         self.L_dot = self.speed * np.cos(self.course) / (R_M + self.h0)
         self.lam_dot = self.speed * np.sin(self.course) / ((R_N + self.h0) * np.cos(self.L0))
@@ -143,11 +144,11 @@ class Trajectory:
         self.segments = build_segments(self.course, self.speed, self.manoeuvres)
 
     @property
-    def stationary(self):
+    def stationary(self) -> bool:
         return self.speed == 0.0 and not self.manoeuvres
 
     @property
-    def breakpoints(self):
+    def breakpoints(self) -> np.ndarray:
         """Times (s) where course or speed rate changes (manoeuvre starts and ends)."""
         return self.segments[1:, 0]
 
@@ -155,14 +156,14 @@ class Trajectory:
         t = np.atleast_1d(np.asarray(t, float))
         return course_arrays(self.segments, t.reshape(-1)).reshape((*t.shape, 6))
 
-    def geodetic(self, t):
+    def geodetic(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t = np.asarray(t, float)
         if self.manoeuvres:
             c = self._course(t).reshape((*t.shape, 6))
             return self.L0 + c[..., 4] * self._kN, self.lam0 + c[..., 5] * self._kE, self.h0 + 0.0 * t
         return self.L0 + self.L_dot * t, self.lam0 + self.lam_dot * t, self.h0 + 0.0 * t
 
-    def rates(self, t):
+    def rates(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """L_dot, L_ddot, lambda_dot, lambda_ddot at times t (with manoeuvres; else constants, zeros)."""
         t = np.asarray(t, float)
         if not self.manoeuvres:
@@ -174,11 +175,11 @@ class Trajectory:
         return (v * cp * self._kN, (a * cp - v * r * sp) * self._kN,
                 v * sp * self._kE, (a * sp + v * r * cp) * self._kE)
 
-    def r_e(self, t):
+    def r_e(self, t: float | np.ndarray) -> np.ndarray:
         L, lam, h = self.geodetic(t)
         return earth.geodetic_to_ecef(L, lam, h)
 
-    def kinematics(self, t):
+    def kinematics(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """r^e, v^e, a^e at times ``t`` (..., 3) each, by the chain rule on r(L(t), lambda(t))."""
         L, lam, h = self.geodetic(t)
         s, c = np.sin(L), np.cos(L)
@@ -207,19 +208,19 @@ class Trajectory:
                       Q2 * Ld ** 2 + 0.0 * lam], -1)
         return r, v, a
 
-    def v_n(self, t):
+    def v_n(self, t: float | np.ndarray) -> np.ndarray:
         """Velocity in NED (..., 3)."""
         L, lam, _ = self.geodetic(t)
         _, v, _ = self.kinematics(t)
         return np.einsum("...ij,...j->...i", earth.C_en(L, lam), v)
 
-    def specific_force_e(self, t):
+    def specific_force_e(self, t: float | np.ndarray) -> np.ndarray:
         """True specific force f^e = a^e + 2 omega_ie^e x v^e - g^e (Eq. 5 solved for C_p^e f^p)."""
         r, v, a = self.kinematics(t)
         g = earth.gravity_e_array(r)
         return a + 2.0 * np.cross(earth.omega_ie_e, v) - g
 
-    def euler_nb(self, t):
+    def euler_nb(self, t: float | np.ndarray) -> np.ndarray:
         """Vehicle roll, pitch, heading (rad), (..., 3)."""
         t = np.asarray(t, float)
         wr, wp, wy = (2.0 * np.pi / getattr(self, f"{a}_period") for a in ("roll", "pitch", "yaw"))
@@ -228,13 +229,13 @@ class Trajectory:
                          self.pitch_amp * np.sin(wp * t + PHASE_PITCH),
                          course + self.yaw_amp * np.sin(wy * t + PHASE_YAW)], -1)
 
-    def hull_params(self):
+    def hull_params(self) -> np.ndarray:
         """Parameter vector of :func:`hull_state`."""
         w = [2.0 * math.pi / getattr(self, f"{a}_period") for a in ("roll", "pitch", "yaw")]
         return np.array([self.L0, self.lam0, self._kN, self._kE, self.roll_amp, w[0], self.pitch_amp, w[1],
                          self.yaw_amp, w[2]])
 
-    def C_bn(self, t):
+    def C_bn(self, t: float | np.ndarray) -> np.ndarray:
         """C_b^n: body (forward-right-down) to NED, (..., 3, 3)."""
         e = self.euler_nb(t)
         return Rotation.from_euler("ZYX", e[..., ::-1].reshape(-1, 3)).as_matrix().reshape((*e.shape[:-1], 3, 3))
@@ -246,7 +247,7 @@ _GL_X = 0.5 * (_GL_X + 1.0)
 _GL_W = 0.5 * _GL_W
 
 
-def integrated_specific_force_i(traj, t0, T):
+def integrated_specific_force_i(traj: Trajectory, t0: float | np.ndarray, T: float) -> np.ndarray:
     """Integral of the true specific force in the i-frame over [t0, t0 + T], shape (n, 3).
 
     The i-frame coincides with the e-frame at t = 0 (Sect. 4.1 (a)), so
@@ -304,7 +305,8 @@ def _piecewise_specific_force_i(traj, t0, T):
 
 
 @njit(cache=True, nogil=True)
-def hull_state(t, hp, seg, C_bi, w_b, work):
+def hull_state(t: float, hp: np.ndarray, seg: np.ndarray, C_bi: np.ndarray, w_b: np.ndarray,
+               work: np.ndarray) -> None:
     """Hull attitude C_b^i (into ``C_bi``) and inertial rate omega_ib^b (into ``w_b``) at time t.
 
     C_b^i = C_e^i(t) C_n^e(L, lambda) C_b^n(roll, pitch, heading) as in
@@ -353,12 +355,12 @@ def hull_state(t, hp, seg, C_bi, w_b, work):
     w_b[2] += -thed * sf + psid * ct * cf
 
 
-def hull_grid_step(imu_rate):
+def hull_grid_step(imu_rate: float) -> int:
     """Samples between exact :func:`hull_state` evaluations of :func:`hull_sample`."""
     return max(1, round(imu_rate / HULL_RATE_HZ))
 
 
-def hull_cache():
+def hull_cache() -> np.ndarray:
     """The cache of :func:`hull_sample`: rows [grid index, C_b^i (9), omega_ib^b (3)], empty."""
     c = np.zeros((2, 13))
     c[:, 0] = -1.0
@@ -376,7 +378,8 @@ def _hull_row(g, h, dt, hp, seg, row, C_bi, w_b, work):
 
 
 @njit(cache=True, nogil=True)
-def hull_sample(k, dt, h, hp, seg, cache, C_bi, w_b, work):
+def hull_sample(k: int, dt: float, h: int, hp: np.ndarray, seg: np.ndarray, cache: np.ndarray, C_bi: np.ndarray,
+                w_b: np.ndarray, work: np.ndarray) -> None:
     """Hull C_b^i and omega_ib^b at the middle of sample k: exact every h samples (at the middle of samples
     0, h, 2h, ...), linear in between; ``cache`` from :func:`hull_cache` (h = 1: exact everywhere)."""
     g = k // h

@@ -6,7 +6,7 @@ import numpy as np
 from numba import njit
 
 
-def skew(a):
+def skew(a: np.ndarray) -> np.ndarray:
     """[a] of Eq. (5): [[0, -a3, a2], [a3, 0, -a1], [-a2, a1, 0]] for a of shape (..., 3)."""
     a = np.asarray(a, float)
     z = np.zeros_like(a[..., 0])
@@ -16,7 +16,7 @@ def skew(a):
 
 
 @njit(cache=True)
-def rotvec_to_matrix(phi):
+def rotvec_to_matrix(phi: np.ndarray) -> np.ndarray:
     """exp([phi]): rotation matrix of rotation vector ``phi`` (Rodrigues), accurate at tiny angles."""
     R = np.empty((3, 3))
     rotvec_into(phi[0], phi[1], phi[2], R)
@@ -24,7 +24,7 @@ def rotvec_to_matrix(phi):
 
 
 @njit(cache=True)
-def matmul3_into(A, B, out):
+def matmul3_into(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
     """out = A @ B for 3x3 matrices without allocating (out must not alias A or B)."""
     for i in range(3):
         for j in range(3):
@@ -32,7 +32,7 @@ def matmul3_into(A, B, out):
 
 
 @njit(cache=True)
-def rotvec_into(x, y, z, R):
+def rotvec_into(x: float, y: float, z: float, R: np.ndarray) -> None:
     """Write exp([(x, y, z)]) into the 3x3 array R."""
     th2 = x * x + y * y + z * z
     if th2 < 1e-12:
