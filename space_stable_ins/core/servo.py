@@ -124,7 +124,8 @@ CS_TH, CS_INT, CS_W, CS_YP = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 CS_SIZE = 12
 
 
-def controller_params(design: ServoDesign, mode_code: int, inertia: float | tuple | np.ndarray, dt: float) -> np.ndarray:
+def controller_params(design: ServoDesign, mode_code: int, inertia: float | tuple | np.ndarray,
+                      dt: float) -> np.ndarray:
     kp, kd, ki = design.gains()
     p = np.zeros(C_SIZE)
     p[C_MODE], p[C_DT] = mode_code, dt
