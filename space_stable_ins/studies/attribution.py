@@ -16,10 +16,12 @@ sum_i sum_t c_i . e + sum_t r . e, so share_i = sum_t c_i . e / sum_t |e|^2
 """
 
 import copy
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
-from ..core import analytic, batch, sensors, units
+from ..core import analytic, batch, scenario, sensors, units
 
 _AXES = "xyz"
 _MIS = ("xy", "xz", "yx", "yz", "zx", "zy")
@@ -45,7 +47,7 @@ def _base(raw_errors):
     return base
 
 
-def sources(raw_errors):
+def sources(raw_errors: dict | None) -> dict[str, dict]:
     """{source name: single-source errors mapping} for every non-zero source of ``raw_errors``."""
     raw_errors = raw_errors or {}
     out = {}
@@ -87,7 +89,8 @@ def _eq12_part(scn, errors_raw, t):
     return np.stack(analytic.to_nmile(dL, dE, L, scn.trajectory.h0))
 
 
-def attribute(scn, method="sim", full=None, progress=None):
+def attribute(scn: scenario.Scenario, method: str = "sim", full: tuple | None = None,
+              progress: Callable[[float], None] | None = None) -> tuple[dict, np.ndarray, dict, np.ndarray, np.ndarray]:
     """Split the position error of scenario ``scn``; ``full`` = (t, lat, lon) of a recorded run, else batch.run.
 
     Returns a JSON-ready dict (kind "attribution") and the parts {name: (2, n)}.
@@ -128,7 +131,7 @@ def attribute(scn, method="sim", full=None, progress=None):
     residual = e_full - total
     ms = float(np.sum(e_full ** 2))
     radial_full = np.hypot(*e_full)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for name, c in parts.items():
         rows.append({"source": name, "share_of_ms_radial": float(np.sum(c * e_full) / ms) if ms > 0 else 0.0,
                      "max_lat_nmi": float(np.max(np.abs(c[0]))), "max_lon_nmi": float(np.max(np.abs(c[1]))),
@@ -151,7 +154,7 @@ def attribute(scn, method="sim", full=None, progress=None):
     return result, t, parts, e_full, residual
 
 
-def format_table(res):
+def format_table(res: dict) -> str:
     lines = [f"Attribution of {res['scenario']} ({res['method']}; full run from the {res['full_from']}, "
              f"{res['hours']:g} h, max radial {res['max_radial_full_nmi']:.4f} nmile): which term eats the budget",
              f"{'source':24s} {'share':>8s} {'max lat':>9s} {'max east':>9s} {'max rad':>9s}  [nmile]"]

@@ -44,6 +44,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -124,10 +125,10 @@ class Row:
 
 @dataclass
 class StudyResult:
-    scenario: object
+    scenario: scenario.Scenario
     options: StudyOptions
     rows: list
-    reference_config: object           # platform config of the loop designed for options.reference_hz (or None)
+    reference_config: platform.PlatformConfig | None  # the loop designed for options.reference_hz (or None)
     reference_rows: list               # (bandwidth, LoopMargins) of the reference loop
     saturation: dict
     loops: list                        # (label, servo.SampledLoop) for the Bode plot
@@ -218,7 +219,7 @@ def design_row(scn: scenario.Scenario, mode: str, bandwidth_hz: float,
     return replace(platform.replace_servo(base, loop_hz=loop), command_delay_samples=1 + d)
 
 
-def random_walk(t, x):
+def random_walk(t: np.ndarray, x: np.ndarray) -> float:
     """D (rad/sqrt(s)) of x(t) (n, 3, uniform t): structure function E|x(t + tau) - x(t)|^2 / 3 = D^2 tau + c
     fitted over lags up to half the record (a bounded process gives D ~ 0, a random walk its density)."""
     n = len(t)
@@ -231,7 +232,7 @@ def random_walk(t, x):
     return float(math.sqrt(max(D2, 0.0)))
 
 
-def slope(t, x):
+def slope(t: np.ndarray, x: np.ndarray) -> np.ndarray:
     A = np.column_stack([t, np.ones_like(t)])
     return np.linalg.lstsq(A, x, rcond=None)[0][0]
 
@@ -289,6 +290,7 @@ def run_row(scn: scenario.Scenario, mode: str, bandwidth_hz: float, options: Stu
         row.status = f"diverged: {exc}"
         return row, cfg
     p = res.platform
+    assert p is not None                # run_platform's statistics
     row.isolation_rms_arcsec, row.isolation_max_arcsec = p.isolation_rms_arcsec, p.isolation_max_arcsec
     row.max_residual_rate_deg_s = p.max_residual_rate / units.DEG
     row.saturated_samples = p.saturated_samples
@@ -300,7 +302,7 @@ def run_row(scn: scenario.Scenario, mode: str, bandwidth_hz: float, options: Stu
         row.max_radial_nmi_24h, row.max_radial_nmi_168h = _radial_figures(res)
         row.series["nav"] = (res.t, np.hypot(res.lat_err_nmi, res.lon_err_nmi))
     else:
-        psi_det = det.platform.knowledge_error if det is not None else psi
+        psi_det = det.platform.knowledge_error if det is not None and det.platform is not None else psi
         d_vec = slope(t[settle], psi_det[settle])
         x = psi - psi_det
     D = random_walk(t[settle], x[settle]) if det is not None or options.full else 0.0
@@ -347,7 +349,7 @@ def saturation_test(scn: scenario.Scenario, options: StudyOptions,
         trajectory.hull_state((k + 0.5) * dt, hp, seg, C, w[k], work)
         M = C0.T @ C
         ang[k] = 0.5 * np.array([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
-    out = {"seconds": seconds, "peak_hull_rate_deg_s": float(np.max(np.abs(w)) / units.DEG)}
+    out: dict[str, Any] = {"seconds": seconds, "peak_hull_rate_deg_s": float(np.max(np.abs(w)) / units.DEG)}
     p = scn.raw.get("platform", {}).get("comagnetometer", {})
     for mode, signal, rng in (("rate", w, p.get("range_deg_s", 5.0) * units.DEG),
                               ("angle", ang, p.get("range_deg", 1.0) * units.DEG)):
@@ -373,10 +375,11 @@ def saturation_test(scn: scenario.Scenario, options: StudyOptions,
     out["severe_sea"] = f"roll {options.severe_roll_deg:g} deg, period {options.severe_period_s:g} s"
     try:
         cfg = design_10hz or design_row(scn, "rate", 10.0, options)
-        res = batch.run_platform(_with_platform(severe, cfg, 120.0 / units.HOUR))
-        out["severe_sea_result"] = (f"ran 120 s: max residual rate {res.platform.max_residual_rate / units.DEG:.3g} "
-                                    f"deg/s, {res.platform.saturated_samples} saturated samples, isolation max "
-                                    f"{res.platform.isolation_max_arcsec:.3g} arcsec")
+        p = batch.run_platform(_with_platform(severe, cfg, 120.0 / units.HOUR)).platform
+        assert p is not None                # run_platform's statistics
+        out["severe_sea_result"] = (f"ran 120 s: max residual rate {p.max_residual_rate / units.DEG:.3g} "
+                                    f"deg/s, {p.saturated_samples} saturated samples, isolation max "
+                                    f"{p.isolation_max_arcsec:.3g} arcsec")
     except (NoDesign, platform.PlatformError) as exc:
         out["severe_sea_result"] = f"stopped: {exc}"
     return out

@@ -18,6 +18,8 @@ against both, and over all the signs the paper leaves open.
 """
 
 import itertools
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any, cast
 
 import numpy as np
 
@@ -28,23 +30,24 @@ DEFAULT_TERMS = T.GYRO_TERMS + T.ACCEL_TERMS + T.ATTITUDE_TERMS
 SWEEP_DEFAULT = tuple(float(x) for x in range(0, 86, 5))
 
 
-def time_grid(hours, step_s=60.0):
+def time_grid(hours: float, step_s: float = 60.0) -> np.ndarray:
     return np.arange(0.0, hours * units.HOUR + 0.5 * step_s, step_s)
 
 
-def max_radial(resp, values):
+def max_radial(resp: np.ndarray, values: np.ndarray | list[float]) -> float:
     """Max over time of the radial error of sum_i values_i * resp_i; resp (n, 2, nt)."""
     e = np.tensordot(np.asarray(values, float), resp, axes=1)
     return float(np.max(np.hypot(e[0], e[1])))
 
 
-def sensitivities(names, hours, lat_deg, step_s=60.0):
+def sensitivities(names: Sequence[str], hours: float, lat_deg: float, step_s: float = 60.0) -> dict[str, float]:
     """k_i: max radial error (nmile) over [0, hours] per users' unit of each term (Eq. 12/14)."""
     resp = T.response_matrix(names, time_grid(hours, step_s), np.radians(lat_deg))
     return {n: float(np.max(np.hypot(r[0], r[1]))) for n, r in zip(names, resp, strict=True)}
 
 
-def sign_range(names, values, hours, lat_deg, step_s=300.0):
+def sign_range(names: Sequence[str], values: Sequence[float], hours: float, lat_deg: float,
+               step_s: float = 300.0) -> dict[str, Any]:
     """Min and max over all sign combinations of the max radial error (nmile); also the argmin/argmax signs.
 
     The overall sign does not change the radial error, so the first term's sign is fixed.
@@ -64,7 +67,8 @@ def sign_range(names, values, hours, lat_deg, step_s=300.0):
             "all_positive_nmi": float(worst[0])}
 
 
-def check_scenario(values, hours, lat_deg, nav_rate=10.0):
+def check_scenario(values: dict[str, float], hours: float, lat_deg: float,
+                   nav_rate: float = 10.0) -> scenario.Scenario:
     """The batch scenario of a budget check: still vehicle at the surface, no horizontal damping (paper)."""
     return scenario.from_mapping({
         "name": "budget_check", "start": {"latitude_deg": float(lat_deg), "longitude_deg": 116.3, "altitude_m": 0.0},
@@ -72,13 +76,14 @@ def check_scenario(values, hours, lat_deg, nav_rate=10.0):
         "output_interval_s": 60.0, "errors": T.errors_mapping(values)})
 
 
-def simulate_max_radial(values, hours, lat_deg, nav_rate=10.0):
+def simulate_max_radial(values: dict[str, float], hours: float, lat_deg: float, nav_rate: float = 10.0) -> float:
     res = batch.run(check_scenario(values, hours, lat_deg, nav_rate))
     return float(np.max(np.hypot(res.lat_err_nmi, res.lon_err_nmi)))
 
 
-def run_budget(target_nmi=1.0, days=7.0, lat_deg=40.0, names=DEFAULT_TERMS, check=True, nav_rate=10.0,
-               progress=None):
+def run_budget(target_nmi: float = 1.0, days: float = 7.0, lat_deg: float = 40.0,
+               names: Sequence[str] = DEFAULT_TERMS, check: bool = True, nav_rate: float = 10.0,
+               progress: Callable[[float], None] | None = None) -> dict:
     """The full requirement allocation at one latitude; returns a JSON-ready dict (kind "budget")."""
     if not target_nmi > 0 or not days > 0:
         raise ValueError("target and days must be > 0")
@@ -88,11 +93,11 @@ def run_budget(target_nmi=1.0, days=7.0, lat_deg=40.0, names=DEFAULT_TERMS, chec
     limits_eq = {n: target_nmi / k[n] for n in names}
     n_checks = len(names) + 2 if check else 0
     done = 0
-    rows = []
-    limits = {}
+    rows: list[dict[str, Any]] = []
+    limits: dict[str, float] = {}
     for n in names:
         term = T.TERMS[n]
-        row = {"term": n, "unit": term.unit, "nmi_per_unit_eq14": k[n], "limit_eq14": limits_eq[n]}
+        row: dict[str, Any] = {"term": n, "unit": term.unit, "nmi_per_unit_eq14": k[n], "limit_eq14": limits_eq[n]}
         if check:
             sim = simulate_max_radial({n: limits_eq[n]}, hours, lat_deg, nav_rate)
             done += 1
@@ -124,7 +129,7 @@ def run_budget(target_nmi=1.0, days=7.0, lat_deg=40.0, names=DEFAULT_TERMS, chec
             row["paper_holds_rss"] = bool(row["paper"] <= alloc_rss[n])
     # the paper's combined set: its magnitudes with every sign it leaves open
     pnames = T.PAPER_SET
-    pvals = [T.TERMS[n].paper for n in pnames]
+    pvals = cast(list[float], [T.TERMS[n].paper for n in pnames])     # every term of the set has its value
     prange = sign_range(pnames, pvals, hours, lat_deg)
     paper_set = {"terms": dict(zip(pnames, pvals, strict=True)),
                  "max_radial_nmi_range": [prange["min_nmi"], prange["max_nmi"]],
@@ -158,7 +163,8 @@ def run_budget(target_nmi=1.0, days=7.0, lat_deg=40.0, names=DEFAULT_TERMS, chec
     }
 
 
-def latitude_sweep(target_nmi, days, lats, names=DEFAULT_TERMS):
+def latitude_sweep(target_nmi: float, days: float, lats: Iterable[float],
+                   names: Sequence[str] = DEFAULT_TERMS) -> dict[str, list[float]]:
     """Eq. (12)/(14) single-term limits at every latitude: {"latitudes": [...], term: [limits]}."""
     hours = 24.0 * days
     out = {"latitudes": [float(x) for x in lats]}
@@ -169,7 +175,7 @@ def latitude_sweep(target_nmi, days, lats, names=DEFAULT_TERMS):
     return out
 
 
-def verdicts(result):
+def verdicts(result: dict) -> list[str]:
     """Plain sentences, with numbers, on where the paper's requirements hold and where they do not."""
     lines = []
     tgt, d = result["target_nmi"], result["days"]
@@ -191,7 +197,7 @@ def verdicts(result):
     return lines
 
 
-def format_table(result):
+def format_table(result: dict) -> str:
     hdr = (f"Requirement allocation: {result['target_nmi']:g} nmile in {result['days']:g} days at "
            f"{result['latitude_deg']:g} deg (max radial error, Eq. 12/14"
            f"{', each limit checked by a batch simulation' if result['checked_by_simulation'] else ''})")

@@ -80,7 +80,7 @@ def compare(mc_result: dict, cov: dict, lat: np.ndarray | None = None, lon: np.n
         out[f"{key}_final_ratio"] = float(ratio[-1])
         mean = np.asarray(mc_result["stats"][f"{key}_mean"])[keep]
         out[f"{key}_max_abs_mean_in_se"] = float(np.max(np.abs(mean) / (cv / np.sqrt(n))))
-    if lat is not None:
+    if lat is not None and lon is not None:
         from . import agreement
         out["agreement"] = agreement.check(t, lat, lon, cov)
     return out

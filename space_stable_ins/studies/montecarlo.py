@@ -22,6 +22,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -32,11 +33,11 @@ _VECTOR_KEYS = {"gyro": ("bias_deg_h", "scale_factor_ppm"), "accel": ("bias_ug",
 PERCENTILES = (5, 25, 50, 75, 95)
 
 
-def noise_seed(base_seed, index):
+def noise_seed(base_seed: int, index: int) -> int:
     return int(np.random.SeedSequence([int(base_seed), int(index), 1]).generate_state(1)[0])
 
 
-def draw_errors(raw_errors, base_seed, index, draw="normal"):
+def draw_errors(raw_errors: dict | None, base_seed: int, index: int, draw: str = "normal") -> dict:
     """The ``errors:`` mapping of run ``index``: constant terms drawn around the scenario's values."""
     if draw not in DRAWS:
         raise ValueError(f"draw {draw!r} is not one of {DRAWS}")
@@ -65,14 +66,14 @@ def draw_errors(raw_errors, base_seed, index, draw="normal"):
     return raw
 
 
-def run_scenario(scn, index, draw="normal"):
+def run_scenario(scn: scenario.Scenario, index: int, draw: str = "normal") -> scenario.Scenario:
     """Scenario of run ``index`` (validated)."""
     raw = scn.raw
     return scn.with_changes(errors=draw_errors(raw.get("errors"), scn.seed, index, draw),
                             seed=noise_seed(scn.seed, index))
 
 
-def run_block(raw, indices, draw="normal"):
+def run_block(raw: dict, indices: list[int], draw: str = "normal") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Runs ``indices`` of the scenario mapping ``raw``: (t (n,), lat (k, n), lon (k, n)) float32 nmile.
 
     Pure function of its arguments: this is what Dask workers execute.
@@ -82,12 +83,13 @@ def run_block(raw, indices, draw="normal"):
     return t, lat.astype(np.float32), lon.astype(np.float32)
 
 
-def blocks(n_runs, n_workers):
+def blocks(n_runs: int, n_workers: int) -> list[list[int]]:
     size = max(1, min(16, math.ceil(n_runs / (4 * max(1, n_workers)))))
     return [list(range(i, min(i + size, n_runs))) for i in range(0, n_runs, size)]
 
 
-def run_inprocess(raw, n_runs, draw="normal", progress=None):
+def run_inprocess(raw: dict, n_runs: int, draw: str = "normal",
+                  progress: Callable[[float], None] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     parts = []
     bl = blocks(n_runs, 1)
     for k, idx in enumerate(bl):
@@ -107,7 +109,7 @@ _POLL_S = 0.25
 _SCHEDULER_ADDRESS = re.compile(r"^((tcp|tls|ws|wss|ucx|inproc)://)?[^\s/:]+(:\d{1,5})?$")
 
 
-def is_scheduler_address(text):
+def is_scheduler_address(text: str | None) -> bool:
     """``tcp://host:port``, ``tls://...`` or ``host:port``: what ``dask.distributed.Client`` connects to."""
     return bool(_SCHEDULER_ADDRESS.match(text or ""))
 
@@ -139,8 +141,9 @@ def _quiet_dask():
         logging.getLogger(name).setLevel(logging.CRITICAL + 1)
 
 
-def run_dask(raw, n_runs, draw="normal", scheduler=None, n_workers=2, progress=None,
-             worker_timeout=WORKER_TIMEOUT_S):
+def run_dask(raw: dict, n_runs: int, draw: str = "normal", scheduler: str | None = None, n_workers: int = 2,
+             progress: Callable[[float], None] | None = None,
+             worker_timeout: float = WORKER_TIMEOUT_S) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The same blocks as Dask tasks: on ``scheduler`` (an address) or on a new LocalCluster of n_workers.
 
     Raises :class:`ClusterError` when the cluster has had no worker for ``worker_timeout`` s, or a block's
@@ -215,7 +218,7 @@ def _stack(parts):
     return t, np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts])
 
 
-def statistics(lat, lon):
+def statistics(lat: np.ndarray, lon: np.ndarray) -> dict[str, np.ndarray]:
     """Statistics over runs at every time: mean, std, RMS, radial percentiles and CEP (nmile)."""
     lat = np.asarray(lat, float)
     lon = np.asarray(lon, float)
@@ -231,8 +234,11 @@ def statistics(lat, lon):
     return out
 
 
-def run_montecarlo(scn, n_runs, hours=None, draw="normal", executor="auto", scheduler=None, n_workers=2,
-                   progress=None, inprocess_max=32, nav_rate=None, worker_timeout=WORKER_TIMEOUT_S):
+def run_montecarlo(scn: scenario.Scenario, n_runs: int, hours: float | None = None, draw: str = "normal",
+                   executor: str = "auto", scheduler: str | None = None, n_workers: int = 2,
+                   progress: Callable[[float], None] | None = None, inprocess_max: int = 32,
+                   nav_rate: float | None = None,
+                   worker_timeout: float = WORKER_TIMEOUT_S) -> tuple[dict, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Monte Carlo of scenario ``scn``; returns a JSON-ready dict (kind "montecarlo") and the raw arrays.
 
     ``nav_rate`` (Hz) overrides the scenario's navigation rate (a numerical parameter: the white-noise
@@ -264,7 +270,7 @@ def run_montecarlo(scn, n_runs, hours=None, draw="normal", executor="auto", sche
     return result, (t, lat, lon)
 
 
-def summary_rows(t, stats, every_h=24.0):
+def summary_rows(t: np.ndarray, stats: dict[str, np.ndarray], every_h: float = 24.0) -> list[dict[str, float]]:
     """Table rows: the statistics every ``every_h`` hours and at the end."""
     hours = np.asarray(t) / units.HOUR
     marks = sorted(set(np.searchsorted(hours, np.arange(every_h, hours[-1] + 1e-9, every_h)).tolist())
@@ -278,7 +284,7 @@ def summary_rows(t, stats, every_h=24.0):
     return rows
 
 
-def format_summary(res):
+def format_summary(res: dict) -> str:
     f = res["final"]
     m = res["max_over_time"]
     return (f"Monte Carlo {res['scenario']}: {res['runs']} runs x {res['hours']:g} h ({res['draw']} draw, "

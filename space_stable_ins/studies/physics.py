@@ -37,6 +37,7 @@ and alpha_xz, alpha_yz are beam geometry, not Eq. (4).
 """
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,7 +54,7 @@ FEMTOTESLA = 1e-15
 PICOTESLA = 1e-12
 
 
-def slowing_down_rb85(P):
+def slowing_down_rb85(P: float) -> float:
     """Electron slowing-down factor Q of 85Rb (I = 5/2) at electron polarization P (Savukov & Romalis 2005)."""
     P2 = P * P
     return (38.0 + 52.0 * P2 + 6.0 * P2 * P2) / (3.0 + 10.0 * P2 + 3.0 * P2 * P2)
@@ -76,29 +77,30 @@ class CellParams:
     R_tot: float = 1000.0            # s^-1, total electron relaxation rate at the operating point
     L_pump: float = 1e-9             # T, pump light shift along z (compensated: dB_z = -L_pump)
     theta_pump: float = 1e-4         # rad, pump-beam misalignment -> transverse light shift L_pump * theta
-    Q: float = None
+    Q: float | None = None           # slowing-down factor; None: of P_z (slowing_down_rb85)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.Q is None:
             object.__setattr__(self, "Q", slowing_down_rb85(self.P_z))
 
     @property
-    def gamma(self):
+    def gamma(self) -> float:
+        assert self.Q is not None                           # set by __post_init__
         return self.gamma_e * self.gamma_n / (self.gamma_e - self.Q * self.gamma_n)
 
     @property
-    def R_p(self):
+    def R_p(self) -> float:
         return self.P_z * self.R_tot
 
     @property
-    def R_rel(self):
+    def R_rel(self) -> float:
         return (1.0 - self.P_z) * self.R_tot
 
 
 PARAM_NAMES = ("gamma_e", "gamma_n", "P_z", "R_tot", "L_pump", "theta_pump", "Q")
 
 
-def parse_overrides(items):
+def parse_overrides(items: Iterable[str]) -> CellParams:
     """['R_tot=2000', ...] -> CellParams; ValueError naming a bad item."""
     kw = {}
     for item in items:
@@ -118,7 +120,8 @@ def parse_overrides(items):
     return p
 
 
-def eq3(p, Omega_x, Omega_y, dB_z, L_x, L_y, L_z, P_z=None, R=None):
+def eq3(p: CellParams, Omega_x: float, Omega_y: float, dB_z: float, L_x: float, L_y: float, L_z: float,
+        P_z: float | None = None, R: float | None = None) -> tuple[float, float]:
     """Corrected Eq. (3): transverse electron polarization (P_x, P_y)."""
     P_z = p.P_z if P_z is None else P_z
     R = p.R_tot if R is None else R
@@ -131,7 +134,8 @@ def eq3(p, Omega_x, Omega_y, dB_z, L_x, L_y, L_z, P_z=None, R=None):
     return Px, Py
 
 
-def eq4(p, dB_z, L_x, L_y, L_z, P_z=None, R=None):
+def eq4(p: CellParams, dB_z: float, L_x: float, L_y: float, L_z: float, P_z: float | None = None,
+        R: float | None = None) -> dict[str, float]:
     """Eq. (4): P_x = S_y Omega_y + alpha_yx Omega_x + eps_y, P_y = S_x Omega_x + alpha_xy Omega_y + eps_x."""
     P_z = p.P_z if P_z is None else P_z
     R = p.R_tot if R is None else R
@@ -145,7 +149,8 @@ def eq4(p, dB_z, L_x, L_y, L_z, P_z=None, R=None):
             "eps_y": ge * P_z / D * (ge * b * L_x + R * L_y)}
 
 
-def nav_terms(p, d_dB=0.0, d_Lx=0.0, d_Ly=0.0, pump=0.0):
+def nav_terms(p: CellParams, d_dB: float = 0.0, d_Lx: float = 0.0, d_Ly: float = 0.0,
+              pump: float = 0.0) -> dict[str, float]:
     """Rate-equivalent terms at the operating point perturbed by dB_z, light shifts and a relative pump change.
 
     Pump power (1 + pump) scales R_p, the pump light shift L_pump and its
@@ -173,7 +178,7 @@ NAV_MAP = {"eps_x": ("polar", "bias_x", units.DEG_PER_HOUR), "eps_y": ("polar", 
            "eps_z": ("equator", "bias_x", units.DEG_PER_HOUR), "dS_z": ("equator", "scale_factor", units.PPM)}
 
 
-def allowed_change(p, driver_kw, quantity, limit_si, max_si=1.0):
+def allowed_change(p: CellParams, driver_kw: str, quantity: str, limit_si: float, max_si: float = 1.0) -> float:
     """Smallest |change| of a driver (SI / relative) that moves ``quantity`` by ``limit_si``; inf if none."""
     base = nav_terms(p)[quantity]
 
@@ -188,7 +193,7 @@ def allowed_change(p, driver_kw, quantity, limit_si, max_si=1.0):
     return brentq(excess, x / 4.0, x, rtol=1e-10, xtol=1e-40)
 
 
-def run_physics(budget_result, params=None):
+def run_physics(budget_result: dict, params: CellParams | None = None) -> dict:
     """Physics-level requirements for the navigation limits of a budget result (kind "physics")."""
     p = params or CellParams()
     alone = budget_result["single_term_limits"]
@@ -218,7 +223,7 @@ def run_physics(budget_result, params=None):
             "rows": rows, "tables": {"all_pairs": pairs}, "plots": []}
 
 
-def format_table(res):
+def format_table(res: dict) -> str:
     lines = [f"Physics-level requirements for {res['target_nmi']:g} nmile in {res['days']:g} days "
              f"(corrected Eq. 3/4; gamma = {res['params']['gamma']:.4e} rad/s/T, R_tot = "
              f"{res['params']['R_tot']:g} 1/s, P_z = {res['params']['P_z']:g}):",
@@ -232,7 +237,7 @@ def format_table(res):
     return "\n".join(lines)
 
 
-def eq3_matches_eq4(p, rng=None, n=20):
+def eq3_matches_eq4(p: CellParams, rng: np.random.Generator | None = None, n: int = 20) -> float:
     """Max relative mismatch between Eq. 3 and its Eq. 4 linear form over random inputs (consistency check)."""
     rng = rng or np.random.default_rng(0)
     worst = 0.0

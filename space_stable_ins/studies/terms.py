@@ -6,7 +6,9 @@ bound (Eq. 14); accelerometer biases and the initial attitude give bounded
 errors (Eq. 12).
 """
 
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +24,7 @@ class Term:
     section: str         # errors mapping section: gyro | accel | (top level)
     key: str
     index: object        # axis index 0..2, or misalignment key
-    paper: float = None  # the paper's stated requirement / Sect. 5.1 magnitude, users' units
+    paper: float | None = None  # the paper's stated requirement / Sect. 5.1 magnitude, users' units
 
 
 TERMS = {t.name: t for t in (
@@ -46,9 +48,9 @@ ATTITUDE_TERMS = ("psi_x", "psi_y", "psi_z")
 PAPER_SET = GYRO_TERMS + ACCEL_TERMS
 
 
-def errors_mapping(values, input_model="paper"):
+def errors_mapping(values: dict[str, float], input_model: str = "paper") -> dict:
     """Scenario ``errors:`` mapping (users' units) with the given {term: value}; other terms zero."""
-    out = {"input_model": input_model, "gyro": {}, "accel": {}}
+    out: dict[str, Any] = {"input_model": input_model, "gyro": {}, "accel": {}}
     for name, value in values.items():
         term = TERMS[name]
         target = out if term.section == "" else out[term.section]
@@ -60,7 +62,7 @@ def errors_mapping(values, input_model="paper"):
     return out
 
 
-def scenario_values(raw_errors):
+def scenario_values(raw_errors: dict | None) -> dict[str, float]:
     """{term: value in users' units} of the terms present in a scenario ``errors:`` mapping."""
     model = errors.from_config(raw_errors)
     si = {"eps_x": model.gyro.bias[0], "eps_y": model.gyro.bias[1], "eps_z": model.gyro.bias[2],
@@ -70,13 +72,13 @@ def scenario_values(raw_errors):
     return {k: float(v) / TERMS[k].si for k, v in si.items()}
 
 
-def unit_response(name, t, L, h=0.0):
+def unit_response(name: str, t: np.ndarray, L: float, h: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (12)/(14) latitude and east error (nmile) of one users' unit of term ``name`` at times t (s)."""
     model = errors.from_config(errors_mapping({name: 1.0}))
     dL, dE = analytic.position_error(t, L, psi0=model.psi0, d_omega=model.paper_drift(), d_f=model.accel.bias)
     return analytic.to_nmile(dL, dE, L, h)
 
 
-def response_matrix(names, t, L, h=0.0):
+def response_matrix(names: Iterable[str], t: np.ndarray, L: float, h: float = 0.0) -> np.ndarray:
     """(n_terms, 2, n_t) stack of :func:`unit_response` (lat, east)."""
     return np.array([np.stack(unit_response(n, t, L, h)) for n in names])
