@@ -12,14 +12,17 @@ byte-identical to ``typestore.serialize_cdr``) and written with :meth:`BagWriter
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import yaml
 
 from ..core import batch, units
 from ..core.covariance import FixCovariance
+from ..core.scenario import Scenario
 from . import runbag as rb
 from .cdr import StampedEncoder
 from .writer import BagWriter
@@ -30,12 +33,12 @@ COVARIANCE_TYPE_DIAGONAL_KNOWN = 2
 ENGINE = "batch"
 
 
-def scenario_yaml(scn):
+def scenario_yaml(scn: Scenario) -> str:
     """The scenario text stored in a run's bag (what the graph's sensor_simulator publishes)."""
     return yaml.safe_dump(scn.raw, sort_keys=False)
 
 
-def result_messages(res):
+def result_messages(res: batch.BatchResult) -> dict[str, dict[str, Any]]:
     """{topic: {field: (n,) array or scalar}} of a BatchResult in the graph's units (SI, degrees for fixes)."""
     scn = res.scenario
     nav_llh, true_llh = res.nav_llh, res.true_llh
@@ -64,13 +67,14 @@ def result_messages(res):
     return out
 
 
-def bag_size(path):
+def bag_size(path: str | Path) -> int:
     """Bytes of a bag directory (or file)."""
     p = Path(path)
     return p.stat().st_size if p.is_file() else sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
 
 
-def write_batch_bag(path, res, storage="mcap", *, overwrite=False, progress=None):
+def write_batch_bag(path: str | Path, res: batch.BatchResult, storage: str = "mcap", *, overwrite: bool = False,
+                    progress: Callable[[float], None] | None = None) -> dict:
     """Write BatchResult ``res`` as a rosbag2 bag at ``path``; also ``<bag>.counts.json``.
 
     Returns {"path", "storage", "counts", "bytes", "write_s"}.  ``progress(fraction)`` per block.

@@ -25,10 +25,13 @@ pointer bytes), so two identical runs would give different bags.  :func:`zero_pa
 encoders write zeros there, as rosbags does.
 """
 
+from collections.abc import Iterable
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from rosbags.interfaces import Nodetype
+from rosbags.typesys.store import Typestore
 
 from .errors import BagFormatError, MessageTypeError
 
@@ -108,7 +111,7 @@ class Layout:
         return self.ops[:3] == _HEADER_OPS and all(op[0] == "prim" for op in self.ops[3:])
 
 
-def build_layout(store, msgtype: str) -> "Layout | None":
+def build_layout(store: Typestore, msgtype: str) -> "Layout | None":
     """:class:`Layout` of ``msgtype`` or ``None`` when it cannot be walked in bulk."""
     ops: list = []
     try:
@@ -118,7 +121,7 @@ def build_layout(store, msgtype: str) -> "Layout | None":
     return Layout(msgtype, ops)
 
 
-def numeric_fields(store, msgtype: str) -> list:
+def numeric_fields(store: Typestore, msgtype: str) -> list:
     """Numeric leaf paths of ``msgtype`` (also for types :func:`build_layout` rejects)."""
     out = []
 
@@ -164,7 +167,7 @@ def _place(layout, frame_id_len):
     return fields, tuple(pads), pos
 
 
-def frame_id_bytes(data) -> int:
+def frame_id_bytes(data: bytes | bytearray | memoryview) -> int:
     """The frame_id length (NUL included) of a serialized message that starts with a Header."""
     return int.from_bytes(data[FRAME_ID_AT:FRAME_ID_AT + 4], "little" if data[1] == 1 else "big")
 
@@ -204,14 +207,14 @@ class PaddingZeroer:
     data that does not parse, are returned as they are.
     """
 
-    def __init__(self, msgtype: str, store=None) -> None:
+    def __init__(self, msgtype: str, store: Typestore | None = None) -> None:
         self.msgtype = msgtype
         self.store = store or _default_store()
         layout = build_layout(self.store, msgtype)
         self.fixed = layout is not None and layout.fixed_after_header
         self.plain = layout is not None and not self.fixed and not _can_pad(layout)
 
-    def zero(self, data):
+    def zero(self, data: bytes) -> bytes | memoryview:
         if self.plain:
             return data
         try:
@@ -257,13 +260,13 @@ def stack_joined(joined: bytes, lengths: np.ndarray) -> tuple:
     if n == 0:
         return np.zeros((0, 0), np.uint8), lengths
     width = int(lengths.max())
-    joined = np.frombuffer(joined, np.uint8)
+    data = np.frombuffer(joined, np.uint8)
     if np.all(lengths == width):
-        return joined.reshape(n, width), lengths
+        return data.reshape(n, width), lengths
     M = np.zeros((n, width), np.uint8)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     mask = np.arange(width)[None, :] < lengths[:, None]
-    M[mask] = joined[(starts[:, None] + np.arange(width)[None, :])[mask]]
+    M[mask] = data[(starts[:, None] + np.arange(width)[None, :])[mask]]
     return M, lengths
 
 
@@ -299,7 +302,7 @@ def _endian(M, what):
     raise BagFormatError(f"{what} #{bad}: not CDR encoded (encapsulation header {bytes(M[bad, :4])!r})")
 
 
-def decode(M: np.ndarray, lengths: np.ndarray, layout: Layout, wanted, *, ros1: bool = False,
+def decode(M: np.ndarray, lengths: np.ndarray, layout: Layout, wanted: Iterable[str], *, ros1: bool = False,
            what: str = "message") -> dict:
     """Values of the numeric fields ``wanted`` (dotted paths) for all rows of ``M``.
 
@@ -318,7 +321,7 @@ def decode(M: np.ndarray, lengths: np.ndarray, layout: Layout, wanted, *, ros1: 
     endian, base = ("<", 0) if ros1 else (_endian(M, what), BODY_AT)
     out = {}
     need = set(wanted)
-    pos = base
+    pos: Any = base                     # an offset, then per message (n,) offsets
 
     def aligned(p, size):
         return p if ros1 else align(p, size)
@@ -380,7 +383,7 @@ class StampedEncoder:
     byte what ``typestore.serialize_cdr`` writes (padding zero).
     """
 
-    def __init__(self, store, msgtype: str, frame_id: str) -> None:
+    def __init__(self, store: Typestore, msgtype: str, frame_id: str) -> None:
         layout = build_layout(store, msgtype)
         if layout is None or not layout.fixed_after_header:
             raise MessageTypeError(f"{msgtype} is not a Header followed by fixed-size fields")
@@ -396,7 +399,7 @@ class StampedEncoder:
         self._slen = len(fid)
         self._enc = np.frombuffer(ENCAPSULATION_LE, "V4")[0]
 
-    def encode(self, stamps, values) -> np.ndarray:
+    def encode(self, stamps: np.ndarray, values: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
         stamps = np.asarray(stamps, np.int64)
         n = stamps.shape[0]
         rec = np.zeros(n, self.dtype)

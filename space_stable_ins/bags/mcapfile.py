@@ -25,9 +25,11 @@ import os
 import struct
 import zlib
 from collections import defaultdict
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
+from typing import Any, BinaryIO
 
 import numpy as np
 from mcap.data_stream import ReadDataStream, RecordBuilder
@@ -167,7 +169,7 @@ def _chunk_length(chunk):
     return 8 * 3 + 4 + 4 + len(chunk.compression.encode()) + 8 + len(chunk.data)
 
 
-def records(path, fh=None):
+def records(path: str | Path, fh: BinaryIO | None = None) -> Iterator[tuple[Any, int, int]]:
     """``(record, start, end)`` of the top-level records of the MCAP file ``path`` (chunks not opened).
 
     A closed file is read through its summary by the library's ``SeekingReader`` (header, schemas,
@@ -253,7 +255,7 @@ def _linear(fh, size):
 class Truncated(Exception):
     """The MCAP file holds no whole record from ``offset`` on."""
 
-    def __init__(self, offset, size, cause):
+    def __init__(self, offset: int, size: int, cause: str) -> None:
         self.offset, self.size, self.why = offset, size, _describe(cause)
         super().__init__(f"no whole MCAP record at offset {offset} of {size} bytes ({self.why})")
 
@@ -314,7 +316,8 @@ class _Collector:
         return out
 
 
-def read_topics(path, topics, progress=None, sink=None) -> dict:
+def read_topics(path: str | Path, topics: Iterable[str], progress: Callable[[float], None] | None = None,
+                sink: Callable[[str, np.ndarray, np.ndarray, np.ndarray], None] | None = None) -> dict:
     """Messages of ``topics`` in the MCAP file ``path``, in file order (not sorted).
 
     Without ``sink``: ``{topic: (log_times int64 (n,), M uint8 (n, width), lengths (n,))}``.  With
@@ -377,7 +380,7 @@ class McapScan:
     """What an MCAP file holds, as far as it is whole (:func:`scan`)."""
     path: Path
     size: int
-    header: Header = None
+    header: Header | None = None
     header_end: int = 0
     schemas: dict = field(default_factory=dict)       # id -> Schema
     channels: dict = field(default_factory=dict)      # id -> Channel
@@ -472,7 +475,7 @@ def _scan_record(out: McapScan, rec, start: int, end: int, keep: set, skipped: d
         skipped["message"] += 1
 
 
-def scan(path, keep=()) -> McapScan:
+def scan(path: str | Path, keep: Iterable[str] = ()) -> McapScan:
     """:class:`McapScan` of the MCAP file ``path``: every record read by the library up to the data
     end (or the first one that is not whole), every chunk checked (CRC, every inner record whole,
     every message on a known channel); a damaged chunk is named in ``damaged`` and left out.  The
@@ -481,7 +484,7 @@ def scan(path, keep=()) -> McapScan:
     size = path.stat().st_size
     out = McapScan(path, size)
     keep = set(keep)
-    skipped = defaultdict(int)
+    skipped: defaultdict[str, int] = defaultdict(int)
     try:
         with open(path, "rb") as fh:
             for rec, start, end in records(path, fh):
@@ -502,7 +505,7 @@ def scan(path, keep=()) -> McapScan:
     return out
 
 
-def read_chunk(fh, entry: ChunkEntry) -> Chunk:
+def read_chunk(fh: BinaryIO, entry: ChunkEntry) -> Chunk:
     """The Chunk record of ``entry`` read again from the open file."""
     fh.seek(entry.start + 9)
     return Chunk.read(ReadDataStream(fh))
@@ -521,7 +524,7 @@ class McapWriter:
     (``ssins bag repair`` restores it).
     """
 
-    def __init__(self, fh, compression: str = "") -> None:
+    def __init__(self, fh: BinaryIO, compression: str = "") -> None:
         if compression not in ("", "zstd"):
             raise ValueError(f"unsupported compression {compression!r}")
         self.fh = fh
@@ -576,7 +579,7 @@ class McapWriter:
         self.counts[cid] += 0
         return cid
 
-    def write(self, cid: int, log_time: int, data) -> None:
+    def write(self, cid: int, log_time: int, data: bytes) -> None:
         """One message (the recorder's path)."""
         buf = self._buf
         self._index[cid].append((log_time, buf.count))

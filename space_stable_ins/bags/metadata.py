@@ -37,7 +37,7 @@ class Topic:
     name: str
     msgtype: str
     serialization_format: str = "cdr"
-    qos: list = None                # offered_qos_profiles: rosbag2 v9 dicts
+    qos: list | None = None         # offered_qos_profiles: rosbag2 v9 dicts
     type_hash: str = ""
     count: int = 0
 
@@ -59,7 +59,7 @@ def qos_text(profiles: list) -> str:
 def bag_metadata(storage: str, files: list, per_file: list, custom: dict, compression: str = "") -> dict:
     """The ``rosbag2_bagfile_information`` dict.  ``per_file``: ``[(topics, t_min, t_max)]`` in the order
     of ``files`` (``topics``: [:class:`Topic`] with their counts in that file)."""
-    merged = {}
+    merged: dict[tuple[str, str], Topic] = {}
     for topics, _, _ in per_file:
         for t in topics:
             key = (t.name, t.msgtype)

@@ -1,5 +1,8 @@
 """Synthetic comagnetometer raw data (core/rawdata.py) written as a bag of ComagnetometerSample."""
 
+from collections.abc import Callable
+from pathlib import Path
+
 import numpy as np
 import yaml
 
@@ -9,9 +12,10 @@ from .cdr import StampedEncoder
 from .writer import BagWriter
 
 
-def write_bag(path, model=None, rate=rawdata.DEFAULT_RATE_HZ, duration_h=rawdata.DEFAULT_DURATION_H, seed=1, *,
-              storage="mcap", topic="/comag/raw", frame_id="comag_polar", start_ns=rawdata.START_NS,
-              overwrite=False, progress=None):
+def write_bag(path: str | Path, model: rawdata.RawModel | None = None, rate: float = rawdata.DEFAULT_RATE_HZ,
+              duration_h: float = rawdata.DEFAULT_DURATION_H, seed: int = 1, *, storage: str = "mcap",
+              topic: str = "/comag/raw", frame_id: str = "comag_polar", start_ns: int = rawdata.START_NS,
+              overwrite: bool = False, progress: Callable[[float], None] | None = None) -> dict:
     """Synthesise a record and write it as a rosbag2 bag of ComagnetometerSample messages.
 
     Header stamps and log times: ``start_ns`` + (k + 1) dt.  The bag's

@@ -21,8 +21,10 @@ Errors are :class:`BagError` subclasses naming the file and the problem.
 
 import sqlite3
 import struct
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import apsw
 import numpy as np
@@ -79,7 +81,7 @@ class Series:
     storage: str
     custom_data: dict = field(default_factory=dict)
 
-    def __len__(self):
+    def __len__(self) -> int:
         return int(self.t_ns.shape[0])
 
 
@@ -102,7 +104,7 @@ def _describe(exc, limit=200):
 MCAP_MAGIC = mcapfile.MAGIC
 
 
-def unclosed(p):
+def unclosed(p: Path) -> str | None:
     """Why the bag at ``p`` looks like an interrupted recording (no index yet), or None.
 
     mcap: no end magic (no summary, no footer); sqlite3: a -wal or hot -journal next to the .db3
@@ -185,12 +187,12 @@ def _topic_infos(p, reader):
                              f"{_describe(exc)}") from None
 
 
-def bag_topics(path):
+def bag_topics(path: str | Path) -> dict[str, TopicInfo]:
     """``{topic: TopicInfo}`` of a bag."""
     return bag_info(path)[0]
 
 
-def bag_info(path):
+def bag_info(path: str | Path) -> tuple[dict[str, TopicInfo], dict]:
     """``({topic: TopicInfo}, custom_data)`` of a bag."""
     p = _bag_paths(path)
     reader = _open(p)
@@ -200,7 +202,7 @@ def bag_info(path):
         reader.close()
 
 
-def bag_times(path):
+def bag_times(path: str | Path) -> tuple[int | None, int | None]:
     """``(first, last)`` message time stamps of a bag (ns; ``(None, None)`` when it holds no message)."""
     p = _bag_paths(path)
     reader = _open(p)
@@ -214,12 +216,13 @@ def bag_times(path):
         reader.close()
 
 
-def iter_messages(path, topics=None):
+def iter_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, int, Any]]:
     """``(topic, t_ns, message)`` of the given topics (default: all), deserialized, in bag order."""
     return _iterate(path, topics, decode=True)
 
 
-def iter_raw(path, topics=None, start_ns=None, stop_ns=None):
+def iter_raw(path: str | Path, topics: Iterable[str] | None = None, start_ns: int | None = None,
+             stop_ns: int | None = None) -> Iterator[tuple[str, int, bytes]]:
     """``(topic, t_ns, serialized bytes)`` of the given topics (default: all), in bag order; only
     ``start_ns <= t_ns < stop_ns`` when given (the storage's index skips the rest)."""
     return _iterate(path, topics, decode=False, start=start_ns, stop=stop_ns)
@@ -240,7 +243,7 @@ def _iterate(path, topics, decode, start=None, stop=None):
         reader.close()
 
 
-def resolve_field(msgtype, field_name=None, channel=None):
+def resolve_field(msgtype: str, field_name: str | None = None, channel: str | None = None) -> str:
     """The dotted field path for a request ``field_name`` and/or ``channel`` (x, y, z).
 
     ``ComagnetometerSample``: channel x -> ``rate_x``; ``sensor_msgs/Imu``:
@@ -330,7 +333,8 @@ def _topic_type(p, reader, topic, expected_types):
     return info, msgtype, store
 
 
-def read_series(path, topic, fields, *, expected_types=None, time_source="auto", progress=None):
+def read_series(path: str | Path, topic: str, fields: Iterable[str], *, expected_types: Iterable[str] | None = None,
+                time_source: str = "auto", progress: Callable[[float], None] | None = None) -> Series:
     """Read the numeric ``fields`` (dotted paths) of ``topic`` from the bag at ``path``.
 
     ``expected_types``: optional collection of allowed message types;

@@ -31,6 +31,7 @@ import os
 import re
 import shutil
 import sqlite3
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -60,14 +61,14 @@ class RepairReport:
     end_ns: int = 0
     dropped: list = field(default_factory=list)       # what was left out, one line each
     restored: list = field(default_factory=list)      # custom_data keys restored from messages
-    output: Path = None
-    original: Path = None           # where the original now is (None: removed, or untouched at ``bag``)
+    output: Path | None = None
+    original: Path | None = None          # where the original now is (None: removed, or untouched at ``bag``)
     intact: bool = False            # nothing to repair; nothing written
     verified: bool = False
     damaged_closed: bool = False    # the bag was closed, but chunks of it did not check out
 
     @property
-    def total(self):
+    def total(self) -> int:
         return int(sum(self.counts.values()))
 
 
@@ -108,7 +109,7 @@ class Db3Scan:
     dropped: list
 
 
-def recover_db3(src, dst):
+def recover_db3(src: Path, dst: Path) -> Db3Scan:
     """Copy ``src`` (.db3 with its -wal / -journal) to ``dst``, let SQLite recover the committed state there,
     check it and make it a self-contained rollback-journal file; returns a :class:`Db3Scan`."""
     dst = Path(dst)
@@ -147,7 +148,7 @@ def recover_db3(src, dst):
             orphans = sum(n for tid, n in counts.items() if tid not in ids)
             if orphans:
                 dropped.append(f"{src.name}: {orphans} message(s) of topic ids not in its topics table")
-            custom = {}
+            custom: dict[str, str] = {}
             if con.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'metadata'").fetchone():
                 row = con.execute("SELECT metadata FROM metadata ORDER BY id DESC LIMIT 1").fetchone()
                 custom = _custom_from_yaml(row[0]) if row else {}
@@ -196,7 +197,7 @@ def _decode_strings(datas):
     return out
 
 
-def restore_custom(custom, small):
+def restore_custom(custom: dict, small: dict) -> tuple[dict, list]:
     """custom_data with the scenario and run id restored from ``small`` ({topic: [message data]}).
 
     Returns ``(custom, restored keys)``.  The scenario is taken only if it parses as one.
@@ -225,9 +226,9 @@ def restore_custom(custom, small):
                 ids.append(rid)
                 if a.get("node") == "bag_recorder":
                     recorder_id = recorder_id or rid
-        rid = recorder_id or (max(set(ids), key=ids.count) if ids else None)
-        if rid:
-            custom[runbag.RUN_ID_KEY] = rid
+        best = recorder_id or (max(set(ids), key=ids.count) if ids else None)
+        if best:
+            custom[runbag.RUN_ID_KEY] = best
             restored.append(f"{runbag.RUN_ID_KEY} (from {runbag.TOPIC_RUN})")
     return custom, restored
 
@@ -238,7 +239,7 @@ def _natural(p):
     return [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", p.name)]
 
 
-def locate(path) -> tuple:
+def locate(path: str | Path) -> tuple:
     """``(bag, storage files, storage, standalone)`` for a bag directory or one of its storage files."""
     p = Path(path)
     if not p.exists():
@@ -335,7 +336,7 @@ def _swap(bag, target, discard):
     return None
 
 
-def verify(bag, expected: dict, progress=None) -> None:
+def verify(bag: Path, expected: dict, progress: Callable[[float], None] | None = None) -> None:
     """Re-read the bag with rosbags (index and every message); BagFormatError unless the counts are ``expected``."""
     from rosbags.highlevel import AnyReader
     total = max(1, sum(expected.values()))
@@ -369,7 +370,8 @@ def _last_write_age(files):
     return min(ages) if ages else float("inf")
 
 
-def repair(path, *, out=None, discard_original: bool = False, progress=None, idle_s: float = 0.0) -> RepairReport:
+def repair(path: str | Path, *, out: str | Path | None = None, discard_original: bool = False,
+           progress: Callable[[str, float], None] | None = None, idle_s: float = 0.0) -> RepairReport:
     """Repair the bag at ``path`` (see the module docstring); returns a :class:`RepairReport`.
 
     ``out``: write the repaired bag there (a new path, any file system) and leave the original as it is.
@@ -434,7 +436,8 @@ def _existing_custom(bag, standalone):
     return {}
 
 
-def write_mcap(scan: "mcapfile.McapScan", dst, metadata_text: str, progress=None) -> None:
+def write_mcap(scan: "mcapfile.McapScan", dst: Path, metadata_text: str,
+               progress: Callable[[float], None] | None = None) -> None:
     """The whole chunks of ``scan.path`` (read again by the library, as they are) in a new MCAP file
     ``dst`` with their rebuilt message indexes, the schemas and channels, the rosbag2 metadata record,
     the summary and the footer."""

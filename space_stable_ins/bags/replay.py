@@ -3,11 +3,13 @@
 The result is the batch engine's ``extra_gyro_noise`` and what ``bag_replay`` publishes.
 """
 
+from collections.abc import Callable
 from pathlib import Path
 
 from ..core import replay as rp
 from ..core import units
 from ..core.noise import CHUNK_S
+from ..core.scenario import Scenario
 from . import reader
 from .errors import MessageTypeError
 from .typestore import COMAG_SAMPLE
@@ -36,7 +38,7 @@ def _axis_map(cfg, msgtype):
         raise rp.ReplayError(f"replay: {exc}") from None
 
 
-def check(cfg):
+def check(cfg: dict) -> None:
     """Check a ``replay:`` mapping against its bag without reading the data (a launcher's start check)."""
     c = rp.parse_config(cfg)
     path = Path(c["file"]).expanduser()
@@ -46,7 +48,8 @@ def check(cfg):
     _axis_map(c, topics[c["topic"]].msgtype)
 
 
-def load(cfg, imu_rate, duration=None, progress=None):
+def load(cfg: dict, imu_rate: float, duration: float | None = None,
+         progress: Callable[[float], None] | None = None) -> rp.ReplayNoise:
     """Read, check, extract, resample, scale: returns a :class:`core.replay.ReplayNoise`.
 
     ``cfg``: the ``replay:`` mapping; ``imu_rate`` Hz; ``duration`` s of the
@@ -94,7 +97,7 @@ def load(cfg, imu_rate, duration=None, progress=None):
             e, factor = rp.scale_to_level(e, c["level_deg_h"] * units.DEG_PER_HOUR)
             rep.scale[f] = factor
         errs[f] = e
-    uses = {}
+    uses: dict[str, list[str]] = {}
     for a in rp.AXES:
         if a in amap:
             uses.setdefault(amap[a], []).append(a)
@@ -114,7 +117,8 @@ def load(cfg, imu_rate, duration=None, progress=None):
     return rp.ReplayNoise(out, imu_rate, c["recycle"], rep)
 
 
-def make_extra_gyro_noise(replay_cfg, imu_rate, duration, progress=None):
+def make_extra_gyro_noise(replay_cfg: dict, imu_rate: float, duration: float | None,
+                          progress: Callable[[float], None] | None = None) -> rp.ReplayNoise:
     """The ``extra_gyro_noise(chunk, n_samples)`` callable for :func:`core.batch.run`.
 
     Chunks are ``noise.CHUNK_S`` seconds (``n_samples = CHUNK_S * imu_rate``);
@@ -125,7 +129,7 @@ def make_extra_gyro_noise(replay_cfg, imu_rate, duration, progress=None):
     return noise
 
 
-def scenario_noise(scn, progress=None):
+def scenario_noise(scn: Scenario, progress: Callable[[float], None] | None = None) -> rp.ReplayNoise | None:
     """``extra_gyro_noise`` for a scenario with a ``replay:`` mapping, else None (for :func:`core.batch.run`)."""
     if not scn.replay:
         return None

@@ -80,29 +80,29 @@ VECTOR_FIELDS = ("vector.x", "vector.y", "vector.z")
 SIDECARS = ("counts.json", "summary.json", "logs")
 
 
-def counts_path(bag) -> Path:
+def counts_path(bag: str | Path) -> Path:
     """``<bag>/counts.json``: the recorder's per-topic counts, refused messages and foreign sources."""
     return Path(bag) / SIDECARS[0]
 
 
-def summary_path(bag) -> Path:
+def summary_path(bag: str | Path) -> Path:
     """``<bag>/summary.json``: the run's summary (graph runs)."""
     return Path(bag) / SIDECARS[1]
 
 
-def logs_dir(bag) -> Path:
+def logs_dir(bag: str | Path) -> Path:
     """``<bag>/logs/``: the nodes' logs (graph runs)."""
     return Path(bag) / SIDECARS[2]
 
 
-def tainted(bag) -> "dict | None":
+def tainted(bag: str | Path) -> "dict | None":
     """The bag's :data:`TAINTED_KEY` entry (``{"topics": [...], "first_ns": int, "last_ns": int, ...}``),
     or None when the bag is not marked; a malformed entry is returned as ``{"raw": text}``."""
     _, custom = reader.bag_info(bag)
     return parse_tainted(custom.get(TAINTED_KEY))
 
 
-def parse_tainted(text) -> "dict | None":
+def parse_tainted(text: str | None) -> "dict | None":
     if not text:
         return None
     try:
@@ -115,13 +115,13 @@ def parse_tainted(text) -> "dict | None":
     return value
 
 
-def metadata_counts(path):
+def metadata_counts(path: str | Path) -> dict[str, int]:
     """Messages per topic from the bag's index."""
     topics, _ = reader.bag_info(path)
     return {t: i.count for t, i in topics.items()}
 
 
-def topic_counts(path):
+def topic_counts(path: str | Path) -> dict[str, int]:
     """Messages per topic, counted by reading every message (not from the index)."""
     topics, _ = reader.bag_info(path)
     counts = {t: 0 for t in topics}
@@ -135,21 +135,21 @@ class BagSummary:
     """What ``ssins bag info`` shows (what ``ros2 bag info`` shows, and the run's marks)."""
     path: str
     topics: dict                    # {topic: reader.TopicInfo}
-    first_ns: int
-    last_ns: int
+    first_ns: int | None            # None: no messages
+    last_ns: int | None
     storage: str = ""
     files: list = field(default_factory=list)
     size_bytes: int = 0
-    scenario_name: str = None
-    scenario_problem: str = None    # why the stored scenario is not usable (None: fine or absent)
-    run_id: str = None
+    scenario_name: str | None = None
+    scenario_problem: str | None = None     # why the stored scenario is not usable (None: fine or absent)
+    run_id: str | None = None
     custom: dict = field(default_factory=dict)
     damaged: list = field(default_factory=list)     # chunks that do not check out (verifying read)
     spans: dict = field(default_factory=dict)       # {topic: (first, last) bag time ns}
 
     @property
     def duration_s(self) -> float:
-        return 0.0 if self.first_ns is None else (self.last_ns - self.first_ns) * 1e-9
+        return 0.0 if self.first_ns is None or self.last_ns is None else (self.last_ns - self.first_ns) * 1e-9
 
     @property
     def total(self) -> int:
@@ -183,7 +183,7 @@ class BagSummary:
         return {"wall clock": wall, "sim time": sim} if wall and sim else {}
 
 
-def summary(path, verify: bool = True) -> BagSummary:
+def summary(path: str | Path, verify: bool = True) -> BagSummary:
     """:class:`BagSummary` of a bag (a truncated one raises BagTruncatedError, naming ``ssins bag repair``).
 
     ``verify``: read every chunk of an MCAP bag (CRCs, every record whole; ``damaged`` lists what
@@ -219,7 +219,7 @@ def summary(path, verify: bool = True) -> BagSummary:
     return out
 
 
-def unclosed_summary(path) -> "BagSummary | None":
+def unclosed_summary(path: str | Path) -> "BagSummary | None":
     """:class:`BagSummary` of an unclosed MCAP bag from what its file holds (its whole chunks), or
     None (not mcap, or nothing readable): what ``ssins bag info`` shows of an interrupted recording."""
     from rosbags.rosbag2.metadata import parse_qos
@@ -233,7 +233,9 @@ def unclosed_summary(path) -> "BagSummary | None":
         scans = [mcapfile.scan(f) for f in files]
     except BagError:
         return None
-    topics, spans, damaged = {}, {}, []
+    topics: dict[str, reader.TopicInfo] = {}
+    spans: dict[str, tuple[int, int]] = {}
+    damaged: list[str] = []
     for s in scans:
         damaged += s.damaged
         for cid, ch in s.channels.items():
@@ -281,7 +283,7 @@ def format_time(ns: int) -> str:
     return s
 
 
-def scenario_text(path):
+def scenario_text(path: str | Path) -> str:
     """The scenario YAML of the run: the bag's custom_data, else its /ssins/scenario message."""
     _, custom = reader.bag_info(path)
     if custom.get(SCENARIO_KEY):
@@ -291,7 +293,7 @@ def scenario_text(path):
     raise BagError(f"bag {path} holds no scenario (no custom_data {SCENARIO_KEY!r}, no {TOPIC_SCENARIO})")
 
 
-def vector3_series(path, topic, required=True):
+def vector3_series(path: str | Path, topic: str, required: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """``(t s (n,), xyz (n, 3))`` of a Vector3Stamped topic in stamp order (empty if absent and not required)."""
     try:
         s = reader.read_series(path, topic, VECTOR_FIELDS, expected_types={"geometry_msgs/msg/Vector3Stamped"},
@@ -305,7 +307,7 @@ def vector3_series(path, topic, required=True):
     return s.t_ns[order] * 1e-9, xyz[order]
 
 
-def error_series(path):
+def error_series(path: str | Path) -> dict[str, np.ndarray]:
     """Position errors from the bag, nmile: dict t, lat, lon (/ssins/error/position: x north, y east,
     metres) and t_analytic, analytic_lat, analytic_lon (/ssins/error/analytic, if recorded)."""
     t, e = vector3_series(path, TOPIC_ERROR_POSITION)
@@ -314,7 +316,7 @@ def error_series(path):
             "t_analytic": ta, "analytic_lat": units.to_nmile(a[:, 0]), "analytic_lon": units.to_nmile(a[:, 1])}
 
 
-def error_summary(series):
+def error_summary(series: dict[str, np.ndarray]) -> dict[str, float]:
     """Max-error figures from :func:`error_series` (the batch summary's definitions)."""
     from ..core.batch import hours_per_nmile
     t, lat, lon = series["t"], series["lat"], series["lon"]
@@ -336,7 +338,7 @@ def error_summary(series):
     return out
 
 
-def diagnostics(path):
+def diagnostics(path: str | Path) -> list[tuple[int, str, int, dict[str, str]]]:
     """[(bag time ns, status name, level, {key: value})] of every DiagnosticStatus on /diagnostics."""
     out = []
     try:
@@ -349,9 +351,9 @@ def diagnostics(path):
     return out
 
 
-def last_diagnostics(path):
+def last_diagnostics(path: str | Path) -> dict[str, dict[str, str]]:
     """{status name: {key: value}} of the last DiagnosticStatus of each name."""
-    last = {}
+    last: dict[str, tuple[int, dict[str, str]]] = {}
     for t, name, _level, values in diagnostics(path):
         if name not in last or t >= last[name][0]:
             last[name] = (t, values)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from rosbags.typesys import Stores, get_types_from_msg
 from rosbags.typesys import get_typestore as _rosbags_typestore
+from rosbags.typesys.store import Typestore
 
 from ..resources import msg_defs_dir
 from .errors import BagFormatError
@@ -28,7 +29,7 @@ COMAG_FIELDS = ("probe_px", "probe_py", "rate_x", "rate_y", "cell_temperature",
                 "compensation_field_z", "pump_power")
 
 
-def msg_files(directory=None):
+def msg_files(directory: str | Path | None = None) -> list[Path]:
     """The ``.msg`` files of this package, sorted by name."""
     directory = Path(directory) if directory is not None else msg_defs_dir()
     files = sorted(directory.glob("*.msg"))
@@ -37,7 +38,7 @@ def msg_files(directory=None):
     return files
 
 
-def custom_types(directory=None):
+def custom_types(directory: str | Path | None = None) -> dict:
     """``{typename: parse tree}`` of the package's messages (``space_stable_ins/msg/<Name>``)."""
     types = {}
     for path in msg_files(directory):
@@ -47,21 +48,21 @@ def custom_types(directory=None):
 
 
 @cache
-def get_typestore():
+def get_typestore() -> Typestore:
     """A ``ROS2_JAZZY`` type store with the package's messages registered (cached)."""
     store = _rosbags_typestore(Stores.ROS2_JAZZY)
     store.register(custom_types())
     return store
 
 
-def msgdef(msgtype, typestore=None):
+def msgdef(msgtype: str, typestore: Typestore | None = None) -> str:
     """The ROS 2 ``.msg``-style definition text of ``msgtype`` (what a bag stores)."""
     store = typestore or get_typestore()
     text, _ = store.generate_msgdef(msgtype, ros_version=2)
     return text
 
 
-def leading_stamp(msgtype, typestore=None):
+def leading_stamp(msgtype: str, typestore: Typestore | None = None) -> bool:
     """Whether serialized ``msgtype`` starts with a Time (std_msgs/Header or builtin_interfaces/Time first)."""
     stamped = ("std_msgs/msg/Header", "builtin_interfaces/msg/Time")
     if msgtype in stamped:

@@ -33,8 +33,11 @@ import shutil
 import sqlite3
 from dataclasses import dataclass
 from pathlib import Path
+from types import TracebackType
+from typing import Any, BinaryIO, Literal
 
 import numpy as np
+from rosbags.typesys.store import Typestore
 
 from . import cdr, mcapfile
 from . import metadata as meta
@@ -55,7 +58,7 @@ class Connection:
     msgtype: str
 
 
-def qos_dict(qos) -> dict:
+def qos_dict(qos: Any) -> dict:
     """rclpy QoSProfile (or an object with history, depth, reliability, durability) -> a rosbag2 v9 QoS dict
     (offered_qos_profiles)."""
     name = lambda v: getattr(v, "name", str(v)).lower()       # noqa: E731 - rclpy enums, no rclpy import
@@ -67,7 +70,7 @@ def qos_dict(qos) -> dict:
             "avoid_ros_namespace_conventions": False}
 
 
-def check_new_bag_path(output) -> Path:
+def check_new_bag_path(output: str | Path) -> Path:
     """The bag directory to create for ``output``; BagWriteError naming what is wrong with it."""
     if not isinstance(output, (str, os.PathLike)) or not str(output).strip():
         raise BagWriteError("no bag path given")
@@ -84,27 +87,28 @@ def check_new_bag_path(output) -> Path:
     return path
 
 
-def holds_bag(p) -> bool:
+def holds_bag(p: Path) -> bool:
     """Whether directory ``p`` holds a bag (metadata.yaml or a storage file)."""
     p = Path(p)
     return (p / "metadata.yaml").exists() or any(p.glob("*.mcap")) or any(p.glob("*.db3"))
 
 
-def is_bag_dir(p) -> bool:
+def is_bag_dir(p: Path) -> bool:
     """A rosbag2 directory, or one holding nothing but a run's sidecars (or nothing): safe to replace."""
     from .runbag import SIDECARS
     p = Path(p)
     return p.is_dir() and (holds_bag(p) or all(q.name in SIDECARS for q in p.iterdir()))
 
 
-def write_failed(path, exc) -> BagWriteError:
+def write_failed(path: str | Path, exc: BaseException) -> BagWriteError:
     """The one-line error of a failed write: the file, what the OS said and the errno's name."""
     if isinstance(exc, sqlite3.Error):
         code = getattr(exc, "sqlite_errorname", "") or type(exc).__name__
         return BagWriteError(f"cannot write {path}: {exc} ({code})")
-    name = errno_mod.errorcode.get(getattr(exc, "errno", None) or -1, "")
+    err = getattr(exc, "errno", None)
+    name = errno_mod.errorcode.get(err or -1, "")
     why = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
-    return BagWriteError(f"cannot write {path}: {why}" + (f" ({name}, errno {exc.errno})" if name else ""))
+    return BagWriteError(f"cannot write {path}: {why}" + (f" ({name}, errno {err})" if name else ""))
 
 
 class _Db3:
@@ -169,8 +173,8 @@ class BagWriter:
     replaced.  If the ``with`` block raises anything but a write failure, the partial bag is removed.
     """
 
-    def __init__(self, path, storage: str = "mcap", *, typestore=None, overwrite: bool = False,
-                 compress: bool = False) -> None:
+    def __init__(self, path: str | Path, storage: str = "mcap", *, typestore: Typestore | None = None,
+                 overwrite: bool = False, compress: bool = False) -> None:
         self.path = check_new_bag_path(path)
         if storage not in STORAGES:
             raise BagWriteError(f"unknown storage format {storage!r}; use one of {sorted(STORAGES)}")
@@ -192,8 +196,9 @@ class BagWriter:
         self._zero: dict = {}               # connection id -> cdr.PaddingZeroer
         self._counts: dict = {}
         self._t = [2**63 - 1, 0]
-        self._fh = self._st = None
-        self.failed = None                  # the BagWriteError once a write failed
+        self._fh: BinaryIO | None = None
+        self._st: Any = None                # mcapfile.McapWriter or _Db3 once open
+        self.failed: BagWriteError | None = None                 # the BagWriteError once a write failed
         self.closed = False
 
     # -- open, close -------------------------------------------------------------
@@ -214,7 +219,8 @@ class BagWriter:
     def __enter__(self) -> "BagWriter":
         return self.open()
 
-    def __exit__(self, exc_type, exc, tb):
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> Literal[False]:
         if exc_type is None:
             self.close()
         else:
@@ -258,6 +264,7 @@ class BagWriter:
             if self.storage == "mcap":
                 self._st.add_metadata("rosbag2", {"serialized_metadata": meta.serialized(info)})
                 self._st.finish()
+                assert self._fh is not None     # the MCAP file, open since open()
                 self._fh.close()
             else:
                 self._st.finish(meta.serialized(info))
@@ -283,7 +290,7 @@ class BagWriter:
         return {topic: int(self._counts[conn.id]) for topic, conn in self.connections.items()}
 
     # -- topics, custom data -----------------------------------------------------
-    def add_topic(self, topic: str, msgtype: str, qos=None) -> Connection:
+    def add_topic(self, topic: str, msgtype: str, qos: Any = None) -> Connection:
         """Register ``topic`` with ``msgtype`` (definition from the type store); returns the connection.
 
         ``qos``: the rclpy QoS it was recorded with (stored as offered_qos_profiles).
@@ -318,12 +325,12 @@ class BagWriter:
         self._zero[cid] = cdr.PaddingZeroer(msgtype, self.typestore).zero
         return conn
 
-    def set_custom_data(self, key: str, value) -> None:
+    def set_custom_data(self, key: str, value: str) -> None:
         """rosbag2 ``custom_data`` entry (string value) stored in metadata.yaml (and in the storage file)."""
         self.custom[str(key)] = str(value)
 
     # -- messages --------------------------------------------------------------
-    def write(self, connection: Connection, timestamp_ns: int, data) -> None:
+    def write(self, connection: Connection, timestamp_ns: int, data: bytes | bytearray | memoryview) -> None:
         """One serialized message; its alignment bytes are zeroed."""
         if self.failed is not None or self._st is None:
             self._check()
@@ -339,7 +346,7 @@ class BagWriter:
         if timestamp_ns > t[1]:
             t[1] = timestamp_ns
 
-    def write_block(self, connection: Connection, times_ns, M) -> None:
+    def write_block(self, connection: Connection, times_ns: np.ndarray, M: np.ndarray) -> None:
         """``n`` serialized messages of equal size: ``times_ns`` (n,) int64 log times, ``M`` (n, size) uint8
         (the bulk encoders of :mod:`cdr` write zero padding)."""
         times = np.asarray(times_ns, np.int64)

@@ -50,7 +50,7 @@ class BatchResult:
     lon_err_nmi: np.ndarray  # east-distance convention
     analytic_lat_nmi: np.ndarray
     analytic_lon_nmi: np.ndarray
-    scenario: object
+    scenario: Scenario
     nav_euler: np.ndarray | None = None    # (n, 3) rad: Eq. (8) roll, pitch, heading of the navigation computer
     true_euler: np.ndarray | None = None   # (n, 3) rad: the vehicle's roll, pitch, heading
     platform: PlatformRunStats | None = None  # PlatformRunStats with the servo on
@@ -79,7 +79,8 @@ def nominal_C_pi(lam0: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def position_errors_m(nav_llh: tuple, true_llh: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def position_errors_m(nav_llh: tuple | np.ndarray,
+                      true_llh: tuple | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """North (latitude), east and altitude errors (m) of geodetic positions against the truth.
 
     ``nav_llh``, ``true_llh``: (L, lambda, h) in rad, rad, m (arrays or

@@ -417,8 +417,9 @@ class ReplayNoise:
     returns drift samples delta_omega_d^p = -e (n_samples, 3) for chunk
     ``chunk`` (samples chunk * n_samples ...), recycled as configured.
     """
+    chunk_samples: int                  # the chunk length it serves (set by bags.replay)
 
-    def __init__(self, series: dict[int, tuple[np.ndarray, int]], imu_rate: float, recycle: str = "mirror",
+    def __init__(self, series: dict[str, tuple[np.ndarray, int]], imu_rate: float, recycle: str = "mirror",
                  report: ReplayReport | None = None) -> None:
         self.series = series
         self.imu_rate = float(imu_rate)
