@@ -8,20 +8,30 @@ nothing runs at import or collection but the registration of the ``ssins_pooled`
 pooled statistics runs after the tests it pools).
 """
 
+from __future__ import annotations
+
 import gc
 import os
+from collections.abc import Callable, Generator, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
+
+if TYPE_CHECKING:
+    import rclpy.context
+
+    from .testing import BagData, GraphRun, NodeProcess, RunPool, SteppedGraph
 
 _ENV_KEYS = ("ROS_DOMAIN_ID", "ROS_STATIC_PEERS")
 
 
-def pytest_configure(config):
+def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "ssins_pooled: a test of statistics pooled over other tests' runs "
                             "(ssins_pool): run after them")
 
 
-def pytest_collection_modifyitems(session, config, items):
+def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
     """Tests marked ``ssins_pooled`` last, in their order (pytest-xdist hands tests out in this order)."""
     pooled = [i for i in items if i.get_closest_marker("ssins_pooled")]
     if pooled:
@@ -29,7 +39,8 @@ def pytest_collection_modifyitems(session, config, items):
 
 
 @pytest.hookimpl(wrapper=True)
-def pytest_runtest_makereport(item, call):
+def pytest_runtest_makereport(item: pytest.Item,
+                              call: pytest.CallInfo[None]) -> Generator[None, pytest.TestReport, pytest.TestReport]:
     """A test that was to add to a pool (``ssins_pool``) and failed or was skipped: its pools know at once."""
     report = yield
     pools = getattr(item, "_ssins_pools", None)
@@ -64,7 +75,7 @@ class WorkerDomains:
 
 
 @pytest.fixture(scope="session")
-def ssins_worker_domain(tmp_path_factory):
+def ssins_worker_domain(tmp_path_factory: pytest.TempPathFactory) -> Iterator[WorkerDomains]:
     """The ROS domains of this test process (each pytest-xdist worker its own, zero cross-talk between
     workers): :data:`WORKER_DOMAINS` chosen free (a lock file and a probe for other nodes), held until
     the session ends; each test takes the next (``ros_domain``), so no test runs on the domain the one
@@ -87,7 +98,7 @@ def ssins_worker_domain(tmp_path_factory):
 
 
 @pytest.fixture
-def ros_domain(ssins_worker_domain):
+def ros_domain(ssins_worker_domain: WorkerDomains) -> Iterator[int]:
     """This test's ROS_DOMAIN_ID (the next of the test process's domains, ``ssins_worker_domain``) in
     os.environ, with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (discovery never leaves the machine);
     os.environ is restored after the test.  Everything a test starts through these fixtures is gone
@@ -108,13 +119,13 @@ def ros_domain(ssins_worker_domain):
 
 
 @pytest.fixture
-def ros_env(ros_domain):
+def ros_env(ros_domain: int) -> dict[str, str]:
     """The environment (a dict) for node subprocesses on the test's domain."""
     return dict(os.environ)
 
 
 @pytest.fixture
-def ros_context(ros_domain):
+def ros_context(ros_domain: int) -> Iterator[rclpy.context.Context]:
     """An initialised ``rclpy.Context`` on the test's domain (no rclpy signal handlers); its executors and
     nodes are destroyed after the test, then the context (its DDS participant leaves the domain)."""
     import rclpy
@@ -149,13 +160,13 @@ def _destroy_entities(ctx):
 
 
 @pytest.fixture
-def ssins_node(ros_env, tmp_path):
+def ssins_node(ros_env: dict[str, str], tmp_path: Path) -> Iterator[Callable[..., NodeProcess]]:
     """``ssins_node(command, params={...}, remaps={...}, params_file=..., name=...)`` starts one node as a
     process on the test's domain: ``command`` a console script ("mechanization") or an argv list (your own
     node); returns a :class:`space_stable_ins.testing.NodeProcess` (``alive()``, ``log()``, ``stop()``),
     stopped at teardown."""
     from .testing import NodeProcess, node_args
-    procs = []
+    procs: list[NodeProcess] = []
 
     def start(command, params=None, remaps=None, params_file=None, name=None, extra_args=()):
         label = name or (command if isinstance(command, str) else os.path.basename(str(command[-1])))
@@ -171,7 +182,7 @@ def ssins_node(ros_env, tmp_path):
 
 
 @pytest.fixture(name="spin_until")
-def spin_until_fixture():
+def spin_until_fixture() -> Callable[..., bool]:
     """``spin_until(node_or_executor, predicate, timeout, procs=())``: spin an rclpy Node, an rclpy Executor,
     a Spinner or a stepped graph until ``predicate()`` holds; True if it did within ``timeout`` s.  It fails
     at once, with the log, if one of ``procs`` (from ``ssins_node``) exits meanwhile."""
@@ -180,7 +191,7 @@ def spin_until_fixture():
 
 
 @pytest.fixture
-def ssins_graph(ros_domain, tmp_path):
+def ssins_graph(ros_domain: int, tmp_path: Path) -> Callable[..., GraphRun]:
     """``ssins_graph(scenario="default", hours=..., replace={node: argv}, extra_nodes={name: argv},
     lockstep_on=[topic, ...], params={node: {...}}, timeout=s, window=samples, pacing="lockstep")`` runs the
     graph on the test's domain and returns a :class:`space_stable_ins.testing.GraphRun` (``.topic(name)``,
@@ -200,14 +211,14 @@ def ssins_graph(ros_domain, tmp_path):
 
 
 @pytest.fixture
-def ssins_stepped(ros_domain, tmp_path):
+def ssins_stepped(ros_domain: int, tmp_path: Path) -> Iterator[Callable[..., SteppedGraph]]:
     """``graph = ssins_stepped(scenario="default", hours=..., ...)`` (the options of ``ssins_graph``): the graph
     started and stopped before the first sample; sim time moves only when the test says so:
     ``graph.step(n)`` (n IMU samples), ``graph.run_until(t_s)``, each returning once the samples are processed;
     ``graph.capture(topic)`` keeps every message of a topic (``.messages``, ``.stamps``, ``.array(field)``);
     ``graph.finish()`` runs to the end and gives the GraphRun.  Stopped at teardown."""
     from .testing import stepped_graph
-    graphs = []
+    graphs: list[SteppedGraph] = []
 
     def start(scenario="default", **kw):
         g = stepped_graph(tmp_path / f"stepped{len(graphs) + 1}", scenario, domain_id=ros_domain, **kw)
@@ -220,7 +231,8 @@ def ssins_stepped(ros_domain, tmp_path):
 
 
 @pytest.fixture(scope="session")
-def ssins_reference(ssins_worker_domain, tmp_path_factory):
+def ssins_reference(ssins_worker_domain: WorkerDomains,
+                    tmp_path_factory: pytest.TempPathFactory) -> Callable[..., GraphRun]:
     """``ssins_reference(scenario="default", hours=..., **options)``: a GraphRun made once per test process
     and kept for the session (the same arguments give the same run): the reference that several tests
     compare against, paid for once."""
@@ -238,7 +250,7 @@ def ssins_reference(ssins_worker_domain, tmp_path_factory):
 
 
 @pytest.fixture
-def ssins_pool(request, tmp_path_factory):
+def ssins_pool(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], RunPool]:
     """``pool = ssins_pool("name")``: runs gathered across tests (and pytest-xdist workers) for pooled statistics:
     ``pool.add(run)`` in each parametrised test; ``pool.runs(n)`` in the test marked
     ``@pytest.mark.ssins_pooled`` (run last) waits until the pool holds n runs and returns them (at once an
@@ -256,7 +268,7 @@ def ssins_pool(request, tmp_path_factory):
 
 
 @pytest.fixture
-def ssins_bag():
+def ssins_bag() -> type[BagData]:
     """``ssins_bag(path)`` -> :class:`space_stable_ins.testing.BagData`: any graph or batch bag's topics as
     numpy arrays (``.topic("/ssins/nav/fix").latitude``, ``.stamps``, ``.position_covariance``)."""
     from .testing import BagData

@@ -49,7 +49,7 @@ def shipped_scenarios():
     return {p.stem: p for p in sorted(config.glob('*.yaml')) if p.name != NODE_PARAMETERS}
 
 
-def scenario_path(name_or_path):
+def scenario_path(name_or_path: str | Path) -> Path:
     """The file of a scenario given as a path or as the name of a shipped one (``default``, ``paper_168h.yaml``).
 
     An existing file, or anything with a directory part, is a path; a bare name that is not a file here is

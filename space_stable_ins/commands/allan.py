@@ -9,13 +9,15 @@ tau = 3 s) printed in deg/sqrt(h), deg/h and deg/h/sqrt(h)
 are refused unless allowed, short gaps interpolated.
 """
 
+import argparse
 import sys
 
 from .. import checks
 from ..cli import CommandError
+from . import Subparsers
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: Subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("allan", help="Allan deviation and noise figures of a rate topic in a bag")
     p.add_argument("bag", help="bag: rosbag2 directory, .mcap, .db3 or ROS 1 .bag")
     p.add_argument("--topic", default="/comag/raw", help="topic (default /comag/raw)")
@@ -36,7 +38,7 @@ def add_parser(subparsers):
     return p
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     from ..bags import reader as bag_reader
     from ..core import allan, replay
     from ..core import units as u

@@ -1,16 +1,24 @@
 """``ssins attribute RUN|SCENARIO``: which error source eats the budget (parts, residual, stacked plot)."""
 
+from __future__ import annotations
+
+import argparse
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .. import checks
 from ..cli import CommandError
 from ..core import scenario
 from ..progress import Progress
 from ..resources import scenario_path, shipped_scenarios
+from . import Subparsers
+
+if TYPE_CHECKING:
+    from ..core.scenario import Scenario
 
 
-def add_parser(sub):
+def add_parser(sub: Subparsers) -> None:
     p = sub.add_parser("attribute", help="split a run's position error into the contribution of each error source",
                        description="RUN is a scenario YAML (batch run) or a run's bag (ssins graph --record or "
                                    "ssins run --record): its stored scenario and its recorded error are used.")
@@ -28,7 +36,7 @@ def _is_bag(path):
     return (path.is_dir() and (path / "metadata.yaml").exists()) or path.suffix in (".mcap", ".db3", ".bag")
 
 
-def load_run(path, hours=None):
+def load_run(path: str | Path, hours: float | None = None) -> tuple[Scenario, tuple | None]:
     """(scenario, recorded (t, lat, lon) or None) of a scenario file or a bag."""
     path = scenario_path(path)
     try:
@@ -58,7 +66,7 @@ def load_run(path, hours=None):
     return scn, None
 
 
-def run(args):
+def run(args: argparse.Namespace) -> None:
     from ..report import plots
     from ..studies import attribution
     checks.output_dir(args.out, "--out")

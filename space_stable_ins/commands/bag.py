@@ -9,18 +9,25 @@
   ``ros2 bag play`` (docs/bag_play.md).
 """
 
+from __future__ import annotations
+
 import argparse
 import math
 import os
 import sys
+from typing import TYPE_CHECKING, Any
 
 from .. import checks
+from . import Subparsers
+
+if TYPE_CHECKING:
+    from ..bags.runbag import BagSummary
 
 #: ``ssins bag repair`` refuses a bag written to more recently (the recorder flushes every 1 s)
 IDLE_S = 3.0
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: Subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("bag", help="rosbag2 bags: info, repair an interrupted recording, play")
     sub = p.add_subparsers(dest="bag_command", required=True)
 
@@ -76,7 +83,7 @@ def _indented(text, pad="    ") -> list:
     return [pad + line for line in str(text).rstrip().splitlines()]
 
 
-def info_lines(s) -> list:
+def info_lines(s: BagSummary) -> list:
     """The lines ``ssins bag info`` prints for a :class:`runbag.BagSummary`."""
     from ..bags import runbag
     lines = [f"Files:             {', '.join(f.name for f in s.files)}",
@@ -127,7 +134,7 @@ def info_lines(s) -> list:
     return lines
 
 
-def run_info(args):
+def run_info(args: argparse.Namespace) -> int:
     from ..bags import runbag
     from ..bags.errors import BagTruncatedError
     checks.input_path(args.bag, "BAG")
@@ -145,10 +152,10 @@ def run_info(args):
     return 2 if s.damaged else 0
 
 
-def run_repair(args):
+def run_repair(args: argparse.Namespace) -> int:
     from ..bags import repair
     from ..progress import Progress
-    bars = {}
+    bars: dict[str, Any] = {}
 
     def progress(label, fraction):
         bars.setdefault(label, Progress(f"repair: {label}"))(fraction)
@@ -189,7 +196,7 @@ class _BareClock(argparse.Action):
         setattr(namespace, self.dest, BARE if values is None else values)
 
 
-def add_play_parser(sub):
+def add_play_parser(sub: Subparsers) -> None:
     """``ssins bag play``: the options of ``ros2 bag play`` (Jazzy) that replay needs, plus ours (docs/bag_play.md)."""
     pl = sub.add_parser("play", help="publish a recorded bag's topics (the bag_play node, in this process)",
                         description="Publish the bag's topics in bag order with their recorded bytes, sim time on "
@@ -277,12 +284,12 @@ def _check_play_args(args):
         raise CommandError(f"--qos-profile-overrides-path: {args.qos_profile_overrides_path} is not a file")
 
 
-def play_argv(args):
+def play_argv(args: argparse.Namespace) -> list[str]:
     """ROS arguments of the bag_play node for ``ssins bag play``."""
     from pathlib import Path
 
     from ..graph.runner import node_argv
-    params = {"bag": str(Path(args.bag).resolve()), "pacing": "lockstep" if args.lockstep else "rate"}
+    params: dict[str, Any] = {"bag": str(Path(args.bag).resolve()), "pacing": "lockstep" if args.lockstep else "rate"}
     if args.rate is not None:
         params["rate"] = float(args.rate)
     topics = args.topics
@@ -313,7 +320,7 @@ def _float(v):
     return None if v is None else float(v)
 
 
-def run_play(args):
+def run_play(args: argparse.Namespace) -> int:
     from ..cli import CommandError
     _check_play_args(args)
     checks.input_path(args.bag, "BAG")

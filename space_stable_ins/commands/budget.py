@@ -1,5 +1,6 @@
 """``ssins budget``: requirement allocation for "N nmile in D days" (and, with --physics, its atomic parameters)."""
 
+import argparse
 import json
 from pathlib import Path
 
@@ -8,9 +9,10 @@ import numpy as np
 from .. import checks
 from ..cli import CommandError
 from ..progress import Progress
+from . import Subparsers
 
 
-def add_parser(sub):
+def add_parser(sub: Subparsers) -> None:
     p = sub.add_parser("budget", help="error budget: the largest error terms that meet a navigation target",
                        description="Single-term limits (Eq. 12/14, checked by batch simulation), worst-case and "
                                    "RSS allocations, the paper's requirement set against them; --physics carries "
@@ -32,7 +34,7 @@ def add_parser(sub):
 MAX_LATITUDES = 1000
 
 
-def parse_latitudes(text):
+def parse_latitudes(text: str) -> list[float]:
     """'40' | '20,40,60' | '0:80:10' -> list of floats, each in [-89, 89]."""
     try:
         if ":" in text:
@@ -52,7 +54,7 @@ def parse_latitudes(text):
     return [float(x) for x in lats]
 
 
-def run(args):
+def run(args: argparse.Namespace) -> None:
     from ..report import plots
     from ..studies import budget, terms
     checks.positive(args.target_nmi, "--target-nmi")

@@ -1,13 +1,15 @@
 """``ssins compare RUN_A RUN_B [...]``: graph and batch bags side by side (space_stable_ins/compare.py)."""
 
+import argparse
 import json
 from pathlib import Path
 
 from .. import checks
 from ..cli import CommandError
+from . import Subparsers
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: Subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "compare", help="compare runs (any mix of graph bags and batch bags): errors, scenarios, differences",
         description="One row per run (duration, max and RMS latitude / east / radial error, '1 nmile per N "
@@ -26,7 +28,7 @@ def add_parser(subparsers):
     return p
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     from .. import compare as cmp_mod
     if args.fail_above is not None and not args.fail_above >= 0:
         raise CommandError(f"--fail-above must be >= 0, got {args.fail_above}")

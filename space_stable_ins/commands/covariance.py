@@ -1,14 +1,16 @@
 """``ssins covariance``: the linear error model propagated as a covariance (the fast answer, well under a second)."""
 
+import argparse
 import json
 from pathlib import Path
 
 from .. import checks
 from ..cli import CommandError
 from ..core import scenario
+from . import Subparsers
 
 
-def add_parser(sub):
+def add_parser(sub: Subparsers) -> None:
     p = sub.add_parser("covariance", help="covariance analysis of a scenario's random error model (Eq. 9)",
                        description="1-sigma latitude / east envelopes of the linear error model with the "
                                    "scenario's random terms as process noise and its constant terms as random "
@@ -22,7 +24,7 @@ def add_parser(sub):
     p.set_defaults(func=run)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> None:
     from ..report import plots
     from ..studies import covariance
     if args.hours is not None:

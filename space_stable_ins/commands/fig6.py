@@ -33,6 +33,7 @@ and 1 h runs) for tests.
 ``func=run_fig6``); the ``reproduce`` command wires it as ``ssins reproduce fig6``.
 """
 
+import argparse
 import copy
 import json
 import sys
@@ -50,7 +51,7 @@ LEVEL_A, LEVEL_B = 0.01, 0.0001           # deg/h, Sect. 5.2
 _GYRO_RANDOM = ("arw_deg_sqrt_h", "bias_instability_deg_h", "bias_instability_tau_s", "rrw_deg_h_sqrt_h")
 
 
-def add_fig6_arguments(parser):
+def add_fig6_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--out", default="out/fig6", help="output directory (default out/fig6)")
     parser.add_argument("--raw", default=None,
                         help="raw-data bag (default: synthesise a 7-h 200-Hz record into --out)")
@@ -107,7 +108,7 @@ def _accuracy_text(s):
     return f"1 nmile per {h:.3g} h{days}"
 
 
-def run_fig6(args):
+def run_fig6(args: argparse.Namespace) -> int:
     from ..bags import replay as replay_bag
     from ..bags.reader import read_series
     from ..core import rawdata
@@ -137,8 +138,10 @@ def run_fig6(args):
                                   progress=Progress("synth", 0.25, enabled=not quiet))
     noise_a = replay_bag.make_extra_gyro_noise(_replay_cfg(args, bag, LEVEL_A), scn_a.imu_rate, scn_a.duration)
     noise_b = replay_bag.make_extra_gyro_noise(_replay_cfg(args, bag, LEVEL_B), scn_b.imu_rate, scn_b.duration)
-    print(noise_a.report.format())
-    fields = sorted({f for f, _ in noise_a.report.axes.values()})
+    report = noise_a.report
+    assert report is not None               # bags.replay.load gives its ReplayNoise a report
+    print(report.format())
+    fields = sorted({f for f, _ in report.axes.values()})
     series = read_series(bag, args.topic, fields)
     _plot_raw(series, out / "fig5_raw.png", u)
     # --- runs

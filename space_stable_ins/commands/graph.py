@@ -1,16 +1,24 @@
 """``ssins graph``: the node graph as separate supervised processes, recorded to a bag."""
 
+from __future__ import annotations
+
+import argparse
 import os
 import sys
+from typing import TYPE_CHECKING, Any, TextIO
 
 from .. import checks
 from ..cli import CommandError
+from . import Subparsers
+
+if TYPE_CHECKING:
+    from ..graph.options import GraphOptions
 
 #: the sensor_simulator's own bound on its real_time_factor parameter (nodes/sensor_simulator.py declares it)
 REAL_TIME_FACTOR_MAX = 1e6
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: Subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "graph", help="run the ROS 2 node graph (5 processes) on a scenario, recording a bag",
         description="Start sensor_simulator, gimbal_controller, mechanization, error_monitor and "
@@ -57,10 +65,10 @@ def add_parser(subparsers):
     return p
 
 
-def node_params(items):
+def node_params(items: list[str]) -> dict[str, dict]:
     """``["mechanization.max_gap_samples=10", ...]`` -> {node: {parameter: value}}."""
     import yaml
-    out = {}
+    out: dict[str, dict] = {}
     for item in items:
         key, sep, value = item.partition("=")
         node, dot, name = key.partition(".")
@@ -73,7 +81,7 @@ def node_params(items):
     return out
 
 
-def extra_nodes(items):
+def extra_nodes(items: list[str]) -> dict[str, list[str]]:
     """``["name=command args", ...]`` -> {name: argv}."""
     import shlex
     out = {}
@@ -88,7 +96,7 @@ def extra_nodes(items):
     return out
 
 
-def check_args(args):
+def check_args(args: argparse.Namespace) -> None:
     """The options a run would trip on later (a plot path after the run, a DDS profile in every node),
     checked before :func:`graph.runner.run_graph` starts anything; InputError / CommandError, exit 2."""
     from ..graph.domain import DomainError, explicit_domain
@@ -119,7 +127,7 @@ def check_args(args):
         checks.graph_disk(scenario.load(args.scenario), args.record or "out", args.hours, args.imu_rate)
 
 
-def options_from_args(args, **extra):
+def options_from_args(args: argparse.Namespace, **extra: Any) -> GraphOptions:
     from ..graph.runner import GraphOptions
     from ..resources import scenario_path
     scenario_file = None if args.scenario is None else str(scenario_path(args.scenario))
@@ -132,7 +140,7 @@ def options_from_args(args, **extra):
                         node_params=node_params(args.param), extra_nodes=extra_nodes(args.extra_node), **extra)
 
 
-def execute(opts, out=None):
+def execute(opts: GraphOptions, out: TextIO | None = None) -> int:
     """Run the graph with ``opts`` and print the report; exit status 0 ok, 1 failed, 130/143 interrupted."""
     from ..graph.runner import GraphError, format_report, run_graph
     out = out or sys.stdout
@@ -145,6 +153,6 @@ def execute(opts, out=None):
     return res.exit_status
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     check_args(args)
     return execute(options_from_args(args))

@@ -9,9 +9,10 @@ from .. import checks
 from ..cli import CommandError
 from ..core import scenario
 from ..progress import Progress
+from . import Subparsers
 
 
-def add_parser(sub):
+def add_parser(sub: Subparsers) -> None:
     p = sub.add_parser("montecarlo", help="Monte Carlo over the error model (in-process or on Dask)",
                        description="Draw the scenario's constant error terms per run (seeded by run index), "
                                    "realise its random processes, run them all; mean, RMS, 50/95 % radial error "
@@ -35,7 +36,7 @@ def add_parser(sub):
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> None:
+def run(args: argparse.Namespace) -> int | None:
     from ..report import plots
     from ..studies import covariance, montecarlo
     if args.runs < 1:
@@ -89,3 +90,4 @@ def run(args: argparse.Namespace) -> None:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(res, default=float))
         print(f"wrote {args.json}")
+    return None

@@ -8,11 +8,19 @@
 * ``ssins raw info BAG`` lists the topics of any bag.
 """
 
+from __future__ import annotations
+
+import argparse
 import sys
 import time
+from typing import TYPE_CHECKING, TextIO
 
 from .. import checks
 from ..cli import CommandError
+from . import Subparsers
+
+if TYPE_CHECKING:
+    from ..core.rawdata import RawModel
 
 #: bytes per ComagnetometerSample in a raw-data bag (measured: 4.73 MB for 36,000 samples, mcap; sqlite3 less)
 BAG_BYTES_PER_SAMPLE = 140
@@ -21,14 +29,14 @@ BAG_BYTES_PER_SAMPLE = 140
 class Progress:
     """Progress on stderr: a percentage every ``step`` (fraction) and the elapsed time."""
 
-    def __init__(self, label, step=0.1, stream=None, enabled=True):
+    def __init__(self, label: str, step: float = 0.1, stream: TextIO | None = None, enabled: bool = True) -> None:
         self.label, self.step = label, step
         self.stream = stream or sys.stderr
         self.enabled = enabled
         self.t0 = time.perf_counter()
         self.next = step
 
-    def __call__(self, fraction):
+    def __call__(self, fraction: float) -> None:
         if not self.enabled:
             return
         if fraction >= self.next - 1e-12 or fraction >= 1.0:
@@ -38,7 +46,7 @@ class Progress:
                 self.next += self.step
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: Subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("raw", help="comagnetometer raw-data bags: synthesise, inspect")
     sub = p.add_subparsers(dest="raw_command", required=True)
     s = sub.add_parser("synth", help="write a synthetic raw-data bag (noise model parameterised by "
@@ -61,7 +69,7 @@ def add_parser(subparsers):
     return p
 
 
-def add_model_arguments(parser):
+def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     """Noise-model options of :class:`core.rawdata.RawModel` (users' units)."""
     from ..core.rawdata import RawModel
     d = RawModel()
@@ -85,7 +93,7 @@ def add_model_arguments(parser):
                    help=f"instrument bandwidth (Eq. 2 low pass), Hz; 0: none (default {d.bandwidth_hz:g})")
 
 
-def model_from_args(args):
+def model_from_args(args: argparse.Namespace) -> RawModel:
     from ..core.rawdata import RawModel
     try:
         return RawModel(arw_deg_sqrt_h=args.arw, bias_instability_deg_h=args.bias_instability,
@@ -97,7 +105,7 @@ def model_from_args(args):
         raise CommandError(f"invalid noise model: {exc}") from None
 
 
-def run_synth(args):
+def run_synth(args: argparse.Namespace) -> int:
     checks.positive(args.hours, "--hours")
     checks.positive(args.rate, "--rate")
     model = model_from_args(args)
@@ -121,7 +129,7 @@ def run_synth(args):
     return 0
 
 
-def run_info(args):
+def run_info(args: argparse.Namespace) -> int:
     from ..bags.reader import bag_topics
     checks.input_path(args.bag, "BAG")
     topics = bag_topics(args.bag)
@@ -132,7 +140,7 @@ def run_info(args):
     return 0
 
 
-def add_import_parser(sub) -> None:
+def add_import_parser(sub: Subparsers) -> None:
     from ..core import rawchecks
     from ..core.rawimport import SCALE_UNITS, TIME_UNITS
     p = sub.add_parser("import", help="import a lab log (CSV/TSV, .npy/.npz, HDF5) as a raw-data bag, with "
@@ -221,7 +229,7 @@ def _axis_values(items, option, cast=str):
     return out
 
 
-def run_import(args) -> int:
+def run_import(args: argparse.Namespace) -> int:
     from ..core import rawchecks
     from ..core.rawimport import ImportOptionError
     from ..labdata import importer

@@ -4,12 +4,13 @@ import argparse
 
 from .. import checks
 from ..cli import CommandError
+from . import Subparsers
 
 #: a study JSON of a long run at a fine output interval is tens of MB
 MAX_STUDY_BYTES = 256 << 20
 
 
-def add_parser(sub):
+def add_parser(sub: Subparsers) -> None:
     p = sub.add_parser("report", help="self-contained HTML report of a run, a comparison or a study",
                        description="RUN_OR_STUDY: a study JSON (ssins budget / montecarlo / covariance / attribute / "
                                    "study bandwidth --json, ssins compare --json: any JSON with 'kind', 'rows', "

@@ -2,9 +2,10 @@
 
 from .. import checks, reproduce
 from ..progress import Progress
+from . import Subparsers
 
 
-def add_parser(sub):
+def add_parser(sub: Subparsers) -> None:
     p = sub.add_parser("reproduce", help="reproduce the paper's Table 1, Table 2 / Figure 3, Figure 6")
     what = p.add_subparsers(dest="what", required=True)
     for name, helptext in (("table2", "Sect. 5.1 single-error cases, 168 h: Table 2 (+ Figure 3 plots)"),

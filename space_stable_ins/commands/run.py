@@ -1,14 +1,17 @@
 """``ssins run SCENARIO [--record OUT.mcap]``: the batch engine on a scenario file, with a summary, CSV and
 PNG, and optionally a rosbag2 bag with the node graph's result topics (bags/batchbag.py)."""
 
+import argparse
+
 import numpy as np
 
 from .. import checks, runs
 from ..cli import CommandError
 from ..core import scenario
+from . import Subparsers
 
 
-def add_parser(sub):
+def add_parser(sub: Subparsers) -> None:
     p = sub.add_parser("run", help="run a scenario through the batch engine")
     p.add_argument("scenario", help="scenario YAML file, or the name of a shipped one (default, paper_168h, ...)")
     p.add_argument("--hours", type=float, help="override duration_h")
@@ -23,7 +26,7 @@ def add_parser(sub):
     p.set_defaults(func=run)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> None:
     out = checks.output_dir(args.out, "--out")
     if args.record is not None:
         checks.new_bag(args.record, "--record", args.force)
@@ -62,7 +65,7 @@ def run(args):
         print(runs.format_bag(bag))
 
 
-def format_summary(s):
+def format_summary(s: dict) -> str:
     return (f"after {s['duration_h']:.2f} h: max |latitude error| {s['max_lat_nmi']:.4f} nmile, "
             f"max |longitude (east) error| {s['max_lon_nmi']:.4f} nmile, max radial {s['max_radial_nmi']:.4f} "
             f"nmile -> accuracy 1 nmile per {s['hours_per_nmile']:.1f} h")

@@ -2,11 +2,14 @@
 error through the batch engine as a bag, a short node-graph run of it as a bag, and ``ssins compare`` of
 the two; PNGs, bags and a summary in out/.  A previous run's outputs in out/ are replaced."""
 
+import argparse
+
 from .. import checks
 from ..cli import CommandError
+from . import Subparsers
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: Subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("run-default", help="the main job: the 7-day error of config/default.yaml (batch "
                               "engine, 168 h) checked against a short node-graph run; bags, PNGs, summary in out/")
     p.add_argument("--out", default="out", help="output directory (default out/)")
@@ -19,7 +22,7 @@ def add_parser(subparsers):
     return p
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     from ..core import scenario
     from ..graph.domain import DomainError, explicit_domain
     from ..mainjob import format_result, main_job

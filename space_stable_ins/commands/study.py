@@ -10,9 +10,10 @@ from .. import checks, cli
 from ..core import scenario
 from ..progress import Progress
 from ..resources import config_path
+from . import Subparsers
 
 
-def add_parser(sub):
+def add_parser(sub: Subparsers) -> None:
     p = sub.add_parser("study", help="studies of the paper's open questions")
     what = p.add_subparsers(dest="study", required=True)
     q = what.add_parser("bandwidth", help="Sect. 3.2: comagnetometer bandwidth and measurement mode vs the "

@@ -28,9 +28,9 @@ class GraphError(Exception):
 
 @dataclass
 class GraphOptions:
-    scenario_file: str = None          # default: the played bag's scenario (play), else config/default.yaml
+    scenario_file: str | None = None   # default: the played bag's scenario (play), else config/default.yaml
     record: str = None                 # default: out/<scenario>-<time>
-    hours: float = None
+    hours: float | None = None
     storage: str = "mcap"
     domain_id: int = None              # default: an exported ROS_DOMAIN_ID, else a free domain
     imu_rate: float = None
@@ -45,7 +45,7 @@ class GraphOptions:
     force: bool = False
     executables: dict = None           # node name -> argv prefix (stand-ins, users' nodes); default: console scripts
     extra_nodes: dict = None           # more nodes to supervise: name -> argv (get the run's common parameters)
-    node_params: dict = None           # node name -> {parameter: value}, added to the defaults
+    node_params: dict | None = None    # node name -> {parameter: value}, added to the defaults
     progress_every: float = 3.0
     finish_timeout: float = 60.0
     stop_timeout: float = 10.0

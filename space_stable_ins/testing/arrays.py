@@ -76,7 +76,8 @@ def _arrays(values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return out
 
 
-def _decoded(msgtype: str, log_ns: np.ndarray, datas: list[bytes], what: str) -> tuple[np.ndarray, dict]:
+def _decoded(msgtype: str, log_ns: np.ndarray, datas: list[bytes],
+             what: str) -> tuple[np.ndarray | None, dict | None]:
     """(stamps s, {field: array}) of the serialized messages of one topic (the package's bulk codec)."""
     from ..bags import cdr
     from ..bags.typestore import get_typestore
@@ -128,7 +129,7 @@ class BagData:
     def __init__(self, path: str | Path, topics: dict[str, tuple[str, int]] | None = None) -> None:
         self.path = Path(path)
         self._topics = topics
-        self._custom = None
+        self._custom: dict[str, str] | None = None
         self._cache: dict[str, TopicData] = {}
 
     def _info(self) -> None:
@@ -140,12 +141,14 @@ class BagData:
     def topics(self) -> dict[str, tuple[str, int]]:
         if self._topics is None:
             self._info()
+        assert self._topics is not None     # read by _info
         return self._topics
 
     @property
     def custom_data(self) -> dict[str, str]:
         if self._custom is None:
             self._info()
+        assert self._custom is not None     # read by _info
         return self._custom
 
     def topic(self, name: str, fields: list[str] | None = None) -> TopicData:
@@ -173,7 +176,7 @@ class BagData:
                 msgtype = self.topics[x][0]
                 log_ns = np.asarray(raw[x][0], np.int64)
                 stamps, fields = _decoded(msgtype, log_ns, raw[x][1], f"{self.path}: topic {x}")
-                if stamps is None:
+                if stamps is None or fields is None:
                     msgs = [m for _, _, m in reader.iter_messages(self.path, {x})]
                     stamps, fields = _deserialized(msgs, log_ns)
                 order = np.argsort(stamps, kind="stable")
