@@ -53,7 +53,7 @@ class BatchResult:
     scenario: Scenario
     nav_euler: np.ndarray | None = None    # (n, 3) rad: Eq. (8) roll, pitch, heading of the navigation computer
     true_euler: np.ndarray | None = None   # (n, 3) rad: the vehicle's roll, pitch, heading
-    platform: PlatformRunStats | None = None  # PlatformRunStats with the servo on
+    platform: PlatformRunStats | None = None  # with the servo on
 
     def summary(self) -> dict[str, float]:
         """Max |error| figures and the '1 nmile per N hours' accuracy figure."""
