@@ -112,7 +112,7 @@ def report(label, res, show_drops=True):
         print("  IMU samples: " + ", ".join(f"{k} {v}" for k, v in rows.items()))
         bad = {k: v for k, v in lost.items() if v} | {k: v for k, v in dropped.items() if v}
         print(f"  dropped: {sum(lost.values()) + sum(dropped.values())} "
-              f"({'none' if not bad else bad}); node counters {dropped}")
+              f"({bad or 'none'}); node counters {dropped}")
         ok = not bad
     return ok, util
 
@@ -188,7 +188,7 @@ def main():
               f"largest share {worst} ({100 * res.cpu_run_s[worst] / sum(res.cpu_run_s.values()):.0f} %)")
         print(f"  target >= {TARGET:.0f} IMU msg/s: {'met' if rate >= TARGET else 'NOT met'} ({rate:.0f})")
         if args.baselines:
-            exes = {n: STANDIN + [n] for n in ("sensor_simulator", "gimbal_controller", "mechanization",
+            exes = {n: [*STANDIN, n] for n in ("sensor_simulator", "gimbal_controller", "mechanization",
                                                "error_monitor")}
             b = run("standins", root, args, executables=exes,
                     node_params={"bag_recorder": {"wait_for": STANDIN_TOPICS}})

@@ -36,9 +36,9 @@ class StandIn(Node):
     def __init__(self, role):
         super().__init__(role)
         from geometry_msgs.msg import Vector3Stamped
+        from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import Imu, NavSatFix
         from std_msgs.msg import Header, String
-        from rosgraph_msgs.msg import Clock
         self.role = role
         self.scn = load_scenario(self)
         self.declare_parameter("die_at", -1)
@@ -50,7 +50,7 @@ class StandIn(Node):
         self.ack_every = int(self.get_parameter("ack_every").value)
         self.dt = 1.0 / self.scn.imu_rate
         self.m = self.scn.samples_per_nav
-        self.n = int(round(self.scn.duration * self.scn.imu_rate))
+        self.n = round(self.scn.duration * self.scn.imu_rate)
         self.T, self.Header, self.V3, self.Imu, self.Fix, self.String, self.Clock = (
             1.0 / self.scn.nav_rate, Header, Vector3Stamped, Imu, NavSatFix, String, Clock)
         self.done = False
@@ -95,7 +95,7 @@ class StandIn(Node):
                 fix.header.stamp = msg.header.stamp
                 self.out[0].publish(fix)
             else:
-                for pub, sign in zip(self.out, (1.0, -1.0)):
+                for pub, sign in zip(self.out, (1.0, -1.0), strict=True):
                     v = self.V3()
                     v.header.stamp = msg.header.stamp
                     v.vector.x, v.vector.y = t, sign * t

@@ -164,7 +164,7 @@ def difference(ref, run):
     grid = tc[(tc >= lo - STAMP_TOL_S) & (tc <= hi + STAMP_TOL_S)]
     out = {"run": run.label, "reference": ref.label, "interval_s": max(ref.interval_s, run.interval_s),
            "common_start_h": start / units.HOUR, "common_end_h": hi / units.HOUR,
-           "common_span_h": max(0.0, hi - start) / units.HOUR, "n": int(len(grid))}
+           "common_span_h": max(0.0, hi - start) / units.HOUR, "n": len(grid)}
     if len(grid) == 0:
         out.update(max_lat_nmi=None, max_lon_nmi=None, max_radial_nmi=None, t_max_h=None, interpolated=False,
                    t=grid, d_lat=grid, d_lon=grid)
@@ -291,7 +291,7 @@ def format_table(cmp):
                       "(reference)" if row["max_diff_vs_ref_nmi"] is None and row["run"] == cmp.runs[0].label
                       else _g(row["max_diff_vs_ref_nmi"], 3)])
     widths = [max(len(r[i]) for r in lines) for i in range(len(head))]
-    text = ["  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+    text = ["  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))
             for r in lines]
     text.insert(1, "  ".join("-" * w for w in widths))
     return "errors in nmile (east = (R_N + h) cos L d_lambda)\n" + "\n".join(text)

@@ -5,9 +5,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from .core import units  # noqa: E402
+from .core import units
 
 
 def error_axes(ax_lat, ax_lon, t, lat, lon, label, style="-", **kw):
@@ -82,9 +82,9 @@ def plot_compare_errors(path, runs, diffs):
             h = s["t"] / units.HOUR
             keep = h <= hi * 1.02 if hi is not None else slice(None)
             label = f"{r.label} ({r.engine})"
-            for ax, y in zip(axes[:, col], (s["lat"], s["lon"], np.hypot(s["lat"], s["lon"]))):
+            for ax, y in zip(axes[:, col], (s["lat"], s["lon"], np.hypot(s["lat"], s["lon"])), strict=True):
                 ax.plot(h[keep], y[keep], label=label, **_run_style(i))
-        for ax, name in zip(axes[:, col], ("latitude error", "east error", "radial error")):
+        for ax, name in zip(axes[:, col], ("latitude error", "east error", "radial error"), strict=True):
             ax.set_ylabel(f"{name} [nmile]")
             ax.grid(True, alpha=0.3)
         axes[-1, col].set_xlabel("time [h]")

@@ -104,8 +104,9 @@ def format_table2(table):
 
 def write_fig3(results, directory):
     """PNGs like Figure 3a-h: one per case, plus a grid of all of them."""
-    from . import plots
     import matplotlib.pyplot as plt
+
+    from . import plots
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -114,7 +115,7 @@ def write_fig3(results, directory):
                                        analytic=(res.analytic_lat_nmi, res.analytic_lon_nmi),
                                        title=f"Single error {case} (Fig. 3 style), L = {LATITUDE_DEG} deg"))
     fig, axes = plt.subplots(len(results), 2, figsize=(11, 2.0 * len(results)), sharex=True)
-    for row, (case, res) in zip(axes, results.items()):
+    for row, (case, res) in zip(axes, results.items(), strict=True):
         h = res.t / units.HOUR
         for ax, sim, ana, name in ((row[0], res.lat_err_nmi, res.analytic_lat_nmi, "lat"),
                                    (row[1], res.lon_err_nmi, res.analytic_lon_nmi, "lon")):
@@ -129,7 +130,7 @@ def write_fig3(results, directory):
     grid = directory / "fig3.png"
     fig.savefig(grid, dpi=90)
     plt.close(fig)
-    return paths + [grid]
+    return [*paths, grid]
 
 
 def table1_check(results):

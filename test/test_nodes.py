@@ -27,9 +27,9 @@ from space_stable_ins.core.servo import ServoController, ServoGains  # noqa: E40
 from space_stable_ins.core.simulator import NavComputerCore, SensorSimulatorCore  # noqa: E402
 from space_stable_ins.nodes import adapters as ad  # noqa: E402
 from space_stable_ins.nodes import contract as tc  # noqa: E402
-from space_stable_ins.nodes.spinner import Spinner  # noqa: E402
 from space_stable_ins.nodes.lockstep import FlowAcker  # noqa: E402
 from space_stable_ins.nodes.params import default_scenario_file  # noqa: E402
+from space_stable_ins.nodes.spinner import Spinner  # noqa: E402
 
 IMU_DT = 1.0 / 200.0
 
@@ -153,7 +153,7 @@ def test_sensor_simulator_with_fake_consumer(ros_context, ssins_node, spin_until
     gyro_var, accel_var = scn.errors.sample_variances(IMU_DT)
     assert gyro_var[0] == pytest.approx((1e-5 * units.DEG_PER_SQRT_HOUR) ** 2 / IMU_DT)
     core = SensorSimulatorCore(scn)
-    for k, (m, a) in enumerate(zip(imus, col[tc.TOPIC_GIMBAL_ANGLES])):
+    for k, (m, a) in enumerate(zip(imus, col[tc.TOPIC_GIMBAL_ANGLES], strict=True)):
         s = core.step(ideal_servo=True)
         if k % 97 == 0 or k == n - 1:
             assert m.header.frame_id == "stable_element"
@@ -244,7 +244,7 @@ def test_mechanization_matches_core_and_survives_bad_input(ros_context, ssins_no
     # the fix covariance: core.covariance.FixCovariance of the scenario at the same times (the whole table
     # computed ahead here; the node's grows on demand: the same values, test_covariance.py)
     fix_cov = FixCovariance(scn)
-    for fix, vel, att, (out, euler) in zip(fixes, vels, atts, expected):
+    for fix, vel, att, (out, euler) in zip(fixes, vels, atts, expected, strict=True):
         assert ad.stamp_to_sec(fix.header.stamp) == pytest.approx(out.t, abs=1e-9)
         assert fix.latitude == pytest.approx(math.degrees(out.llh[0]), abs=1e-9)
         assert fix.longitude == pytest.approx(math.degrees(out.llh[1]), abs=1e-9)
@@ -362,8 +362,8 @@ def test_error_monitor_errors_and_summary(ros_context, ssins_node, spin_until, t
     ana = np.array([ad.vec(m.vector) for m in col[tc.TOPIC_ERROR_ANALYTIC]])
     assert errs.shape == ana.shape == (n, 3)
     truth_llh = (math.radians(40.0), math.radians(116.3), -100.0)
-    north, east, up = batch.position_errors_m((np.radians(40.0 + dlat), np.radians(116.3 + dlon), -99.5 + 0 * t),
-                                              truth_llh)
+    north, east, _up = batch.position_errors_m((np.radians(40.0 + dlat), np.radians(116.3 + dlon), -99.5 + 0 * t),
+                                               truth_llh)
     np.testing.assert_allclose(errs[:, 0], north, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(errs[:, 1], east, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(errs[:, 2], 0.5, atol=1e-9)

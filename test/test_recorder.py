@@ -33,7 +33,7 @@ TOPICS = ["/ssins/imu", "/ssins/gimbal/angles", "/ssins/nav/fix", "/clock", "/ss
 
 
 def stamp_ns(k):
-    return int(round((k + 1) * DT * 1e9))
+    return round((k + 1) * DT * 1e9)
 
 
 class Publisher:
@@ -46,6 +46,7 @@ class Publisher:
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import Imu, NavSatFix
         from std_msgs.msg import Header, String
+
         from space_stable_ins.nodes import contract as tc
         self.node = rclpy.create_node("test_publisher", context=ctx)
         self.executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
@@ -108,7 +109,7 @@ class Publisher:
 
 
 def start_recorder(ssins_node, bag, **params):
-    p = {"output": str(bag), "topics": TOPICS + ["/ssins/flow/ack"], "ack_every": 20,
+    p = {"output": str(bag), "topics": [*TOPICS, "/ssins/flow/ack"], "ack_every": 20,
          "wait_for": ["/ssins/imu", "/ssins/gimbal/angles", "/ssins/nav/fix", "/clock", "/diagnostics"]}
     p.update(params)
     return ssins_node("bag_recorder", params=p)
@@ -123,6 +124,7 @@ def handshake(pub, proc, spin_until):
 def read_rosbags(bag):
     """{topic: [(bag timestamp, decoded message)]} and custom_data, with rosbags."""
     from rosbags.rosbag2 import Reader
+
     from space_stable_ins.bags.typestore import get_typestore
     store = get_typestore()
     out = {}

@@ -33,8 +33,8 @@ from space_stable_ins.core.noise import CHUNK_S  # noqa: E402
 from space_stable_ins.core.simulator import NavComputerCore, SensorSimulatorCore  # noqa: E402
 from space_stable_ins.nodes import adapters as ad  # noqa: E402
 from space_stable_ins.nodes import contract as tc  # noqa: E402
-from space_stable_ins.nodes.spinner import Spinner  # noqa: E402
 from space_stable_ins.nodes.params import default_scenario_file  # noqa: E402
+from space_stable_ins.nodes.spinner import Spinner  # noqa: E402
 
 RATE = 100.0                 # Hz, raw data and IMU
 RAW_H = 0.02                 # 7200 raw samples
@@ -94,7 +94,7 @@ def test_graph_with_replay_matches_batch(raw_bag, tmp_path, ros_context, ssins_n
 
     # the drift samples: exactly the batch engine's extra_gyro_noise rows, in order, none missing
     noise = replay_bag.make_extra_gyro_noise(scn.replay, scn.imu_rate, scn.duration)
-    n_chunk = int(round(CHUNK_S * scn.imu_rate))
+    n_chunk = round(CHUNK_S * scn.imu_rate)
     expected = noise(0, n_chunk)[:n]                 # the batch engine's chunk 0 (the whole run)
     assert len(drifts) == n, rep.describe()
     assert [ad.sample_index(m.header.stamp, 1 / RATE) for m in drifts] == list(range(n))

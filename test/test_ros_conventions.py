@@ -43,7 +43,7 @@ def test_a_graph_bag_spans_the_sim_duration_only(ssins_graph):
     run = ssins_graph(SHORT)
     s = runbag.summary(run.bag)
     duration_s = run.scenario.duration
-    assert 0 <= s.first_ns and s.last_ns <= duration_s * 1e9 + 1, (s.first_ns, s.last_ns)
+    assert s.first_ns >= 0 and s.last_ns <= duration_s * 1e9 + 1, (s.first_ns, s.last_ns)
     diag = [ns for topic, ns, _ in reader.iter_raw(run.bag, {tc.TOPIC_DIAGNOSTICS})]
     assert diag and max(diag) <= duration_s * 1e9 + 1 and max(diag) >= 0.9 * duration_s * 1e9, diag
     # the consumers finished at the end of stream by themselves (exit 0), the summary says OK
@@ -53,7 +53,7 @@ def test_a_graph_bag_spans_the_sim_duration_only(ssins_graph):
 
 def test_graph_defaults_need_no_arguments(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    scn, scenario_file, record, summary, log_dir = prepare(GraphOptions())
+    scn, scenario_file, record, _summary, _log_dir = prepare(GraphOptions())
     assert scn.name == "default" and Path(scenario_file) == config_path("default.yaml").resolve()
     assert record.parent == Path("out") and record.name.startswith("default-")
 
@@ -223,11 +223,13 @@ def test_a_rate_2_play_on_a_busy_machine_gives_the_bags_fixes_or_is_not_ok(ssins
     assert monitor.wait(30.0) in (0, 3), monitor.describe()
     assert "Traceback" not in mech.log() + monitor.log()
     nav = run.nav
-    expected = list(zip(np.round(nav.t * 1e9).astype(np.int64), nav["latitude"], nav["longitude"], nav["altitude"]))
+    expected = list(zip(np.round(nav.t * 1e9).astype(np.int64), nav["latitude"], nav["longitude"], nav["altitude"],
+                        strict=True))
     if mech_exit == 0:
         assert len(got) == len(expected) == run.scenario.n_nav, (len(got), len(expected))
-        worst = max(max(abs(a - b) for a, b in zip(g[1:], e[1:])) for g, e in zip(got, expected))
-        assert max(abs(g[0] - int(e[0])) for g, e in zip(got, expected)) < 1000      # the same stamps
+        worst = max(max(abs(a - b) for a, b in zip(g[1:], e[1:], strict=True))
+                    for g, e in zip(got, expected, strict=True))
+        assert max(abs(g[0] - int(e[0])) for g, e in zip(got, expected, strict=True)) < 1000      # the same stamps
         assert worst < 1e-9, f"exit 0 with fixes off the bag's by {worst:g}"
     else:
         assert mech_exit == 3, mech.describe()

@@ -19,22 +19,37 @@ the top-level records of a file come from its ``StreamReader``; chunk CRCs are c
 decompressed, its CRC checked and every inner record walked; a damaged chunk is named and left out.
 """
 
+import contextlib
 import dataclasses
 import os
 import struct
 import zlib
 from collections import defaultdict
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
+from typing import Any, BinaryIO
 
 import numpy as np
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
-from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message, Metadata,
-                          MetadataIndex, Schema, Statistics, SummaryOffset)
 from mcap.reader import SeekingReader
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 from numba import njit
 
@@ -121,7 +136,7 @@ def _decompress(data, compression):
     try:
         if compression == "zstd":
             try:
-                from compression import zstd           # Python >= 3.14
+                from compression import zstd  # Python >= 3.14
             except ImportError:
                 from backports import zstd
             return zstd.decompress(data)
@@ -143,7 +158,7 @@ def chunk_data(chunk: Chunk) -> np.ndarray:
         data = stream.read(n)
     except CRCValidationError:
         raise Damaged("CRC mismatch: the chunk's bytes are not the ones written") from None
-    except READ_ERRORS + (RuntimeError,) as exc:     # lz4 raises RuntimeError on corrupt frames
+    except (*READ_ERRORS, RuntimeError) as exc:     # lz4 raises RuntimeError on corrupt frames
         raise Damaged(f"cannot decompress the {chunk.compression} chunk: {exc}") from None
     if n != chunk.uncompressed_size:
         raise Damaged(f"uncompressed size {n} != {chunk.uncompressed_size}")
@@ -154,7 +169,7 @@ def _chunk_length(chunk):
     return 8 * 3 + 4 + 4 + len(chunk.compression.encode()) + 8 + len(chunk.data)
 
 
-def records(path, fh=None):
+def records(path: str | Path, fh: BinaryIO | None = None) -> Iterator[tuple[Any, int, int]]:
     """``(record, start, end)`` of the top-level records of the MCAP file ``path`` (chunks not opened).
 
     A closed file is read through its summary by the library's ``SeekingReader`` (header, schemas,
@@ -166,17 +181,12 @@ def records(path, fh=None):
     ``StreamReader`` up to the footer; a truncated or damaged record there ends the iteration with
     :class:`Truncated`.  Raises BagFormatError when the file is no MCAP."""
     path = Path(path)
-    own = fh is None
-    fh = open(path, "rb") if own else fh
-    try:
+    with open(path, "rb") if fh is None else contextlib.nullcontext(fh) as fh:     # a caller's file stays open
         size = os.fstat(fh.fileno()).st_size
         if size < 8 or fh.read(8) != MAGIC:
             raise BagFormatError(f"{path}: not an MCAP file (bad magic bytes)")
         indexed = _summary(fh, size)
         yield from (_indexed(fh, size, *indexed) if indexed else _linear(fh, size))
-    finally:
-        if own:
-            fh.close()
 
 
 def _summary(fh, size):
@@ -245,7 +255,7 @@ def _linear(fh, size):
 class Truncated(Exception):
     """The MCAP file holds no whole record from ``offset`` on."""
 
-    def __init__(self, offset, size, cause):
+    def __init__(self, offset: int, size: int, cause: str) -> None:
         self.offset, self.size, self.why = offset, size, _describe(cause)
         super().__init__(f"no whole MCAP record at offset {offset} of {size} bytes ({self.why})")
 
@@ -306,7 +316,8 @@ class _Collector:
         return out
 
 
-def read_topics(path, topics, progress=None, sink=None) -> dict:
+def read_topics(path: str | Path, topics: Iterable[str], progress: Callable[[float], None] | None = None,
+                sink: Callable[[str, np.ndarray, np.ndarray, np.ndarray], None] | None = None) -> dict:
     """Messages of ``topics`` in the MCAP file ``path``, in file order (not sorted).
 
     Without ``sink``: ``{topic: (log_times int64 (n,), M uint8 (n, width), lengths (n,))}``.  With
@@ -369,7 +380,7 @@ class McapScan:
     """What an MCAP file holds, as far as it is whole (:func:`scan`)."""
     path: Path
     size: int
-    header: Header = None
+    header: Header | None = None
     header_end: int = 0
     schemas: dict = field(default_factory=dict)       # id -> Schema
     channels: dict = field(default_factory=dict)      # id -> Channel
@@ -430,14 +441,41 @@ def _scan_chunk(scan, rec, start, end, keep):
         a, b = scan.spans.get(c, (int(pairs[0, 0]), int(pairs[-1, 0])))
         scan.spans[c] = (min(a, int(pairs[0, 0])), max(b, int(pairs[-1, 0])))
         if scan.channels[c].topic in keep:
-            scan.small.setdefault(c, []).extend(bytes(arr[o:o + n]) for o, n in zip(doff[sel], dlen[sel]))
+            scan.small.setdefault(c, []).extend(bytes(arr[o:o + n]) for o, n in zip(doff[sel], dlen[sel], strict=True))
     t0, t1 = (int(log.min()), int(log.max())) if len(log) else (rec.message_start_time, rec.message_end_time)
     if len(log):
         scan.t_min, scan.t_max = min(scan.t_min, t0), max(scan.t_max, t1)
     scan.chunks.append(ChunkEntry(start, end, t0, t1, index))
 
 
-def scan(path, keep=()) -> McapScan:
+def _scan_record(out: McapScan, rec, start: int, end: int, keep: set, skipped: dict) -> None:
+    """One top-level record of :func:`scan` into ``out`` (a DataEnd sets ``out.complete``)."""
+    if isinstance(rec, Header):
+        out.header, out.header_end = rec, end
+    elif isinstance(rec, Damaged):
+        out.damaged.append(f"{out.path.name}: the damaged chunk at offset {start} ({rec})")
+    elif isinstance(rec, Chunk):
+        try:
+            _scan_chunk(out, rec, start, end, keep)
+        except Damaged as exc:
+            out.damaged.append(f"{out.path.name}: the damaged chunk at offset {start} ({exc})")
+    elif isinstance(rec, Schema):
+        out.schemas.setdefault(rec.id, rec)
+        if start >= 0:                  # in the data section, not (only) in the summary
+            out.outside.add(("schema", rec.id))
+    elif isinstance(rec, Channel):
+        out.channels.setdefault(rec.id, rec)
+        if start >= 0:
+            out.outside.add(("channel", rec.id))
+    elif isinstance(rec, Metadata):
+        out.metadata[rec.name] = dict(rec.metadata)
+    elif isinstance(rec, DataEnd):
+        out.complete = True
+    elif isinstance(rec, Message):
+        skipped["message"] += 1
+
+
+def scan(path: str | Path, keep: Iterable[str] = ()) -> McapScan:
     """:class:`McapScan` of the MCAP file ``path``: every record read by the library up to the data
     end (or the first one that is not whole), every chunk checked (CRC, every inner record whole,
     every message on a known channel); a damaged chunk is named in ``damaged`` and left out.  The
@@ -446,35 +484,14 @@ def scan(path, keep=()) -> McapScan:
     size = path.stat().st_size
     out = McapScan(path, size)
     keep = set(keep)
-    skipped = defaultdict(int)
+    skipped: defaultdict[str, int] = defaultdict(int)
     try:
         with open(path, "rb") as fh:
             for rec, start, end in records(path, fh):
                 out.end = max(out.end, end)
-                if isinstance(rec, Header):
-                    out.header, out.header_end = rec, end
-                elif isinstance(rec, Damaged):
-                    out.damaged.append(f"{path.name}: the damaged chunk at offset {start} ({rec})")
-                elif isinstance(rec, Chunk):
-                    try:
-                        _scan_chunk(out, rec, start, end, keep)
-                    except Damaged as exc:
-                        out.damaged.append(f"{path.name}: the damaged chunk at offset {start} ({exc})")
-                elif isinstance(rec, Schema):
-                    out.schemas.setdefault(rec.id, rec)
-                    if start >= 0:                  # in the data section, not (only) in the summary
-                        out.outside.add(("schema", rec.id))
-                elif isinstance(rec, Channel):
-                    out.channels.setdefault(rec.id, rec)
-                    if start >= 0:
-                        out.outside.add(("channel", rec.id))
-                elif isinstance(rec, Metadata):
-                    out.metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, DataEnd):
-                    out.complete = True
+                _scan_record(out, rec, start, end, keep, skipped)
+                if out.complete:
                     break
-                elif isinstance(rec, Message):
-                    skipped["message"] += 1
             if out.complete:                    # the summary: read to the footer and the end magic
                 fh.seek(max(0, size - 8))
                 out.summary = fh.read(8) == MAGIC
@@ -488,7 +505,7 @@ def scan(path, keep=()) -> McapScan:
     return out
 
 
-def read_chunk(fh, entry: ChunkEntry) -> Chunk:
+def read_chunk(fh: BinaryIO, entry: ChunkEntry) -> Chunk:
     """The Chunk record of ``entry`` read again from the open file."""
     fh.seek(entry.start + 9)
     return Chunk.read(ReadDataStream(fh))
@@ -507,7 +524,7 @@ class McapWriter:
     (``ssins bag repair`` restores it).
     """
 
-    def __init__(self, fh, compression: str = "") -> None:
+    def __init__(self, fh: BinaryIO, compression: str = "") -> None:
         if compression not in ("", "zstd"):
             raise ValueError(f"unsupported compression {compression!r}")
         self.fh = fh
@@ -562,7 +579,7 @@ class McapWriter:
         self.counts[cid] += 0
         return cid
 
-    def write(self, cid: int, log_time: int, data) -> None:
+    def write(self, cid: int, log_time: int, data: bytes) -> None:
         """One message (the recorder's path)."""
         buf = self._buf
         self._index[cid].append((log_time, buf.count))

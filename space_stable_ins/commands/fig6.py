@@ -33,6 +33,7 @@ and 1 h runs) for tests.
 ``func=run_fig6``); the ``reproduce`` command wires it as ``ssins reproduce fig6``.
 """
 
+import argparse
 import copy
 import json
 import sys
@@ -50,7 +51,7 @@ LEVEL_A, LEVEL_B = 0.01, 0.0001           # deg/h, Sect. 5.2
 _GYRO_RANDOM = ("arw_deg_sqrt_h", "bias_instability_deg_h", "bias_instability_tau_s", "rrw_deg_h_sqrt_h")
 
 
-def add_fig6_arguments(parser):
+def add_fig6_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--out", default="out/fig6", help="output directory (default out/fig6)")
     parser.add_argument("--raw", default=None,
                         help="raw-data bag (default: synthesise a 7-h 200-Hz record into --out)")
@@ -107,9 +108,9 @@ def _accuracy_text(s):
     return f"1 nmile per {h:.3g} h{days}"
 
 
-def run_fig6(args):
-    from ..bags.reader import read_series
+def run_fig6(args: argparse.Namespace) -> int:
     from ..bags import replay as replay_bag
+    from ..bags.reader import read_series
     from ..core import rawdata
     from ..core import units as u
     from .raw import Progress
@@ -137,8 +138,10 @@ def run_fig6(args):
                                   progress=Progress("synth", 0.25, enabled=not quiet))
     noise_a = replay_bag.make_extra_gyro_noise(_replay_cfg(args, bag, LEVEL_A), scn_a.imu_rate, scn_a.duration)
     noise_b = replay_bag.make_extra_gyro_noise(_replay_cfg(args, bag, LEVEL_B), scn_b.imu_rate, scn_b.duration)
-    print(noise_a.report.format())
-    fields = sorted({f for f, _ in noise_a.report.axes.values()})
+    report = noise_a.report
+    assert report is not None               # bags.replay.load gives its ReplayNoise a report
+    print(report.format())
+    fields = sorted({f for f, _ in report.axes.values()})
     series = read_series(bag, args.topic, fields)
     _plot_raw(series, out / "fig5_raw.png", u)
     # --- runs
@@ -201,11 +204,11 @@ def _plot_raw(series, path, u):
     plt = _plt()
     t = (series.t_ns - series.t_ns[0]) * 1e-9
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
-    m1 = max(1, int(round(1.0 / dt)))
-    m60 = max(1, int(round(60.0 / dt)))
+    m1 = max(1, round(1.0 / dt))
+    m60 = max(1, round(60.0 / dt))
     names = list(series.values)
     fig, axes = plt.subplots(len(names), 1, figsize=(9, 2.6 * len(names) + 0.8), sharex=True, squeeze=False)
-    for ax, name in zip(axes[:, 0], names):
+    for ax, name in zip(axes[:, 0], names, strict=True):
         y = series.values[name] / u.DEG_PER_HOUR
         ax.plot(_block_mean(t, m1) / 3600, _block_mean(y, m1), lw=0.3, color="0.6", label="1-s mean")
         ax.plot(_block_mean(t, m60) / 3600, _block_mean(y, m60), lw=1.0, color="C0", label="60-s mean")

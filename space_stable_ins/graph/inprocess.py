@@ -13,6 +13,7 @@ its :class:`~report.graph_run.GraphResult`, as the multi-process launcher gives 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import resource
@@ -22,8 +23,15 @@ from typing import Any
 
 from ..nodes import contract as t
 from ..nodes.process import EXIT_INCOMPLETE, Finished, NodeParameterError, NodeRuntimeError, Stopped
-from ..report.graph_run import (GraphResult, judge, read_recorder_report, summary_ready, take_diagnostics,
-                                take_errors, write_summary)
+from ..report.graph_run import (
+    GraphResult,
+    judge,
+    read_recorder_report,
+    summary_ready,
+    take_diagnostics,
+    take_errors,
+    write_summary,
+)
 from .domain import DomainError, lease_domain, new_run_id
 from .launch import FAST_DDS_PROFILE, graph_env, node_specs, run_members
 from .options import RECORDER, SIMULATOR, START_ORDER, GraphError, GraphOptions, prepare, with_replay
@@ -403,12 +411,10 @@ class InProcessGraph:
             first = next(iter(self.spinners.values()), None)
             if first is not None:
                 first.shutdown()            # the executor all the nodes share
-            for node in list(self.nodes.values()) + [self._capture_node]:
+            for node in [*self.nodes.values(), self._capture_node]:
                 if node is not None:
-                    try:
+                    with contextlib.suppress(Exception):        # best effort at teardown
                         node.destroy_node()
-                    except Exception:       # noqa: BLE001 - best effort at teardown
-                        pass
             if self.ctx is not None:
                 rclpy.try_shutdown(context=self.ctx)
                 self.ctx.destroy()          # the participant leaves the domain now, not at garbage collection

@@ -17,7 +17,7 @@ from ..resources import config_path, scenario_path
 
 SIMULATOR, RECORDER, REPLAY, PLAY = t.SIMULATOR, t.RECORDER, t.REPLAY, t.PLAY
 CONSUMER_NODES = (t.CONTROLLER, t.MECHANIZATION, t.MONITOR)
-NODES = (SIMULATOR,) + CONSUMER_NODES + (RECORDER,)
+NODES = (SIMULATOR, *CONSUMER_NODES, RECORDER)
 START_ORDER = (RECORDER, t.MONITOR, t.MECHANIZATION, t.CONTROLLER, REPLAY, PLAY, SIMULATOR)
 PACINGS = ("lockstep", "realtime")
 
@@ -28,9 +28,9 @@ class GraphError(Exception):
 
 @dataclass
 class GraphOptions:
-    scenario_file: str = None          # default: the played bag's scenario (play), else config/default.yaml
+    scenario_file: str | None = None   # default: the played bag's scenario (play), else config/default.yaml
     record: str = None                 # default: out/<scenario>-<time>
-    hours: float = None
+    hours: float | None = None
     storage: str = "mcap"
     domain_id: int = None              # default: an exported ROS_DOMAIN_ID, else a free domain
     imu_rate: float = None
@@ -45,7 +45,7 @@ class GraphOptions:
     force: bool = False
     executables: dict = None           # node name -> argv prefix (stand-ins, users' nodes); default: console scripts
     extra_nodes: dict = None           # more nodes to supervise: name -> argv (get the run's common parameters)
-    node_params: dict = None           # node name -> {parameter: value}, added to the defaults
+    node_params: dict | None = None    # node name -> {parameter: value}, added to the defaults
     progress_every: float = 3.0
     finish_timeout: float = 60.0
     stop_timeout: float = 10.0
@@ -81,7 +81,7 @@ def prepare(opts):
     """
     if opts.pacing not in PACINGS:
         raise GraphError(f"--pacing must be one of {list(PACINGS)}, got {opts.pacing!r}")
-    allowed = set(NODES + (REPLAY, PLAY))
+    allowed = {*NODES, REPLAY, PLAY}
     producer = PLAY if opts.play else SIMULATOR
     if opts.nodes is not None and not ({producer, RECORDER} <= set(opts.nodes) <= allowed):
         raise GraphError(f"nodes must include {producer} and {RECORDER} and be among {sorted(allowed)}")
@@ -154,8 +154,8 @@ def check_node_params(node_params):
     node starts: one GraphError naming the first problem (a user's replacement node declares its own)."""
     import importlib
     for node, values in node_params.items():
-        if node not in NODES + (REPLAY, PLAY):
-            raise GraphError(f"--param {node}.*: no node {node!r}; nodes: {', '.join(sorted(NODES + (REPLAY, PLAY)))}")
+        if node not in (*NODES, REPLAY, PLAY):
+            raise GraphError(f"--param {node}.*: no node {node!r}; nodes: {', '.join(sorted((*NODES, REPLAY, PLAY)))}")
         specs = importlib.import_module(f"space_stable_ins.nodes.{node}").PARAMS
         for name, value in values.items():
             problems = check_values(specs, {name: value})

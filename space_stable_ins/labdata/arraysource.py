@@ -96,7 +96,7 @@ class _NpyStream:
         if len(raw) != m * self.row_items * self.dtype.itemsize:
             raise ImportOptionError(f"the array is truncated: {self.n} rows announced, fewer stored")
         self._at = b
-        return np.frombuffer(raw, self.dtype).reshape((m,) + tuple(self.shape[1:]))
+        return np.frombuffer(raw, self.dtype).reshape((m, *self.shape[1:]))
 
 
 class ArraySource:
@@ -138,7 +138,7 @@ class ArraySource:
     def _open_npy(self):
         if self.dataset:
             raise ImportOptionError("--dataset is for .npz and HDF5 files; a .npy file holds one array")
-        f = open(self.path, "rb")
+        f = open(self.path, "rb")     # noqa: SIM115 -- read as the source streams, closed by its closers
         self._closers.append(f.close)
         self._single(_NpyStream(f, self.path), "1", self.path)
 
@@ -208,7 +208,7 @@ class ArraySource:
             if units is not None:
                 units = [_text(x) for x in np.atleast_1d(units)]
                 if len(units) == len(self.labels):
-                    self.units = dict(zip(self.labels, units))
+                    self.units = dict(zip(self.labels, units, strict=True))
         elif units is not None and obj.ndim == 1 and not obj.dtype.names:
             self.units = {self.labels[0]: _text(units)}
         self.n = int(obj.shape[0])

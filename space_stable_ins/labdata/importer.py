@@ -26,8 +26,17 @@ from ..bags.cdr import StampedEncoder
 from ..bags.errors import BagWriteError
 from ..bags.writer import BagWriter, check_new_bag_path, is_bag_dir
 from ..core import rawchecks
-from ..core.rawimport import (RATE_UNITS, SI_UNIT, TIME_UNITS, VOLT_UNITS, ColumnCal, ImportOptionError,
-                              rate_calibration, resolve_unit, split_header_unit)
+from ..core.rawimport import (
+    RATE_UNITS,
+    SI_UNIT,
+    TIME_UNITS,
+    VOLT_UNITS,
+    ColumnCal,
+    ImportOptionError,
+    rate_calibration,
+    resolve_unit,
+    split_header_unit,
+)
 
 #: custom_data key of the import record (YAML mapping)
 IMPORT_KEY = "ssins.import"
@@ -199,19 +208,36 @@ def parse_start(text: str | None) -> int:
             raise ImportOptionError(f"--start {text!r}: give seconds since the Unix epoch or an ISO 8601 "
                                     f"time (2024-03-01T12:00:00Z)") from None
         if d.tzinfo is None:
-            d = d.replace(tzinfo=dt.timezone.utc)
+            d = d.replace(tzinfo=dt.UTC)
         v = d.timestamp()
     if not math.isfinite(v):
         raise ImportOptionError(f"--start {text!r} is not finite")
-    return int(round(v * 1e9))
+    return round(v * 1e9)
 
 
 def iso(ns: int) -> str:
-    return dt.datetime.fromtimestamp(ns * 1e-9, dt.timezone.utc).isoformat().replace("+00:00", "Z")
+    return dt.datetime.fromtimestamp(ns * 1e-9, dt.UTC).isoformat().replace("+00:00", "Z")
 
 
 def _per_axis(d, axis):
     return d.get(axis, d.get("*"))
+
+
+def _time_column(o: ImportOptions, labels, src) -> tuple:
+    """``(time column index, time ns per unit, its unit note)``; all None with a sample rate instead."""
+    if o.time is None:
+        if o.rate_hz is None:
+            raise ImportOptionError("no time: give the time column with --time COL, or the sample rate with "
+                                    "--rate HZ (and --start)")
+        return None, None, None
+    tcol = resolve_column(o.time, labels, "--time")
+    lab = labels[tcol]
+    hunit = src.units.get(lab)
+    if hunit is None and o.time_unit is None:
+        unit, tnote = "s", "default"
+    else:
+        unit, tnote = resolve_unit(lab, hunit, o.time_unit, allowed=tuple(TIME_UNITS), what="--time")
+    return tcol, TIME_UNITS[unit], f"{column_label(tcol, labels, src)} in {unit} ({tnote})"
 
 
 def plan_columns(o: ImportOptions, src) -> tuple:
@@ -235,21 +261,7 @@ def plan_columns(o: ImportOptions, src) -> tuple:
     for key in list(o.units) + list(o.scale) + list(o.offset):
         if key != "*" and key not in axes:
             raise ImportOptionError(f"a unit, scale or offset is given for axis {key!r}, which no column feeds")
-    tcol = tunit_ns = None
-    tnote = None
-    if o.time is not None:
-        tcol = resolve_column(o.time, labels, "--time")
-        lab = labels[tcol]
-        hunit = src.units.get(lab)
-        if hunit is None and o.time_unit is None:
-            unit, tnote = "s", "default"
-        else:
-            unit, tnote = resolve_unit(lab, hunit, o.time_unit, allowed=tuple(TIME_UNITS), what="--time")
-        tunit_ns = TIME_UNITS[unit]
-        tnote = f"{column_label(tcol, labels, src)} in {unit} ({tnote})"
-    elif o.rate_hz is None:
-        raise ImportOptionError("no time: give the time column with --time COL, or the sample rate with --rate HZ "
-                                "(and --start)")
+    tcol, tunit_ns, tnote = _time_column(o, labels, src)
     cals, cols = [], []
     for a in AXES:
         if a not in axes:

@@ -34,8 +34,19 @@ from . import contract as t
 from .adapters import cdr_frame_id, cdr_stamp_ns, index_of_ns
 from .guard import InputGuard
 from .lockstep import FlowAcker
-from .params import (FRAME_PARAMS, RUN_ID, RUN_MEMBERS, RUN_PARAMS, NodeParameterError, Param, check_unknown_parameters,
-                     declare, declare_all, declare_frames, explicit_parameters)
+from .params import (
+    FRAME_PARAMS,
+    RUN_ID,
+    RUN_MEMBERS,
+    RUN_PARAMS,
+    NodeParameterError,
+    Param,
+    check_unknown_parameters,
+    declare,
+    declare_all,
+    declare_frames,
+    explicit_parameters,
+)
 from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node, stop_requested, stop_signal_name
 from .roster import RunRoster
 from .spinner import Spinner, steady_clock
@@ -51,7 +62,7 @@ DEFAULT_COMPLETE_TOPICS = [x for x in t.SAMPLE_STAMPED_TOPICS if x not in (t.TOP
 #: topics the standard graph publishes from the start: wait for a matched publisher before hello
 #: (the platform topics only exist with a ``platform:`` scenario: matched when the simulator has them)
 DEFAULT_WAIT_FOR = [x for x in DEFAULT_TOPICS
-                    if x not in (t.TOPIC_SCENARIO, t.TOPIC_REPLAY_GYRO, t.TOPIC_RUN) + t.PLATFORM_TOPICS]
+                    if x not in (t.TOPIC_SCENARIO, t.TOPIC_REPLAY_GYRO, t.TOPIC_RUN, *t.PLATFORM_TOPICS)]
 #: taken even when not recorded: the acks follow the IMU stream, the checks and the final ack the scenario
 TAKEN_TOPICS = (t.TOPIC_IMU, t.TOPIC_SCENARIO)
 #: the checked types: their float64 fields follow each other (offsets from bags/cdr.py)
@@ -288,7 +299,7 @@ class BagRecorder(Node):
             write(data)
             acks = self.topic_acks.get(topic)
             if acks is not None and not self._stopping:
-                try:
+                try:            # noqa: SIM105 -- per message: cheaper than entering contextlib.suppress
                     acks.seen(cdr_stamp_ns(data))
                 except (ValueError, IndexError, struct.error):
                     pass                # counted by the write above

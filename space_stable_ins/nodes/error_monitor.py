@@ -5,6 +5,7 @@ batch engine's math, ``core.batch.position_errors_m``) and the Eq. (12) predicti
 running summary (keys as ``BatchResult.summary()``) on ``/diagnostics`` and in ``summary_file``.
 """
 
+import contextlib
 import json
 import math
 import os
@@ -183,7 +184,7 @@ class ErrorMonitorNode(Node):
         vals.update(self.guard.diagnostic_values())
         vals.update(self.roster.diagnostic_values())
         self.pub_diag.publish(diagnostic_array(self, "ssins: navigation error", vals, level=level,
-                                               message=text, stamp_ns=int(round(self.t * 1e9))))
+                                               message=text, stamp_ns=round(self.t * 1e9)))
         self.write_summary(s)
 
     def write_summary(self, s=None):
@@ -197,10 +198,8 @@ class ErrorMonitorNode(Node):
                 json.dump(s, fh, indent=1)
             os.replace(tmp, path)
         except BaseException:
-            try:
+            with contextlib.suppress(OSError):
                 os.unlink(tmp)
-            except OSError:
-                pass
             raise
 
     def _on_end(self, end_ns):

@@ -7,11 +7,18 @@ import time
 import numpy as np
 
 from ..core import units
-from ..core.covariance import (N_STATES, R_, Propagator, horizontal_covariances, lat_east_matrix,
-                               sigmas_and_correlation, system)
+from ..core.covariance import (
+    N_STATES,
+    R_,
+    Propagator,
+    horizontal_covariances,
+    lat_east_matrix,
+    sigmas_and_correlation,
+    system,
+)
 from ..core.scenario import Scenario
 
-__all__ = ["system", "propagate", "joint_epoch_covariance", "compare", "format_comparison", "run_covariance"]
+__all__ = ["compare", "format_comparison", "joint_epoch_covariance", "propagate", "run_covariance", "system"]
 
 
 def _uniform_step(t: np.ndarray) -> float:
@@ -44,7 +51,7 @@ def joint_epoch_covariance(scn: Scenario, t: np.ndarray, epochs: list, draw: str
     H = np.zeros((2, N_STATES))
     H[:, R_] = units.to_nmile(lat_east_matrix(scn))
     out = np.zeros((2 * len(epochs), 2 * len(epochs)))
-    for i, (ki, Pi) in enumerate(zip(epochs, kept)):
+    for i, (ki, Pi) in enumerate(zip(epochs, kept, strict=True)):
         for j in range(i, len(epochs)):
             block = H @ np.linalg.matrix_power(Phi, epochs[j] - ki) @ Pi @ H.T
             out[2 * j:2 * j + 2, 2 * i:2 * i + 2] = block
@@ -73,7 +80,7 @@ def compare(mc_result: dict, cov: dict, lat: np.ndarray | None = None, lon: np.n
         out[f"{key}_final_ratio"] = float(ratio[-1])
         mean = np.asarray(mc_result["stats"][f"{key}_mean"])[keep]
         out[f"{key}_max_abs_mean_in_se"] = float(np.max(np.abs(mean) / (cv / np.sqrt(n))))
-    if lat is not None:
+    if lat is not None and lon is not None:
         from . import agreement
         out["agreement"] = agreement.check(t, lat, lon, cov)
     return out
@@ -96,7 +103,7 @@ def run_covariance(scn: Scenario, hours: float | None = None, step_s: float | No
     if hours is not None:
         scn = scn.with_changes(duration_h=float(hours))
     step = float(step_s or scn.output_interval)
-    t = np.arange(1, int(round(scn.duration / step)) + 1) * step
+    t = np.arange(1, round(scn.duration / step) + 1) * step
     cov = propagate(scn, t, draw)
     hours_ = t / units.HOUR
     marks = sorted(set(np.searchsorted(hours_, np.arange(24.0, hours_[-1] + 1e-9, 24.0)).tolist()) | {len(t) - 1})

@@ -76,7 +76,8 @@ def _arrays(values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return out
 
 
-def _decoded(msgtype: str, log_ns: np.ndarray, datas: list[bytes], what: str) -> tuple[np.ndarray, dict]:
+def _decoded(msgtype: str, log_ns: np.ndarray, datas: list[bytes],
+             what: str) -> tuple[np.ndarray | None, dict | None]:
     """(stamps s, {field: array}) of the serialized messages of one topic (the package's bulk codec)."""
     from ..bags import cdr
     from ..bags.typestore import get_typestore
@@ -86,10 +87,7 @@ def _decoded(msgtype: str, log_ns: np.ndarray, datas: list[bytes], what: str) ->
     M, lengths = cdr.stack_messages(datas)
     names = layout.numeric_fields()
     vals = cdr.decode(M, lengths, layout, names, what=what)
-    if "header.stamp.sec" in vals:
-        ns = cdr.stamps_ns(vals)
-    else:
-        ns = log_ns
+    ns = cdr.stamps_ns(vals) if "header.stamp.sec" in vals else log_ns
     vals = {k: v for k, v in vals.items() if not k.startswith("header.stamp.")}
     return ns * 1e-9, _arrays(vals)
 
@@ -112,7 +110,7 @@ def _deserialized(messages: list[Any], log_ns: np.ndarray) -> tuple[np.ndarray, 
         leaves(m, "", row)
         rows.append(row)
     stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec if hasattr(m, "header") else t * 1e-9
-                       for m, t in zip(messages, log_ns)])
+                       for m, t in zip(messages, log_ns, strict=True)])
     fields = {}
     for k in (rows[0] if rows else {}):
         if k.startswith("header.stamp."):
@@ -131,7 +129,7 @@ class BagData:
     def __init__(self, path: str | Path, topics: dict[str, tuple[str, int]] | None = None) -> None:
         self.path = Path(path)
         self._topics = topics
-        self._custom = None
+        self._custom: dict[str, str] | None = None
         self._cache: dict[str, TopicData] = {}
 
     def _info(self) -> None:
@@ -143,12 +141,14 @@ class BagData:
     def topics(self) -> dict[str, tuple[str, int]]:
         if self._topics is None:
             self._info()
+        assert self._topics is not None     # read by _info
         return self._topics
 
     @property
     def custom_data(self) -> dict[str, str]:
         if self._custom is None:
             self._info()
+        assert self._custom is not None     # read by _info
         return self._custom
 
     def topic(self, name: str, fields: list[str] | None = None) -> TopicData:
@@ -176,7 +176,7 @@ class BagData:
                 msgtype = self.topics[x][0]
                 log_ns = np.asarray(raw[x][0], np.int64)
                 stamps, fields = _decoded(msgtype, log_ns, raw[x][1], f"{self.path}: topic {x}")
-                if stamps is None:
+                if stamps is None or fields is None:
                     msgs = [m for _, _, m in reader.iter_messages(self.path, {x})]
                     stamps, fields = _deserialized(msgs, log_ns)
                 order = np.argsort(stamps, kind="stable")
