@@ -35,17 +35,23 @@ TABLE2_SERIES = ("lat_err_nmi", "lon_err_nmi", "analytic_lat_nmi", "analytic_lon
 
 @pytest.fixture(scope="module", params=[False, True], ids=["undamped", "damped"])
 def table2_runs(request, tmp_path_factory):
-    """The Table-2 runs (13 cases of 168 h), computed once per session: the first xdist worker to need
+    """The Table-2 runs (13 cases of 168 h, 1-Hz navigation), computed once per session: the first xdist worker to need
     them computes and stores their error series beside the workers' temporary directories, the other
-    waits for that file (a lock) and reads it; the run costs a minute of CPU."""
+    waits for that file (a lock) and reads it; the run costs about 15 s of CPU."""
     import fcntl
     from types import SimpleNamespace
-    shared = tmp_path_factory.getbasetemp().parent
+    import os
+    # under xdist the workers' directories share a parent that is this session's; alone, the parent
+    # holds earlier sessions (whose files may come from other code)
+    base = tmp_path_factory.getbasetemp()
+    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
     path = shared / f"table2_{'damped' if request.param else 'undamped'}.npz"
     with open(shared / f"{path.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not path.exists():
-            _, results = reproduce.run_table2(horizontal_damping=request.param)
+            # at 1 Hz: Eq. 14's agreement is that of 10 Hz (worst |sim - Eq.14| / tolerance 0.857 and 0.846,
+            # undamped and damped, at both rates), at a seventh of the CPU
+            _, results = reproduce.run_table2(horizontal_damping=request.param, nav_rate=1.0)
             np.savez(path.with_suffix(".tmp.npz"), **{f"{case}.{k}": getattr(res, k) for case, res in results.items()
                                                       for k in TABLE2_SERIES})
             path.with_suffix(".tmp.npz").rename(path)

@@ -18,7 +18,7 @@ def test_infer_latitude_from_table2():
 
 def test_table2_json_and_plots(tmp_path):
     out = tmp_path / "t2.json"
-    proc = subprocess.run([SSINS, "reproduce", "table2", "--hours", "30", "--json", str(out),
+    proc = subprocess.run([SSINS, "reproduce", "table2", "--hours", "30", "--nav-rate", "1", "--json", str(out),
                            "--plots", str(tmp_path / "fig")], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "eps_x" in proc.stdout and "paper" in proc.stdout
@@ -34,7 +34,7 @@ def test_table2_json_and_plots(tmp_path):
 
 
 def test_table1_check_finds_the_laws():
-    _, results = reproduce.run_table2(hours=72.0)
+    _, results = reproduce.run_table2(hours=72.0, nav_rate=1.0)     # the laws hold at 1 Hz as at 10 Hz
     for row in reproduce.table1_check(results):
         for axis in ("lat", "lon"):
             if row[f"{axis}_ratio"] is not None:
