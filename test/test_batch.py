@@ -39,8 +39,8 @@ def table2_runs(request, tmp_path_factory):
     them computes and stores their error series beside the workers' temporary directories, the other
     waits for that file (a lock) and reads it; the run costs about 15 s of CPU."""
     import fcntl
-    from types import SimpleNamespace
     import os
+    from types import SimpleNamespace
     # under xdist the workers' directories share a parent that is this session's; alone, the parent
     # holds earlier sessions (whose files may come from other code)
     base = tmp_path_factory.getbasetemp()

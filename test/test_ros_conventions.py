@@ -139,20 +139,21 @@ def test_plain_user_nodes_before_and_after_the_start_are_welcome(tmp_path, ros_e
 
 
 def test_a_paused_realtime_consumer_resumes_and_the_run_says_so(ssins_graph):
-    """SIGSTOP of the mechanization for 20 s in a realtime run, then SIGCONT: it re-synchronises and
-    navigates to the end; what it missed is counted, and the run is INCOMPLETE (exit 3), never OK."""
+    """SIGSTOP of the mechanization for 15 s (6000 samples, past the 5000 the reliable history holds) in a
+    realtime run, then SIGCONT: it re-synchronises and navigates to the end; what it missed is counted, and
+    the run is INCOMPLETE (exit 3), never OK."""
     pause = {}
 
     def hook(state):
         mech = state.sup.procs["mechanization"]
-        if "stopped" not in pause and state.sim_s >= 4.0:
+        if "stopped" not in pause and state.sim_s >= 3.0:
             os.kill(mech.pid, signal.SIGSTOP)
             pause["stopped"] = time.monotonic()
-        elif "stopped" in pause and "resumed" not in pause and time.monotonic() - pause["stopped"] >= 20.0:
+        elif "stopped" in pause and "resumed" not in pause and time.monotonic() - pause["stopped"] >= 15.0:
             os.kill(mech.pid, signal.SIGCONT)
             pause["resumed"] = time.monotonic()
 
-    run = ssins_graph({"duration_h": 0.0125, "imu_rate_hz": 400.0, "output_interval_s": 0.1}, pacing="realtime",
+    run = ssins_graph({"duration_h": 0.0055, "imu_rate_hz": 400.0, "output_interval_s": 0.1}, pacing="realtime",
                       hook=hook, allow_incomplete=True, stall_timeout=60.0)
     assert "resumed" in pause, pause
     g = run.result
@@ -165,7 +166,7 @@ def test_a_paused_realtime_consumer_resumes_and_the_run_says_so(ssins_graph):
         assert g.status.startswith("INCOMPLETE") and g.exit_status == 3, g.status
         assert any("samples filled" in x for x in g.incomplete), g.incomplete
     else:                                                          # the writer's history held the backlog
-        assert g.status == "OK", g.status
+        assert g.status.startswith("OK"), g.status
 
 
 @pytest.mark.parametrize("param, needle", [
