@@ -125,7 +125,8 @@ def run_tree(tree, root, label, args):
            "--scenario", str(Path(tree) / "config" / "default.yaml"), "--hours", str(args.hours),
            "--imu-rate", str(args.rate), "--nav-rate", "10", "--record", str(record)]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=root)
-    summaries = sorted(root.rglob(f"{label}*summary.json"))
+    # the run folder's (rosbag2 layout), or beside a single-file bag (older revisions)
+    summaries = sorted((root / label).glob("summary.json")) or sorted(root.glob(f"{label}*summary.json"))
     if not summaries:
         print(f"  {label}: no summary ({r.returncode}): {r.stdout[-500:]} {r.stderr[-500:]}")
         return 0.0, 0.0, False
