@@ -33,11 +33,12 @@ def one_line(exc):
 
 
 @functools.cache
-def build_parser():
-    """The ``ssins`` parser (built once per process: parsing does not change it)."""
+def build_parser(only: str | None = None) -> Parser:
+    """The ``ssins`` parser (built once per process: parsing does not change it); with ``only`` (a module of
+    COMMANDS) just that command's, so ``ssins report ...`` does not import the batch engine of the others."""
     parser = Parser(prog="ssins", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    for name in COMMANDS:
+    for name in COMMANDS if only is None else (only,):
         try:
             module = importlib.import_module(f"space_stable_ins.commands.{name}")
         except ModuleNotFoundError as exc:
@@ -45,22 +46,40 @@ def build_parser():
                 raise
             continue
         module.add_parser(sub)
+    if only is not None and not sub.choices:        # that command is not installed: the full list in the error
+        return build_parser()
     return parser
+
+
+def _command_module(argv: list[str] | None) -> str | None:
+    """The module of COMMANDS that argv's first word names (``run-default``: run_default), else None (``ssins
+    --help``, a typo: the full parser lists every command)."""
+    words = sys.argv[1:] if argv is None else argv
+    name = words[0].replace("-", "_") if words else ""
+    return name if name in COMMANDS and name.replace("_", "-") == words[0] else None
+
+
+USER_ERRORS = (("space_stable_ins.bags.errors", "BagError"), ("space_stable_ins.checks", "InputError"),
+               ("space_stable_ins.core.platform", "PlatformError"), ("space_stable_ins.core.scenario", "ScenarioError"))
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions printed as one line with exit status 2. Evaluated when one is raised, from the modules
+    loaded by then: a class whose module was never imported cannot have been raised, and a light command
+    (``ssins report``) does not import the numba-compiled platform model just to name its error."""
+    loaded = (getattr(sys.modules[module], name) for module, name in USER_ERRORS if module in sys.modules)
+    return (CommandError, FileNotFoundError, *loaded)
 
 
 def main(argv=None):
     try:
-        args = build_parser().parse_args(argv)      # imports every command module: Ctrl-C may come here
+        args = build_parser(_command_module(argv)).parse_args(argv)    # imports command modules: Ctrl-C may come here
     except KeyboardInterrupt:
         print("ssins: interrupted", file=sys.stderr)
         return 130
-    from .bags.errors import BagError
-    from .checks import InputError
-    from .core.platform import PlatformError
-    from .core.scenario import ScenarioError
     try:
         return args.func(args) or 0
-    except (CommandError, InputError, ScenarioError, FileNotFoundError, BagError, PlatformError) as exc:
+    except _user_errors() as exc:
         print(f"ssins {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:       # Ctrl-C in a long batch, study or Monte Carlo run
