@@ -1,18 +1,15 @@
 """Error attribution: the parts add up to the full run."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from space_stable_ins import cli
 from space_stable_ins.core import scenario
 from space_stable_ins.resources import config_path
 from space_stable_ins.studies import attribution
-
-SSINS = str(Path(sys.executable).parent / "ssins")
 
 
 def test_paper_budget_parts_add_up():
@@ -33,29 +30,28 @@ def test_random_sources_are_attributed_with_the_same_realisation():
     assert res["residual_relative"] < 1e-3
 
 
-def test_cli_attribute(tmp_path):
+def test_cli_attribute(tmp_path, capsys):
     out = tmp_path / "a.json"
-    proc = subprocess.run([SSINS, "attribute", str(config_path("paper_168h.yaml")), "--hours", "6", "--json",
-                           str(out), "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
+    rc = cli.main(["attribute", str(config_path("paper_168h.yaml")), "--hours", "2", "--json", str(out),
+                   "--out", str(tmp_path)])
+    text = capsys.readouterr()
+    assert rc == 0, text.err
     doc = json.loads(out.read_text())
     assert doc["kind"] == "attribution" and doc["rows"][-1]["source"] == "residual"
     assert all(Path(p).stat().st_size > 10000 for p in doc["plots"])
-    assert "which term eats the budget" in proc.stdout
-    proc = subprocess.run([SSINS, "attribute", str(tmp_path / "nope.yaml")], capture_output=True, text=True)
-    assert proc.returncode == 2 and "no such scenario file or bag" in proc.stderr
+    assert "which term eats the budget" in text.out
+    assert cli.main(["attribute", str(tmp_path / "nope.yaml")]) == 2
+    assert "no such scenario file or bag" in capsys.readouterr().err
 
 
-def test_attribute_a_recorded_run(tmp_path):
+def test_attribute_a_recorded_run(tmp_path, capsys):
     """A run's bag (here a batch bag of ssins run --record): its scenario and recorded error are used."""
     bag = tmp_path / "run"
-    proc = subprocess.run([SSINS, "run", str(config_path("paper_168h.yaml")), "--hours", "3", "--out",
-                           str(tmp_path), "--record", str(bag)], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
+    assert cli.main(["run", str(config_path("paper_168h.yaml")), "--hours", "1", "--out", str(tmp_path),
+                     "--record", str(bag)]) == 0, capsys.readouterr().err
     out = tmp_path / "a.json"
-    proc = subprocess.run([SSINS, "attribute", str(bag), "--json", str(out), "--out", str(tmp_path)],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
+    assert cli.main(["attribute", str(bag), "--json", str(out), "--out", str(tmp_path)]) == 0, \
+        capsys.readouterr().err
     doc = json.loads(out.read_text())
     assert doc["full_from"] == "recorded run" and doc["residual_relative"] < 1e-3
-    assert doc["hours"] == pytest.approx(3.0)
+    assert doc["hours"] == pytest.approx(1.0)
