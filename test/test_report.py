@@ -91,9 +91,8 @@ def pages(tmp_path_factory):
                "covariance": d / "cov.json", "attribution": d / "attr.json", "compare": d / "cmp.json",
                "run": d / "run", "bandwidth": d / "bw" / "bw.json"}
     out = {}
-    for kind, src in sources.items():
-        proc = subprocess.run([SSINS, "report", str(src)], capture_output=True, text=True, timeout=120)
-        assert proc.returncode == 0, (kind, proc.stderr)
+    for kind, src in sources.items():        # in this process: the console script is run by the bad-input test
+        _run(["report", str(src)])
         out[kind] = src / "report.html" if src.is_dir() else src.with_suffix(".html")
     return out
 
