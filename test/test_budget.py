@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from space_stable_ins import cli
 from space_stable_ins.core import units
 from space_stable_ins.studies import budget, physics, terms
 
@@ -53,12 +54,11 @@ def test_limits_checked_by_simulation():
     assert hi == pytest.approx(res["paper_set"]["max_radial_nmi_range"][1], rel=0.05)
 
 
-def test_cli_budget_json_sweep_and_physics(tmp_path):
+def test_cli_budget_json_sweep_and_physics(tmp_path, capsys):
     out = tmp_path / "b.json"
-    proc = subprocess.run([SSINS, "budget", "--target-nmi", "1", "--days", "7", "--lat", "20:60:40", "--no-check",
-                           "--physics", "--json", str(out), "--out", str(tmp_path)],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
+    rc = cli.main(["budget", "--target-nmi", "1", "--days", "7", "--lat", "20:60:40", "--no-check", "--physics",
+                   "--json", str(out), "--out", str(tmp_path)])
+    assert rc == 0, capsys.readouterr().err
     doc = json.loads(out.read_text())
     assert doc["kind"] == "budget"
     assert set(doc["single_term_limits"]) >= {"eps_x", "eps_y", "eps_z", "alpha_xz", "alpha_yz", "dS_z",
@@ -70,6 +70,7 @@ def test_cli_budget_json_sweep_and_physics(tmp_path):
     phys = json.loads((tmp_path / "b_physics.json").read_text())
     assert phys["kind"] == "physics" and {r["parameter"] for r in phys["rows"]} == {"dB_z", "L_x", "L_y",
                                                                                      "pump_power"}
+    # the console script in a fresh process: nothing else on stderr (a warning at import would be a line)
     proc = subprocess.run([SSINS, "budget", "--no-check", "--out", str(tmp_path), "--lat", "95"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
