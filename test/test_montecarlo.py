@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from space_stable_ins import cli
 from space_stable_ins.core import batch, batch_mc, noise, scenario
 from space_stable_ins.resources import config_path
 from space_stable_ins.studies import montecarlo
@@ -108,24 +109,24 @@ def test_statistics():
     assert np.allclose(s["radial_rms"], np.sqrt(2), rtol=0.03)
 
 
-def test_cli_montecarlo(tmp_path):
+def test_cli_montecarlo(tmp_path, capsys):
     out = tmp_path / "mc.json"
-    proc = subprocess.run([SSINS, "montecarlo", "--scenario", str(config_path("full_random.yaml")), "--runs", "4",
-                           "--hours", "0.5", "--covariance", "--json", str(out), "--out", str(tmp_path)],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
+    rc = cli.main(["montecarlo", "--scenario", str(config_path("full_random.yaml")), "--runs", "4", "--hours", "0.5",
+                   "--covariance", "--json", str(out), "--out", str(tmp_path)])
+    stdout = capsys.readouterr().out
+    assert rc == 0, stdout
     doc = json.loads(out.read_text())
     assert doc["kind"] == "montecarlo" and doc["runs"] == 4 and doc["executor"] == "in-process"
     assert len(doc["stats"]["radial_p95"]) == len(doc["t_s"]) == 30
     assert "covariance" in doc and Path(doc["plots"][0]).stat().st_size > 10000
     ag = doc["covariance"]["agreement"]                        # the verdict, with its false-alarm bound
-    assert ag["alpha"] == 0.01 and ag["epochs"] == 4 and ag["verdict"] in proc.stdout
+    assert ag["alpha"] == 0.01 and ag["epochs"] == 4 and ag["verdict"] in stdout
     assert doc["errors"]["gyro"]["arw_deg_sqrt_h"] == 1e-5      # the input error model, for the report
     assert "agree_within_3se" not in doc["covariance"]
     for bad in (["--runs", "0"], ["--runs", "2", "--hours", "-1"]):
-        proc = subprocess.run([SSINS, "montecarlo", "--scenario", str(config_path("full_random.yaml")), *bad],
-                              capture_output=True, text=True, timeout=60)
-        assert proc.returncode == 2 and "Traceback" not in proc.stderr, (bad, proc.stderr)
+        rc = cli.main(["montecarlo", "--scenario", str(config_path("full_random.yaml")), *bad])
+        err = capsys.readouterr().err
+        assert rc == 2 and "error:" in err and "Traceback" not in err, (bad, err)
 
 
 def test_cli_montecarlo_unreachable_scheduler():
