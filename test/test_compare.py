@@ -33,10 +33,12 @@ def _batch_bag(tmp_path, name, **changes):
     return tmp_path / name, res
 
 
-@pytest.fixture
-def two_runs(tmp_path):
-    a, ra = _batch_bag(tmp_path, "undamped.mcap")
-    b, rb = _batch_bag(tmp_path, "damped.mcap", duration_h=1.5, output_interval_s=20.0,
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    """Two batch bags, read (never written) by the tests that share them."""
+    d = tmp_path_factory.mktemp("two_runs")
+    a, ra = _batch_bag(d, "undamped.mcap")
+    b, rb = _batch_bag(d, "damped.mcap", duration_h=1.5, output_interval_s=20.0,
                        damping={"vertical": True, "horizontal": True})
     return (a, ra), (b, rb)
 
