@@ -86,9 +86,12 @@ def test_three_gimbals_lock_in_a_turn_that_four_gimbals_take():
     res = batch.run(scn)
     assert res.platform.min_lock_metric > 0.99            # inner gimbal within 8 deg of 0 all the time
     assert res.platform.isolation_max_arcsec < 5.0
-    # the outer gimbal took the turn: stepper pick-offs at the end
-    sim = simulator.make_sensor_simulator(scn.with_changes(duration_h=0.015))
-    ctl = servo.PlatformController(scn.platform)
+    # the outer gimbal took the turn: stepper pick-offs at the end (the per-sample stepper at 500 Hz, half the
+    # Python steps: the turn is the same, and 500 Hz still samples the 100-Hz comagnetometer; measured: the
+    # outer gimbal turned 90.0 deg, the inner stayed within 1.0 deg)
+    stepped = scn.with_changes(imu_rate_hz=500.0)
+    sim = simulator.make_sensor_simulator(stepped)
+    ctl = servo.PlatformController(stepped.platform)
     tau = None
     inner = []
     for _ in range(sim.n_samples):
