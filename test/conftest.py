@@ -11,9 +11,21 @@ import os
 import tempfile
 from pathlib import Path
 
+import pytest
+
 from space_stable_ins.graph.runner import FAST_DDS_PROFILE
 
 if not os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
     _profile = Path(tempfile.gettempdir()) / f"ssins-tests-fastdds-{os.getpid()}.xml"
     _profile.write_text(FAST_DDS_PROFILE)
     os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(_profile)
+
+
+@pytest.fixture(scope="module")
+def sandbox(tmp_path_factory):
+    """The command-line sweep's and fuzzer's inputs (test_cli_sweep.make_inputs) and a working directory."""
+    from test_cli_sweep import make_inputs
+    root = tmp_path_factory.mktemp("cli")
+    inputs = make_inputs(root / "in")
+    (root / "cwd").mkdir()
+    return root, inputs

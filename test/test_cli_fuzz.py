@@ -5,10 +5,9 @@ functions are stand-ins here: test_cli_sweep.WORK).  Never a traceback, a hang o
 
 import argparse
 
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_cli_sweep import make_inputs, run_case
+from test_cli_sweep import run_case
 
 from space_stable_ins import cli
 
@@ -22,14 +21,6 @@ def _commands(parser, prefix=()):
 
 
 COMMANDS = _commands(cli.build_parser())
-
-
-@pytest.fixture(scope="module")
-def sandbox(tmp_path_factory):
-    root = tmp_path_factory.mktemp("fuzz")
-    inputs = make_inputs(root / "in")
-    (root / "cwd").mkdir()
-    return root, inputs
 
 
 numbers = st.sampled_from(["nan", "inf", "-inf", "0", "-0", "-1", "1e12", "1e308", "1e-320", "1e400",

@@ -372,14 +372,6 @@ def run_case(argv: list, root: Path, cwd: Path, observe: bool = False) -> tuple:
 KNOWN_ELSEWHERE: dict[str, str] = {}
 
 
-@pytest.fixture(scope="module")
-def sandbox(tmp_path_factory):
-    root = tmp_path_factory.mktemp("sweep")
-    inputs = make_inputs(root / "in")
-    (root / "cwd").mkdir()
-    return root, inputs
-
-
 def test_every_bad_input_is_one_line_exit_2_before_any_work(sandbox):
     root, inputs = sandbox
     known = {k.replace("{in}", str(root / "in")): v for k, v in KNOWN_ELSEWHERE.items()}
