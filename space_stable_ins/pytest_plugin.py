@@ -249,6 +249,13 @@ def ssins_reference(ssins_worker_domain: WorkerDomains,
     return get
 
 
+def session_shared_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """This pytest session's directory that every pytest-xdist worker sees: the parent of the workers'
+    temporary directories; without xdist the session's own (its parent holds earlier sessions)."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
 @pytest.fixture
 def ssins_pool(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], RunPool]:
     """``pool = ssins_pool("name")``: runs gathered across tests (and pytest-xdist workers) for pooled statistics:
@@ -256,8 +263,7 @@ def ssins_pool(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPath
     ``@pytest.mark.ssins_pooled`` (run last) waits until the pool holds n runs and returns them (at once an
     error naming the tests that failed before adding theirs)."""
     from .testing import RunPool
-    base = tmp_path_factory.getbasetemp()
-    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base     # the session's, all workers'
+    shared = session_shared_dir(tmp_path_factory)
     request.node._ssins_pools = []
 
     def pool(name):

@@ -39,12 +39,10 @@ def table2_runs(request, tmp_path_factory):
     them computes and stores their error series beside the workers' temporary directories, the other
     waits for that file (a lock) and reads it; the run costs about 15 s of CPU."""
     import fcntl
-    import os
     from types import SimpleNamespace
-    # under xdist the workers' directories share a parent that is this session's; alone, the parent
-    # holds earlier sessions (whose files may come from other code)
-    base = tmp_path_factory.getbasetemp()
-    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+    from space_stable_ins.pytest_plugin import session_shared_dir
+    shared = session_shared_dir(tmp_path_factory)       # this session's only: never an earlier one's file
     path = shared / f"table2_{'damped' if request.param else 'undamped'}.npz"
     with open(shared / f"{path.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
