@@ -5,6 +5,7 @@ through its ``pytest11`` entry point): ``ros_domain`` (a free ROS domain, localh
 The node tests run with the Fast DDS profile ``ssins graph`` gives its nodes (20-ms heartbeats,
 graph/runner.py FAST_DDS_PROFILE): a message dropped by a full shared-memory queue on a loaded
 machine is then repaired in 20 ms, not 3 s.  Set before any DDS participant of a worker exists.
+Hypothesis runs without its per-example deadline (profile ``ssins``).
 """
 
 import os
@@ -12,8 +13,14 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from space_stable_ins.graph.runner import FAST_DDS_PROFILE
+
+# property tests: no per-example deadline (a loaded CI machine took 297 ms for a 0.07-ms example);
+# the suite's timeout still bounds a test
+settings.register_profile("ssins", deadline=None)
+settings.load_profile("ssins")
 
 if not os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
     _profile = Path(tempfile.gettempdir()) / f"ssins-tests-fastdds-{os.getpid()}.xml"

@@ -66,3 +66,32 @@ def test_a_foreign_counter_passed_over_cannot_take_the_run_s_place():
     assert s.own("/t", 41, 41 * DT)                    # the run's next: its own
     assert s.own("/t", 42, 42 * DT)
     assert not s.own("/t", 43, 10 * DT) and s.own("/t", 43, 43 * DT)     # a foreign old stamp on the next number
+
+
+def test_a_copy_that_catches_up_with_the_run_s_numbers_is_still_refused():
+    """A foreign copy publishing faster than the run (20 next stamps per burst, its own counter from 1)
+    reaches the run's numbers; once a number came twice, the next number must carry the next stamp."""
+    s = OwnStream()
+    taken = []
+    own_seq, f_seq = 0, 0
+    for k in range(400):                            # the run's sample k, number k + 1
+        if k >= 200 and k % 2 == 0:                 # a burst every other sample: faster than the run
+            for j in range(k + 1, k + 21):
+                f_seq += 1
+                if s.own("/ssins/imu", f_seq, j * DT):
+                    taken.append(("foreign", f_seq, j))
+        own_seq += 1
+        if s.own("/ssins/imu", own_seq, k * DT):
+            taken.append(("own", own_seq, k))
+    assert f_seq > own_seq                          # the copy's numbers passed the run's
+    assert [x for x in taken if x[0] == "foreign"] == []
+    assert [x[2] for x in taken] == list(range(400))
+    assert "/ssins/imu" in s.contested and "/ssins/imu" not in s.irregular
+
+
+def test_an_irregular_stream_beside_another_counter_keeps_its_skipped_steps():
+    s = OwnStream()
+    assert s.own("/a", 10, 20 * DT) and s.own("/a", 11, 40 * DT) and s.own("/a", 12, 80 * DT)
+    assert not s.own("/a", 3, 81 * DT)              # a number given before: two publishers
+    assert "/a" in s.contested and "/a" in s.irregular
+    assert s.own("/a", 13, 120 * DT)                # the run's next, a step skipped: still its own

@@ -279,14 +279,15 @@ def test_a_foreign_copy_of_the_stream_never_takes_the_run_s_place_in_the_bag(ssi
     def hook(state):
         if state.sim_s < 2.0:
             return
-        pub = box.setdefault("imu", node.create_publisher(Imu, tc.TOPIC_IMU, tc.DATA_QOS))
+        if "imu" not in box:
+            box["imu"] = node.create_publisher(Imu, tc.TOPIC_IMU, tc.DATA_QOS)
         k = round(state.sim_s * SHORT["imu_rate_hz"])
         for j in range(k + 1, k + 21):          # the next samples' stamps, as the simulator will send them
             m = Imu()
             m.header.frame_id = "stable_element"
             m.header.stamp.sec, m.header.stamp.nanosec = divmod(j * dt_ns, 1_000_000_000)
             m.linear_acceleration.z = 9.8
-            pub.publish(m)
+            box["imu"].publish(m)
 
     with pytest.raises(GraphTestError, match=r"foreign"):
         ssins_graph(SHORT, hours=0.02, hook=hook)

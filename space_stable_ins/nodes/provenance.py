@@ -5,8 +5,11 @@ with each of its own messages on a topic.  The run's message is the next of its 
 with a later stamp; after messages were lost on the way, the sequence may jump ahead, but then the
 stamp has moved on by at least one stamp step per lost message.  A foreign publisher, even one copying
 the stream's rate and stamps, has a sequence of its own and breaks both (a copy started mid-run has a
-smaller one).  The first message of a topic is taken as the run's (a publisher present before the run
-fails it at start: the launcher's roster).
+smaller one).  A copy that publishes faster than the run catches up with the run's numbers, though; so
+once a number has come twice on a topic (the proof of a second publisher), a regular stream's next
+message must also carry the stamp its number implies (one stamp step per number).  The first message
+of a topic is taken as the run's (a publisher present before the run fails it at start: the launcher's
+roster).
 
 Messages refused before this check (their content: NaN, a stamp off the grid) or for their old stamp
 keep their place in the sequence (:meth:`OwnStream.passed_over`): a bad message of the run's own
@@ -28,6 +31,8 @@ class OwnStream:
         self._step: dict[str, int] = {}
         self.foreign: dict[str, int] = {}           # topic -> messages found not to be the run's own
         self.foreign_span: dict[str, list[int]] = {}    # topic -> [first, last] stamp (ns) of those
+        self.contested: set[str] = set()    # topics on which a number came twice (two publishers)
+        self.irregular: set[str] = set()    # topics whose own stamp step varies (a step skipped)
 
     def passed_over(self, topic: str, seq: int | None) -> None:
         """A message refused for its content before :meth:`own`: if it is the next of the chain after the
@@ -48,16 +53,24 @@ class OwnStream:
         d_ns = ns - last[1]
         step = self._step.get(topic)
         chain = self._chain.get(topic, last[0])
-        if d_ns > 0 and seq in (last[0] + 1, chain + 1):    # the next (after messages passed over)
+        if seq <= last[0]:                      # a number already taken: a second publisher, for certain
+            self.contested.add(topic)
+        elif topic in self.contested and step is not None and topic not in self.irregular:
+            if d_ns == (seq - last[0]) * step:  # a regular stream beside another counter: stamp and number
+                self._take(topic, seq, ns)      # must move together, else a copy that caught up with the
+                return True                     # run's numbers would pass for its next message
+        elif d_ns > 0 and seq in (last[0] + 1, chain + 1):    # the next (after messages passed over)
             if seq == last[0] + 1:
+                if step is not None and d_ns != step:
+                    self.irregular.add(topic)
                 self._step[topic] = d_ns if step is None else min(step, d_ns)
             self._take(topic, seq, ns)
             return True
-        d_seq = seq - chain
-        if d_seq > 1 and step is not None and d_ns >= d_seq * step:        # messages lost on the way
+        elif seq - chain > 1 and step is not None and d_ns >= (seq - chain) * step:   # messages lost on the way
             self._take(topic, seq, ns)
             return True
-        self.passed_over(topic, seq)
+        if topic not in self.contested:         # (beside another counter, its numbers are no place keepers)
+            self.passed_over(topic, seq)
         self.foreign[topic] = self.foreign.get(topic, 0) + 1
         span = self.foreign_span.setdefault(topic, [ns, ns])
         span[0], span[1] = min(span[0], ns), max(span[1], ns)

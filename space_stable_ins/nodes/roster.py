@@ -45,7 +45,8 @@ class RunRoster:
         self.on_foreign = on_foreign
         self.peers = {}              # (node, pid) -> announcement
         self.foreign = {}
-        self._suspect = {}           # description -> first seen (monotonic)
+        self._suspect = {}           # topic -> first seen with too many publishers (monotonic)
+        self._reported = set()       # topics reported (once each)
         self.persist_s = persist_s
         self._pub = node.create_publisher(String, contract.TOPIC_RUN, contract.ROSTER_QOS)
         self._sub = node.create_subscription(String, contract.TOPIC_RUN, self._on_roster, contract.ROSTER_QOS)
@@ -75,7 +76,12 @@ class RunRoster:
 
     def problems(self):
         """What looks foreign right now (a list of descriptions)."""
-        out = []
+        return list(self._problems().values())
+
+    def _problems(self):
+        """{topic: description} of the watched topics with more publishers than the run has (and other
+        runs' announcements, reported at once)."""
+        out = {}
         if self.run_id:
             for (name, pid), a in sorted(self.peers.items()):
                 if a.get("run_id") != self.run_id:
@@ -95,16 +101,20 @@ class RunRoster:
                 names = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
                 odd = {n for n in names if n.rsplit("/", 1)[-1] not in own_names | self.members}
                 who = odd or {n for n in names if names.count(n) > 1} or set(names)
-                out.append(f"{len(infos)} publishers on {topic} where this run has {expected}: "
-                           f"foreign {', '.join(sorted(who))}")
+                out[topic] = (f"{len(infos)} publishers on {topic} where this run has {expected}: "
+                              f"foreign {', '.join(sorted(who))}")
         return out
 
     def check(self):
+        # a topic stays suspect while it has too many publishers, whatever their count (a foreign node
+        # that keeps adding publishers changes the description at every check, not the problem)
         now = time.monotonic()
-        seen = {p: self._suspect.get(p, now) for p in self.problems()}
-        for p, since in seen.items():
-            if now - since >= self.persist_s:
-                self._report(p)
+        problems = self._problems()
+        seen = {topic: self._suspect.get(topic, now) for topic in problems}
+        for topic, since in seen.items():
+            if now - since >= self.persist_s and topic not in self._reported:
+                self._reported.add(topic)
+                self._report(problems[topic])
         self._suspect = seen
 
     def _report(self, description):
