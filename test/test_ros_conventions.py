@@ -140,23 +140,32 @@ def test_plain_user_nodes_before_and_after_the_start_are_welcome(tmp_path, ros_e
 
 def test_a_paused_realtime_consumer_resumes_and_the_run_says_so(ssins_graph):
     """SIGSTOP of the mechanization for 20 s (8000 samples, past the 5000 the reliable history holds) in a
-    realtime run, then SIGCONT: it re-synchronises and navigates to the end; what it missed is counted, and
-    the run is INCOMPLETE (exit 3), never OK.  (A 15-s pause ending 2 s before the stream's end stalled
-    twice in six runs: the mechanization resumed but never acked; the run failed as stalled, not OK.)"""
+    45-s realtime run, then SIGCONT: it re-synchronises and navigates on; what it missed is counted, and
+    the run is INCOMPLETE (exit 3), never OK.  Then a second pause from 1 s before the stream's end to 4 s
+    after it: the simulator waits its finish_timeout_s (10 s) for that last ack, and the launcher's stall
+    limit (5 s) does not cut that wait short (it did: the run failed as "stalled")."""
     pause = {}
 
     def hook(state):
         mech = state.sup.procs["mechanization"]
+        now = time.monotonic()
         if "stopped" not in pause and state.sim_s >= 4.0:
             os.kill(mech.pid, signal.SIGSTOP)
-            pause["stopped"] = time.monotonic()
-        elif "stopped" in pause and "resumed" not in pause and time.monotonic() - pause["stopped"] >= 20.0:
+            pause["stopped"] = now
+        elif "stopped" in pause and "resumed" not in pause and now - pause["stopped"] >= 20.0:
             os.kill(mech.pid, signal.SIGCONT)
-            pause["resumed"] = time.monotonic()
+            pause["resumed"] = now
+        elif "resumed" in pause and "stopped_at_end" not in pause and state.sim_s >= 44.0:
+            os.kill(mech.pid, signal.SIGSTOP)
+            pause["stopped_at_end"] = now
+        elif "stopped_at_end" in pause and "resumed_after_end" not in pause and now - pause["stopped_at_end"] >= 5.0:
+            os.kill(mech.pid, signal.SIGCONT)
+            pause["resumed_after_end"] = now
 
     run = ssins_graph({"duration_h": 0.0125, "imu_rate_hz": 400.0, "output_interval_s": 0.1}, pacing="realtime",
-                      hook=hook, allow_incomplete=True, stall_timeout=60.0)
-    assert "resumed" in pause, pause
+                      hook=hook, allow_incomplete=True, stall_timeout=5.0,
+                      params={"sensor_simulator": {"finish_timeout_s": 10.0}})
+    assert "resumed_after_end" in pause, pause
     g = run.result
     mech = g.diagnostics["ssins: mechanization"]
     n = run.scenario.n_samples

@@ -60,7 +60,9 @@ def add_parser(subparsers: Subparsers) -> argparse.ArgumentParser:
                    help="a user's node to run under the same supervision and logs (e.g. "
                         "'myfilter=python3 my_filter.py'; repeatable); its topics are recorded")
     p.add_argument("--stall-timeout", type=float, default=60.0,
-                   help="give up when sim time does not advance for this long (s)")
+                   help="give up when sim time does not advance for this long (s); after the last sample, "
+                        "the producer's finish_timeout_s + 10 s if that is longer (it waits that long "
+                        "for the consumers' last acks)")
     p.set_defaults(func=run)
     return p
 

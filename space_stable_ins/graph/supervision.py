@@ -18,6 +18,7 @@ from .supervisor import Supervisor, describe_exit, machine_cpu_seconds
 from .watch import Watch
 
 EARLY_EXIT_S = 3.0          # a node that ends (exit 0) this long before the producer's end fails the run
+END_MARGIN_S = 10.0         # at the stream's end the producer's own finish_timeout_s runs first, then this
 
 
 class HookState:
@@ -138,8 +139,8 @@ class RunSupervision:
                 return True
         if self.t_first_clock is None and now - self.t0 > opts.startup_timeout:
             self.failure = f"no /clock from {self.producer} within {opts.startup_timeout:g} s of starting"
-        elif self.t_first_clock is not None and now - self.t_last_change > opts.stall_timeout:
-            self.failure = (f"stalled: sim time stuck at {self.last_sim:.1f} s for {opts.stall_timeout:g} s "
+        elif self.t_first_clock is not None and now - self.t_last_change > self._stall_limit():
+            self.failure = (f"stalled: sim time stuck at {self.last_sim:.1f} s for {self._stall_limit():g} s "
                             f"(consumers with the oldest ack: {self.stall_laggers or '?'})")
         if self.failure:
             return True
@@ -150,6 +151,16 @@ class RunSupervision:
                      f"{d_sim / d_wall:.1f}x")
             self.t_last_line, self.sim_last_line = now, self.last_sim
         return False
+
+    def _stall_limit(self) -> float:
+        """The stall limit; after the last sample the producer waits ``finish_timeout_s`` for the consumers'
+        acks (realtime: then it ends the stream anyway, and a late consumer ends INCOMPLETE): that wait
+        is the producer's to end, not a stall."""
+        params = (self.opts.node_params or {}).get(self.producer, {})
+        clock_period = 1.0 / (params.get("clock_rate_hz") or self.scn.nav_rate)    # /clock's last tick
+        if self.last_sim < self.scn.duration - clock_period - 1e-9:
+            return self.opts.stall_timeout
+        return max(self.opts.stall_timeout, float(params.get("finish_timeout_s", t.FINISH_TIMEOUT_S)) + END_MARGIN_S)
 
     def _check_finish(self, now) -> bool:
         em = self.sup.procs.get(t.MONITOR)

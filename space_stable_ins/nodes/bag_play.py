@@ -118,7 +118,7 @@ OWN_PARAMS = (
           "must be >= 1"),
     Param("start_timeout_s", 30.0, "wait this long for the subscribers (lockstep: the consumers)", lambda v: v > 0,
           "must be > 0"),
-    Param("finish_timeout_s", 60.0, "wait this long for the last messages' acks", lambda v: v > 0,
+    Param("finish_timeout_s", t.FINISH_TIMEOUT_S, "wait this long for the last messages' acks", lambda v: v > 0,
           "must be > 0"),
 )
 PARAMS = OWN_PARAMS + RUN_PARAMS

@@ -9,6 +9,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from ..topics import *  # noqa: F403  (this module is the topics plus their QoS)
 from ..topics import TOPIC_END, TOPIC_RUN, TOPIC_SCENARIO
 
+#: how long a producer (sensor_simulator, bag play) waits after its last sample for the consumers' acks
+#: (parameter finish_timeout_s); the launcher's stall limit at the end of the stream is longer
+FINISH_TIMEOUT_S = 60.0
+
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,

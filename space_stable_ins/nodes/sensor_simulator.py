@@ -74,7 +74,8 @@ OWN_PARAMS = (
     Param("servo", "auto", "auto: closed loop while a gimbal_controller publishes, else ideal", choices=SERVO_MODES),
     Param("use_replay", False, "add the raw-data drift from bag_replay (/ssins/replay/gyro)"),
     Param("start_timeout_s", 30.0, "lockstep: wait this long for the consumers", lambda v: v > 0, "must be > 0"),
-    Param("finish_timeout_s", 60.0, "wait this long for the last sample's acks", lambda v: v > 0, "must be > 0"),
+    Param("finish_timeout_s", t.FINISH_TIMEOUT_S, "wait this long for the last sample's acks", lambda v: v > 0,
+          "must be > 0"),
     Param("clock_rate_hz", 0.0, "/clock messages per sim second (0: the navigation rate, 10 Hz by default: "
           "fine enough for a consumer's timers at the navigation rate; at most the IMU rate)",
           lambda v: v >= 0, "must be >= 0 (0: the navigation rate)"),
