@@ -117,6 +117,9 @@ def graph_env(domain, dds_profile="auto", log_dir=None):
         dds_profile = "none" if env.get("FASTRTPS_DEFAULT_PROFILES_FILE") else "tuned"
     env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
                RCUTILS_COLORIZED_OUTPUT="0", MPLBACKEND="Agg")
+    # a node's linear algebra is 3x3: OpenBLAS's worker threads only spin beside it, on cores the other
+    # nodes need (bench_graph, 2 CPUs, two alternating pairs: +6 % IMU msg/s, 3-4.5 % less CPU per sample)
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
     if dds_profile == "tuned":
         path = Path(log_dir) / "fastdds_graph.xml"
         path.parent.mkdir(parents=True, exist_ok=True)
