@@ -11,6 +11,8 @@ launcher's) is shared, not probed.
 The launcher, the test fixtures and the pytest plugin all use :func:`lease_domain`.
 """
 
+from __future__ import annotations
+
 import fcntl
 import hashlib
 import os
@@ -18,8 +20,10 @@ import random
 import secrets
 import tempfile
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO, Any
 
 import yaml
 
@@ -32,13 +36,13 @@ class DomainError(Exception):
     """No usable domain: the message names the domain and what occupies it."""
 
 
-def scenario_hash(raw):
+def scenario_hash(raw: Mapping[str, Any]) -> str:
     """12 hex digits of the scenario mapping (users' units, as stored in bags)."""
     text = yaml.safe_dump(raw, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
-def new_run_id(raw):
+def new_run_id(raw: Mapping[str, Any]) -> str:
     """A run id: a random token plus the scenario hash."""
     return f"{secrets.token_hex(4)}-{scenario_hash(raw)}"
 
@@ -50,21 +54,21 @@ MAX_EXTRA_S = 3.5          # ... at most this long after probe_s (Fast DDS re-an
 @dataclass
 class ProbeResult:
     """What a probe found on a domain: every node, and what of it belongs to another ssins run."""
-    nodes: list = field(default_factory=list)        # '/ns/name' (or '(unnamed node)')
-    runs: dict = field(default_factory=dict)         # run id -> node names announced on /ssins/run
-    graph_publishers: list = field(default_factory=list)    # 'node on topic' for the graph's own topics
+    nodes: list[str] = field(default_factory=list)        # '/ns/name' (or '(unnamed node)')
+    runs: dict[str, set[str] | list[str]] = field(default_factory=dict)  # run id -> node names on /ssins/run
+    graph_publishers: list[str] = field(default_factory=list)    # 'node on topic' for the graph's own topics
 
     @property
-    def ssins(self):
+    def ssins(self) -> list[str]:
         """The other ssins runs' nodes seen (empty: only users' own nodes, or nothing)."""
         return sorted({n for names in self.runs.values() for n in names} |
                       {p.split(" on ")[0] for p in self.graph_publishers})
 
-    def __bool__(self):
+    def __bool__(self) -> bool:
         return bool(self.nodes)
 
 
-def probe(domain, probe_s=1.0):
+def probe(domain: int, probe_s: float = 1.0) -> ProbeResult:
     """What is on ``domain`` (localhost discovery): :class:`ProbeResult`, after discovery settled.
 
     Endpoint discovery (every rclpy node publishes /parameter_events) is faster than the node names
@@ -129,20 +133,20 @@ def probe(domain, probe_s=1.0):
         ctx.destroy()                   # the DDS participant goes now, not at garbage collection
 
 
-_HELD = {}          # domain -> [lock file, number of leases] held by this process
-_RELEASED = {}      # domain -> when this process released it: not chosen again for COOLDOWN_S
+_HELD: dict[int, list[Any]] = {}      # domain -> [lock file, number of leases] held by this process
+_RELEASED: dict[int, float] = {}     # domain -> when this process released it: not chosen again for COOLDOWN_S
 COOLDOWN_S = 30.0   # (a participant of the last user may still be leaving the domain)
 
 
 class DomainLease:
     """A domain held for a run: the lock file stays locked until the last :meth:`release` (or exit)."""
 
-    def __init__(self, domain):
+    def __init__(self, domain: int) -> None:
         self.domain = domain
-        self.others = []            # nodes already on an explicit domain (users' own)
+        self.others: list[str] = []            # nodes already on an explicit domain (users' own)
         self._released = False
 
-    def release(self):
+    def release(self) -> None:
         if self._released:
             return
         self._released = True
@@ -165,14 +169,14 @@ class DomainLease:
             finally:
                 held[0].close()
 
-    def __enter__(self):
+    def __enter__(self) -> DomainLease:
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> None:
         self.release()
 
 
-def _hold(domain, fh):
+def _hold(domain: int, fh: IO[str]) -> DomainLease:
     _HELD[domain] = [fh, 1]
     return DomainLease(domain)
 
@@ -208,7 +212,7 @@ def _released_lately(domain):
         return False
 
 
-def explicit_domain(option=None, environ=None):
+def explicit_domain(option: int | str | None = None, environ: Mapping[str, str] | None = None) -> int | None:
     """The domain asked for: the option, else an exported ROS_DOMAIN_ID, else None."""
     environ = os.environ if environ is None else environ
     value = option if option is not None else environ.get("ROS_DOMAIN_ID") or None
@@ -223,7 +227,8 @@ def explicit_domain(option=None, environ=None):
     return domain
 
 
-def lease_domain(option=None, environ=None, probe_s=1.0, candidates=DOMAIN_RANGE, tries=40):
+def lease_domain(option: int | str | None = None, environ: Mapping[str, str] | None = None, probe_s: float = 1.0,
+                 candidates: range = DOMAIN_RANGE, tries: int = 40) -> DomainLease:
     """A :class:`DomainLease` on a free domain: the explicit one (checked), else a random free one."""
     domain = explicit_domain(option, environ)
     if domain in _HELD:

@@ -19,7 +19,7 @@ import os
 import resource
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..nodes import contract as t
 from ..nodes.process import EXIT_INCOMPLETE, Finished, NodeParameterError, NodeRuntimeError, Stopped
@@ -36,6 +36,9 @@ from .domain import DomainError, lease_domain, new_run_id
 from .launch import FAST_DDS_PROFILE, graph_env, node_specs, run_members
 from .options import RECORDER, SIMULATOR, START_ORDER, GraphError, GraphOptions, prepare, with_replay
 from .supervisor import NodeProcess, describe_exit
+
+if TYPE_CHECKING:
+    from rclpy.context import Context
 
 WATCH_EVERY_S = 0.1         # how often the run's users' processes and stall are looked at
 CONSUMERS_END_S = 10.0      # after the end of stream: the in-process consumers finish within this
@@ -137,13 +140,18 @@ class InProcessGraph:
         self.status: dict[str, int | None] = {}
         self.captures: list[Capture] = []
         self.failure: str | None = None
-        self.ctx = self.sim = self.spin = self.recorder = None
-        self._capture_node = None
+        self.ctx: Context | None = None
+        # set by start(): the simulator node, its spinner (the executor all share), the recorder node
+        self.sim: Any = None
+        self.spin: Any = None
+        self.recorder: Any = None
+        self._capture_node: Any = None
         self._started = self._finished = self._closed = False
         self._t0 = time.monotonic()
         self._t0_wall = time.time()
         self._cpu0 = _own_cpu()
-        self._t_first = self._t_done = None
+        self._t_first: float | None = None
+        self._t_done: float | None = None
         self._next_watch = 0.0
         self._progress = (0, time.monotonic())
 
@@ -266,7 +274,7 @@ class InProcessGraph:
 
     def _followed_behind(self, last: int) -> list[str]:
         acks = getattr(self.recorder, "topic_acks", {}) if self.recorder is not None else {}
-        out = []
+        out: list[str] = []
         for topic in getattr(self.recorder, "lockstep_topics", []):
             a = acks.get(topic)
             if a is None or a.last_ns is None:
@@ -327,7 +335,7 @@ class InProcessGraph:
                 if not self._finished and self.sim.k < self.sim.n:
                     self._fail(f"node '{name}' exited ({describe_exit(exc.status)}) before the end of the run")
                 continue
-            code = 2 if isinstance(exc, NodeParameterError) else 1
+            code: int | None = 2 if isinstance(exc, NodeParameterError) else 1
             self.status[name] = code
             what = getattr(self.nodes[name], "write_error", None) if isinstance(exc, Stopped) else None
             self._fail(f"node '{name}' failed (exit code {code}): {what or _first_line(exc)}")

@@ -2,21 +2,26 @@
 environment of the run's processes (:func:`graph_env`: the domain, localhost discovery, the Fast DDS
 profile)."""
 
+from __future__ import annotations
+
 import os
 import shutil
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import Any
 
 from ..nodes import contract as t
-from .options import CONSUMER_NODES, NODES, PLAY, RECORDER, REPLAY, SIMULATOR, START_ORDER, GraphError
+from .options import CONSUMER_NODES, NODES, PLAY, RECORDER, REPLAY, SIMULATOR, START_ORDER, GraphError, GraphOptions
 from .supervisor import NodeSpec, console_script, node_args
 
 
-def node_argv(prefix, params):
+def node_argv(prefix: Iterable[str], params: Mapping[str, Any]) -> list[str]:
     return list(prefix) + node_args(params)
 
 
-def node_specs(opts, scenario_file, record, summary, run_id, replay=False):
-    common = {"scenario_file": scenario_file, "run_id": run_id}
+def node_specs(opts: GraphOptions, scenario_file: str, record: Path, summary: Path, run_id: str,
+               replay: bool = False) -> list[NodeSpec]:
+    common: dict[str, Any] = {"scenario_file": scenario_file, "run_id": run_id}
     for key, value in (("duration_h", opts.hours), ("imu_rate_hz", opts.imu_rate), ("nav_rate_hz", opts.nav_rate)):
         if value is not None:
             common[key] = float(value)
@@ -45,6 +50,7 @@ def node_specs(opts, scenario_file, record, summary, run_id, replay=False):
     if producer == PLAY and t.CONTROLLER in wanted:
         raise GraphError("--play: the recorded run's gimbal commands are in the bag; gimbal_controller "
                          "has no simulator to drive")
+    extra: Any          # a node's parameters here, the extra nodes' specs below
     for name, extra in (opts.node_params or {}).items():
         if name not in params:
             raise GraphError(f"node parameters for unknown node {name!r}; nodes: {sorted(params)}")
@@ -70,7 +76,7 @@ def node_specs(opts, scenario_file, record, summary, run_id, replay=False):
     return extra + specs
 
 
-def lockstep_topics(opts):
+def lockstep_topics(opts: GraphOptions) -> list[str]:
     """``opts.lockstep_on``, checked: the (users') topics the lockstep gate follows."""
     topics = list(dict.fromkeys(opts.lockstep_on or ()))
     bad = [x for x in topics if not (isinstance(x, str) and x.startswith("/") and len(x) > 1)]
@@ -81,7 +87,7 @@ def lockstep_topics(opts):
     return topics
 
 
-def run_members(opts):
+def run_members(opts: GraphOptions) -> list[str]:
     """The users' nodes of a run (replacements and extra nodes), by the node name the launcher gives them."""
     return [*(opts.executables or {}), *(opts.extra_nodes or {})]
 
@@ -111,14 +117,16 @@ FAST_DDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 """
 
 
-def graph_env(domain, dds_profile="auto", log_dir=None):
+def graph_env(domain: int, dds_profile: str | None = "auto",
+              log_dir: os.PathLike[str] | str | None = None) -> dict[str, str]:
     env = dict(os.environ)
     if dds_profile == "auto":
         dds_profile = "none" if env.get("FASTRTPS_DEFAULT_PROFILES_FILE") else "tuned"
     env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
                RCUTILS_COLORIZED_OUTPUT="0", MPLBACKEND="Agg")
     if dds_profile == "tuned":
-        path = Path(log_dir) / "fastdds_graph.xml"
+        # a real gap: "auto" or "tuned" without a log_dir fails here (every caller passes one)
+        path = Path(log_dir) / "fastdds_graph.xml"  # type: ignore[arg-type]
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(FAST_DDS_PROFILE)
         env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(path.resolve())

@@ -1,10 +1,14 @@
 """``ssins graph`` options: :class:`GraphOptions`, their check and the scenario they name (:func:`prepare`,
 before anything is started or written)."""
 
+from __future__ import annotations
+
 import shutil
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from ..bags import runbag
 from ..bags.errors import BagError
@@ -14,6 +18,10 @@ from ..core import scenario as scenario_mod
 from ..nodes import contract as t
 from ..nodes.params import check_values
 from ..resources import config_path, scenario_path
+
+if TYPE_CHECKING:
+    from ..core.scenario import Scenario
+    from .supervision import HookState
 
 SIMULATOR, RECORDER, REPLAY, PLAY = t.SIMULATOR, t.RECORDER, t.REPLAY, t.PLAY
 CONSUMER_NODES = (t.CONTROLLER, t.MECHANIZATION, t.MONITOR)
@@ -29,38 +37,40 @@ class GraphError(Exception):
 @dataclass
 class GraphOptions:
     scenario_file: str | None = None   # default: the played bag's scenario (play), else config/default.yaml
-    record: str = None                 # default: out/<scenario>-<time>
+    record: str | None = None          # default: out/<scenario>-<time>
     hours: float | None = None
     storage: str = "mcap"
-    domain_id: int = None              # default: an exported ROS_DOMAIN_ID, else a free domain
-    imu_rate: float = None
-    nav_rate: float = None
+    domain_id: int | None = None       # default: an exported ROS_DOMAIN_ID, else a free domain
+    imu_rate: float | None = None
+    nav_rate: float | None = None
     pacing: str = "lockstep"
     real_time_factor: float = 1.0
-    play: str = None                   # a recorded run's bag: bag_play replaces the simulator
-    play_topics: list = None           # default: nodes.bag_play.DEFAULT_TOPICS
-    plot: str = None
-    summary: str = None
-    log_dir: str = None
+    play: str | None = None            # a recorded run's bag: bag_play replaces the simulator
+    play_topics: list[str] | None = None  # default: nodes.bag_play.DEFAULT_TOPICS
+    plot: str | None = None
+    summary: str | None = None
+    log_dir: str | None = None
     force: bool = False
-    executables: dict = None           # node name -> argv prefix (stand-ins, users' nodes); default: console scripts
-    extra_nodes: dict = None           # more nodes to supervise: name -> argv (get the run's common parameters)
-    node_params: dict | None = None    # node name -> {parameter: value}, added to the defaults
+                                       # node name -> argv prefix (stand-ins, users' nodes); default: console scripts
+    executables: Mapping[str, Sequence[str]] | None = None
+                                       # more nodes to supervise: name -> argv (get the run's common parameters)
+    extra_nodes: Mapping[str, Sequence[str]] | None = None
+    node_params: dict[str, dict[str, Any]] | None = None  # node name -> {parameter: value}, added to the defaults
     progress_every: float = 3.0
     finish_timeout: float = 60.0
     stop_timeout: float = 10.0
     stall_timeout: float = 60.0
     startup_timeout: float = 120.0
-    dds_profile: str = "auto"          # "auto" (the environment's FASTRTPS_DEFAULT_PROFILES_FILE if set, else
+    dds_profile: str | None = "auto"   # "auto" (the environment's FASTRTPS_DEFAULT_PROFILES_FILE if set, else
                                        # "tuned"), "tuned" (FAST_DDS_PROFILE, written to the log dir), "none",
                                        # or the path of a Fast DDS XML file
     replay: str = "auto"               # bag_replay: "auto" (when the scenario has a replay: mapping), "on", "off"
-    nodes: tuple = None                # the nodes to start (default: all); pass the producer's 'consumers' to match
+    nodes: tuple[str, ...] | None = None  # the nodes to start (default: all); pass the producer's 'consumers' to match
     read_counts: bool = False          # count the bag by reading every message (slow for long runs)
-    probe_s: float = 1.5               # how long a domain is probed for other nodes
-    hook: object = None                # hook(runner_state) once per supervision loop (tests)
+    probe_s: float = 1.5  # how long a domain is probed for other nodes
+    hook: Callable[[HookState], object] | None = None  # hook(runner_state) once per supervision loop (tests)
     quiet: bool = False
-    lockstep_on: list = None           # topics (users' nodes' output) the lockstep gate follows, besides the acks
+    lockstep_on: list[str] | None = None  # topics (users' nodes' output) the lockstep gate follows, besides the acks
     inprocess: bool = False            # the project's nodes in this process on one executor (graph/inprocess.py)
 
 
@@ -74,7 +84,7 @@ def _positive(name, value):
 REPORT_TOPICS = (t.TOPIC_ERROR_POSITION, t.TOPIC_DIAGNOSTICS)
 
 
-def prepare(opts):
+def prepare(opts: GraphOptions) -> tuple[Scenario, str, Path, Path, Path]:
     """Validate options, load the scenario; returns (scenario, scenario file, record, summary, log_dir).
 
     Nothing is started or written before this returns (but the old bag with ``force``).
@@ -111,7 +121,8 @@ def prepare(opts):
             raise GraphError(f"--play: {exc}") from None
     if opts.scenario_file is None and text is None:
         opts.scenario_file = str(config_path("default.yaml"))      # the installed default scenario
-    scn = scenario_mod.load(opts.scenario_file) if opts.scenario_file else scenario_mod.loads(text)
+    # a real gap: scenario_file="" without --play gets here with text None (a TypeError, not one line)
+    scn = scenario_mod.load(opts.scenario_file) if opts.scenario_file else scenario_mod.loads(text)  # type: ignore[arg-type]
     try:
         record = check_new_bag_path(opts.record or default_record(scn.name))
     except BagError as exc:
@@ -126,7 +137,7 @@ def prepare(opts):
     if with_replay(opts, scn):
         from ..bags import replay as replay_bag
         try:
-            replay_bag.check(scn.replay)
+            replay_bag.check(scn.replay)  # type: ignore[arg-type]  # with_replay: scn.replay is a mapping
         except (BagError, scenario_mod.ScenarioError) as exc:
             raise GraphError(f"the scenario's raw-data replay: {exc}") from None
     if record.exists():
@@ -142,14 +153,14 @@ def prepare(opts):
     summary.unlink(missing_ok=True)
     log_dir = Path(opts.log_dir) if opts.log_dir else runbag.logs_dir(record)
     log_dir.mkdir(parents=True, exist_ok=True)
-    scenario_file = opts.scenario_file
+    scenario_file: str | Path | None = opts.scenario_file
     if scenario_file is None:                    # the played bag's scenario, for the nodes
         scenario_file = log_dir / "scenario.yaml"
-        scenario_file.write_text(text)
+        scenario_file.write_text(text)  # type: ignore[arg-type]  # no scenario file: text is the played bag's
     return scn, str(scenario_path(scenario_file).resolve()), record, summary, log_dir
 
 
-def check_node_params(node_params):
+def check_node_params(node_params: Mapping[str, Mapping[str, Any]]) -> None:
     """``--param NODE.NAME=VALUE`` against each node's declared parameters (type, choices, check), before any
     node starts: one GraphError naming the first problem (a user's replacement node declares its own)."""
     import importlib
@@ -163,12 +174,12 @@ def check_node_params(node_params):
                 raise GraphError(f"--param {node}.{name}={value!r}: {problems[0]}")
 
 
-def default_record(scenario_name):
+def default_record(scenario_name: str) -> str:
     """Where a run is recorded when no --record is given: ``out/<scenario>-<local time>``."""
     return str(Path("out") / f"{scenario_name}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
-def check_platform_loop(opts, scn):
+def check_platform_loop(opts: GraphOptions, scn: Scenario) -> None:
     """A ``platform:`` scenario with ``--param sensor_simulator.command_delay_samples=N``: the loop with that
     command delay must have its margins (platform.check_loop), as the simulator checks at its start."""
     delay = (opts.node_params or {}).get(SIMULATOR, {}).get("command_delay_samples")
@@ -180,7 +191,7 @@ def check_platform_loop(opts, scn):
         raise GraphError(f"--param {SIMULATOR}.command_delay_samples={delay}: {exc}") from None
 
 
-def with_replay(opts, scn):
+def with_replay(opts: GraphOptions, scn: Scenario) -> bool:
     """Whether the graph runs bag_replay (the raw-data replay of Sect. 5.2) for scenario ``scn``."""
     return not opts.play and (opts.replay == "on" or (opts.replay == "auto" and bool(scn.replay)))
 

@@ -8,12 +8,15 @@ end; SIGINT/SIGTERM stop it (exit 130 / 143).  The result and its report: report
 the final line is ``OK``, ``OK with warnings: ...``, ``INCOMPLETE: ...`` or ``FAILED: ...``.
 """
 
+from __future__ import annotations
+
 import contextlib
 import shutil
 import signal
 import sys
 import threading
 from pathlib import Path
+from typing import TextIO
 
 from ..report.graph_run import GraphResult, format_report, write_summary
 from .domain import DomainError, lease_domain, new_run_id
@@ -25,7 +28,7 @@ __all__ = ["FAST_DDS_PROFILE", "GraphError", "GraphOptions", "GraphResult", "for
            "node_argv", "node_specs", "run_graph"]
 
 
-def run_graph(opts: GraphOptions, out=None) -> GraphResult:
+def run_graph(opts: GraphOptions, out: TextIO | None = None) -> GraphResult:
     """Run the graph; returns a :class:`GraphResult` (``ok`` False with ``failure`` on any failure).
 
     Raises :class:`GraphError` / ScenarioError for bad options before starting anything.

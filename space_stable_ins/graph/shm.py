@@ -33,7 +33,7 @@ def _owner_alive(lock: Path) -> bool:
 
 def clean_dead_segments(since: float, shm: Path = SHM) -> list[str]:
     """Remove the Fast DDS files created at or after wall time ``since`` whose owner is dead; their names."""
-    removed = []
+    removed: list[str] = []
     try:
         locks = [p for p in shm.glob("fastrtps_*_el")]
     except OSError:

@@ -2,17 +2,22 @@
 ``/clock``, the run's roster, nodes that die or end early, stalls, stop signals), end it in order
 (producer, consumers, then the recorder) and collect the result (report/graph_run.py)."""
 
+from __future__ import annotations
+
 import signal
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 from ..bags import runbag
 from ..bags.writer import holds_bag
 from ..core import units
+from ..core.scenario import Scenario
 from ..nodes import contract as t
 from ..nodes.process import EXIT_INCOMPLETE
 from ..report.graph_run import GraphResult, read_back, summary_ready, timing, write_summary
 from .launch import graph_env, node_specs, run_members
-from .options import PLAY, RECORDER, REPLAY, SIMULATOR, with_replay
+from .options import PLAY, RECORDER, REPLAY, SIMULATOR, GraphOptions, with_replay
 from .shm import clean_dead_segments
 from .supervisor import Supervisor, describe_exit, machine_cpu_seconds
 from .watch import Watch
@@ -24,14 +29,15 @@ END_MARGIN_S = 10.0         # at the stream's end the producer's own finish_time
 class HookState:
     """What an ``opts.hook`` sees once per supervision loop: the supervisor, sim time, phase, run id, domain."""
 
-    def __init__(self, sup, run_id, domain):
+    def __init__(self, sup: Supervisor, run_id: str, domain: int) -> None:
         self.sup, self.sim_s, self.phase, self.run_id, self.domain = sup, 0.0, "run", run_id, domain
 
 
 class RunSupervision:
     """The supervision of one run: :meth:`run` returns its :class:`GraphResult` (summary written)."""
 
-    def __init__(self, opts, scn, scenario_file, record, summary_path, log_dir, domain, run_id, say, interrupted):
+    def __init__(self, opts: GraphOptions, scn: Scenario, scenario_file: str, record: Path, summary_path: Path,
+                 log_dir: Path, domain: int, run_id: str, say: Callable[[str], object], interrupted: list[int]) -> None:
         self.opts, self.scn, self.say, self.interrupted = opts, scn, say, interrupted
         self.res = GraphResult.new(scn, record, summary_path, log_dir, domain, run_id=run_id)
         self.replay = with_replay(opts, scn)
@@ -39,17 +45,19 @@ class RunSupervision:
         self.specs = node_specs(opts, scenario_file, record, summary_path, run_id, self.replay)
         self.sup = Supervisor(self.specs, {}, log_dir)
         self.state = HookState(self.sup, run_id, domain)
-        self.watch = None
-        self.failure = None
-        self.early = {}                 # node -> when it ended (exit 0) before the producer's end
+        self.watch: Watch = None  # type: ignore[assignment]  # None until run() starts it, before any _step
+        self.failure: str | None = None
+        self.early: dict[str, float] = {}            # node -> when it ended (exit 0) before the producer's end
         self.t0 = time.monotonic()
         self.t0_wall = time.time()
-        self.t_first_clock = self.t_sim_done = None
+        self.t_first_clock: float | None = None
+        self.t_sim_done: float | None = None
         self.last_sim, self.t_last_change = 0.0, self.t0
         self.t_last_line, self.sim_last_line = self.t0, 0.0
-        self.stall_laggers = None
-        self.cpu_done = self.machine_done = None
-        self.cpu_hist = []
+        self.stall_laggers: list[str] | None = None
+        self.cpu_done: dict[str, float] | None = None
+        self.machine_done: tuple[float, float] | None = None
+        self.cpu_hist: list[tuple[float, dict[str, float], tuple[float, float] | None]] = []
 
     def run(self) -> GraphResult:
         res, opts, scn = self.res, self.opts, self.scn

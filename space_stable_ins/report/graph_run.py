@@ -1,10 +1,14 @@
 """A graph run's result (:class:`GraphResult`): its verdict, the figures read back from its bag, the
 summary JSON and the text report of ``ssins graph``."""
 
+from __future__ import annotations
+
 import json
 import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from ..bags import runbag
 from ..bags.errors import BagError
@@ -12,12 +16,16 @@ from ..core import units
 from ..graph.supervisor import describe_exit
 from ..nodes import contract as t
 
+if TYPE_CHECKING:
+    from ..core.scenario import Scenario
+    from ..graph.options import GraphOptions
+
 
 @dataclass
 class GraphResult:
     ok: bool
-    failure: str
-    scenario: object
+    failure: str | None
+    scenario: Scenario
     n_samples: int
     n_nav: int
     domain_id: int
@@ -25,46 +33,48 @@ class GraphResult:
     summary_path: Path
     log_dir: Path
     run_id: str = ""
-    warnings: list = field(default_factory=list)     # dropped / refused messages, by node, topic and reason
-    incomplete: list = field(default_factory=list)   # samples a node filled or missed: the result is not whole
-    others: list = field(default_factory=list)       # other nodes on the domain (users' own: welcome)
-    foreign: list = field(default_factory=list)      # foreign nodes / publishers seen
-    interrupted: int = None                          # the signal that stopped the launcher
+    warnings: list[str] = field(default_factory=list)  # dropped / refused messages, by node, topic and reason
+    incomplete: list[str] = field(default_factory=list)  # samples a node filled or missed: the result is not whole
+    others: list[str] = field(default_factory=list)  # other nodes on the domain (users' own: welcome)
+    foreign: list[str] = field(default_factory=list)  # foreign nodes / publishers seen
+    interrupted: int | None = None                   # the signal that stopped the launcher
     wall_s: float = 0.0
     run_wall_s: float = 0.0            # the producer's own wall time (its final diagnostics), else
                                        # first /clock seen by the launcher to the producer's exit
     sim_s: float = 0.0
-    exit_codes: dict = field(default_factory=dict)
-    cpu_s: dict = field(default_factory=dict)         # whole life of each process
-    cpu_run_s: dict = field(default_factory=dict)     # first /clock to producer exit (no start-up)
-    killed: list = field(default_factory=list)
-    sim_wall_s: float = None
-    machine_busy: float = None         # busy fraction of all CPUs of the machine during the run (/proc/stat)
+    exit_codes: dict[str, int | None] = field(default_factory=dict)
+    cpu_s: dict[str, float] = field(default_factory=dict)  # whole life of each process
+    cpu_run_s: dict[str, float] = field(default_factory=dict)  # first /clock to producer exit (no start-up)
+    killed: list[str] = field(default_factory=list)
+    sim_wall_s: float | None = None
+    machine_busy: float | None = None  # busy fraction of all CPUs of the machine during the run (/proc/stat)
     max_stall_s: float = 0.0           # longest wall time without /clock progress during the run
-    stalls: list = field(default_factory=list)    # (sim s, wall s, consumers with the oldest ack) > 1 s
-    recorder_counts: dict = None       # <bag>.counts.json: messages per topic
-    recorder_report: dict = None       # <bag>.counts.json whole: counts, refused messages, foreign sources
-    bag_counts: dict = None            # bag metadata (or read, with read_counts)
-    errors: dict = None                # from the bag: error_summary
-    monitor_summary: dict = None       # error monitor's summary JSON
-    diagnostics: dict = None           # last /diagnostics of each node (from the bag)
-    plot: Path = None
-    bag_error: str = None
-    done: dict = field(default_factory=dict)     # what was done: samples published, recorded, processed
-    shm_removed: list = field(default_factory=list)   # Fast DDS files of the run's killed processes, removed
+    # (sim s, wall s, consumers with the oldest ack) > 1 s
+    stalls: list[tuple[float, float, list[str] | None]] = field(default_factory=list)
+    recorder_counts: dict[str, int] | None = None  # <bag>.counts.json: messages per topic
+    recorder_report: dict[str, Any] | None = None  # <bag>.counts.json whole: counts, refused messages, foreign sources
+    bag_counts: dict[str, int] | None = None  # bag metadata (or read, with read_counts)
+    errors: dict[str, float] | None = None  # from the bag: error_summary
+    monitor_summary: dict[str, Any] | None = None  # error monitor's summary JSON
+    diagnostics: dict[str, dict[str, str]] | None = None  # last /diagnostics of each node (from the bag)
+    plot: Path | None = None
+    bag_error: str | None = None
+    done: dict[str, int | None] = field(default_factory=dict)  # what was done: samples published, recorded, processed
+    shm_removed: list[str] = field(default_factory=list)  # Fast DDS files of the run's killed processes, removed
 
     @classmethod
-    def new(cls, scn, record, summary_path, log_dir, domain, **kw):
+    def new(cls, scn: Scenario, record: Path, summary_path: Path, log_dir: Path, domain: int,
+            **kw: Any) -> GraphResult:
         """A run's result before anything is known of it (``ok`` False until the run says otherwise)."""
         return cls(ok=False, failure=None, scenario=scn, n_samples=scn.n_samples, n_nav=scn.n_nav, domain_id=domain,
                    record=record, summary_path=summary_path, log_dir=log_dir, **kw)
 
     @property
-    def imu_rate_msgs(self):
+    def imu_rate_msgs(self) -> float:
         return self.n_samples / self.run_wall_s if self.run_wall_s > 0 else 0.0
 
     @property
-    def status(self):
+    def status(self) -> str:
         """The verdict line: FAILED, INCOMPLETE (samples filled or missing: never OK), OK with warnings, OK."""
         if not self.ok:
             return f"FAILED: {self.failure}"
@@ -75,7 +85,7 @@ class GraphResult:
         return "OK"
 
     @property
-    def exit_status(self):
+    def exit_status(self) -> int:
         """0 OK, 1 failed, 3 incomplete, 128 + the signal that interrupted it."""
         if self.interrupted:
             return 128 + self.interrupted
@@ -84,7 +94,7 @@ class GraphResult:
         return 3 if self.incomplete else 0
 
 
-def summary_ready(path, since):
+def summary_ready(path: Path, since: float) -> dict[str, Any] | None:
     """The error monitor's summary file, once written (after ``since``) and final; else None."""
     try:
         if path.stat().st_mtime < since:
@@ -98,7 +108,9 @@ def summary_ready(path, since):
 
 
 
-def timing(res, t_sim_done, cpu_done, machine_done, cpu_hist):
+def timing(res: GraphResult, t_sim_done: float | None, cpu_done: Mapping[str, float] | None,
+           machine_done: tuple[float, float] | None,
+           cpu_hist: Sequence[tuple[float, Mapping[str, float], tuple[float, float] | None]]) -> None:
     """CPU per node over the producer's own timing window (consumers ready -> last ack)."""
     if not (t_sim_done is not None and cpu_hist and cpu_done):
         return
@@ -121,12 +133,13 @@ _WARN_COUNTERS = {"acks_refused": "acks refused", "acks_from_unknown_nodes": "ac
                   "deadline_misses": "realtime deadline misses", **_INCOMPLETE_COUNTERS}
 
 
-def run_incomplete(diagnostics):
+def run_incomplete(diagnostics: Mapping[str, Mapping[str, str]] | None) -> list[str]:
     """The samples each node filled or missed (one string each; empty: the result is whole)."""
     return [w for w in run_warnings(diagnostics, None) if any(w.endswith(v) for v in _INCOMPLETE_COUNTERS.values())]
 
 
-def run_warnings(diagnostics, refused):
+def run_warnings(diagnostics: Mapping[str, Mapping[str, str]] | None,
+                 refused: Mapping[str, Mapping[str, int]] | None) -> list[str]:
     """Every dropped, refused or missing message of a run, by node, topic and reason (one string each)."""
     out = []
     for name, values in sorted((diagnostics or {}).items()):
@@ -150,7 +163,7 @@ def run_warnings(diagnostics, refused):
     return out
 
 
-def read_back(opts, res):
+def read_back(opts: GraphOptions, res: GraphResult) -> None:
     """Counts, errors and the nodes' final diagnostics from the bag (the proof that it is readable)."""
     read_recorder_report(res)
     try:
@@ -163,7 +176,7 @@ def read_back(opts, res):
     judge(res)
 
 
-def read_recorder_report(res):
+def read_recorder_report(res: GraphResult) -> None:
     """``<bag>.counts.json``: what the recorder wrote, refused and saw."""
     try:
         res.recorder_report = json.loads(runbag.counts_path(res.record).read_text())
@@ -172,7 +185,7 @@ def read_recorder_report(res):
         res.recorder_report = res.recorder_counts = None
 
 
-def take_diagnostics(res, diagnostics):
+def take_diagnostics(res: GraphResult, diagnostics: dict[str, dict[str, str]]) -> None:
     """The nodes' last diagnostics ({status name: {key: value}}) and the producer's own wall time."""
     res.diagnostics = diagnostics
     producer = diagnostics.get("ssins: sensor simulator") or diagnostics.get("ssins: bag play") or {}
@@ -183,7 +196,7 @@ def take_diagnostics(res, diagnostics):
         pass
 
 
-def take_errors(opts, res, series):
+def take_errors(opts: GraphOptions, res: GraphResult, series: dict[str, Any]) -> None:
     """The error figures (and the plot) of an error series (runbag.error_series)."""
     res.errors = runbag.error_summary(series)
     if opts.plot:
@@ -192,7 +205,7 @@ def take_errors(opts, res, series):
                                           f"{res.scenario.duration / units.HOUR:g} h"))
 
 
-def judge(res):
+def judge(res: GraphResult) -> None:
     """Incomplete, warnings and foreign sources from the diagnostics and the recorder's report."""
     report = res.recorder_report or {}
     res.incomplete = run_incomplete(res.diagnostics)
@@ -203,7 +216,7 @@ def judge(res):
         res.failure = res.failure or f"the recorder saw a foreign data source: {foreign[0]}"
 
 
-def what_was_done(res):
+def what_was_done(res: GraphResult) -> dict[str, int | None]:
     """Samples published (the producer's last diagnostics), recorded (the recorder's counts) and processed
     (each consumer's): the summary of a failed run states these, not the plan."""
     diag = res.diagnostics or {}
@@ -225,7 +238,7 @@ def what_was_done(res):
     return done
 
 
-def write_summary(res):
+def write_summary(res: GraphResult) -> None:
     """The error monitor's summary JSON plus a ``graph`` section (run figures, counts, bag errors).
 
     A write failure (a full disk, a read-only folder) fails the run with one line naming the path and
@@ -244,7 +257,7 @@ def write_summary(res):
             f"(errno {exc.errno})"
 
 
-def graph_section(res):
+def graph_section(res: GraphResult) -> dict[str, Any]:
     return {"ok": res.ok, "status": res.status, "exit_status": res.exit_status, "failure": res.failure,
             "warnings": res.warnings, "incomplete": res.incomplete, "foreign": res.foreign,
             "other_nodes": res.others, "run_id": res.run_id, "scenario": res.scenario.name,
@@ -261,7 +274,7 @@ def graph_section(res):
             "bag_error": res.bag_error, "domain_id": res.domain_id, "shm_removed": res.shm_removed}
 
 
-def format_report(res):
+def format_report(res: GraphResult) -> str:
     """The final report: status line first, then error figures, counts, throughput."""
     lines = [f"ssins graph: {res.status}"]
     if res.run_wall_s > 0:

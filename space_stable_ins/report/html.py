@@ -91,7 +91,7 @@ def load(path: str | Path) -> Page:
     return from_json(path)
 
 
-def write_report(src: str | Path, out: str | Path | None = None) -> tuple:
+def write_report(src: str | Path, out: str | Path | None = None) -> tuple[Path, Page]:
     """Render ``src`` (study JSON or run directory) to ``out`` (default: next to it, .html); returns (path, page)."""
     page = load(src)
     src = Path(src)

@@ -8,12 +8,15 @@ Figures are embedded as base64 PNG data URIs with a caption that says what
 they show.  The layout fits a 1,400-px window.
 """
 
+from __future__ import annotations
+
 import base64
 import datetime
 import html
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -26,7 +29,7 @@ class ReportError(ValueError):
 class Column:
     key: str
     label: str
-    unit: str = ""               # "" = unitless by design; None = not known (a generic page's unknown key)
+    unit: str | None = ""        # "" = unitless by design; None = not known (a generic page's unknown key)
     scale: float = 1.0           # shown value = scale x stored value (fractions as %)
     fmt: str = ",.4g"
     missing: str = "–"           # shown for None / NaN
@@ -47,8 +50,8 @@ class Column:
 
 @dataclass
 class Table:
-    columns: list
-    rows: list
+    columns: list[Column]
+    rows: list[dict[str, Any]]
     caption: str = ""
 
 
@@ -61,9 +64,9 @@ class Figure:
 @dataclass
 class Section:
     title: str
-    text: list = field(default_factory=list)        # paragraphs
-    table: Table = None
-    figures: list = field(default_factory=list)
+    text: list[str] = field(default_factory=list)   # paragraphs
+    table: Table | None = None
+    figures: list[Figure] = field(default_factory=list)
 
 
 @dataclass
@@ -72,16 +75,16 @@ class Page:
     title: str
     source: str
     lead: str = ""                                  # what the page answers, one sentence
-    inputs: list = field(default_factory=list)      # (label, value text with its unit)
-    verdicts: list = field(default_factory=list)    # (ok: True / False / None, text)
-    sections: list = field(default_factory=list)
+    inputs: list[tuple[str, str]] = field(default_factory=list)  # (label, value text with its unit)
+    verdicts: list[tuple[bool | None, str]] = field(default_factory=list)  # (ok: True / False / None, text)
+    sections: list[Section] = field(default_factory=list)
 
     @property
-    def tables(self) -> list:
+    def tables(self) -> list[Table]:
         return [s.table for s in self.sections if s.table is not None]
 
     @property
-    def images(self) -> list:
+    def images(self) -> list[Path]:
         return [f.path for s in self.sections for f in s.figures]
 
 
@@ -147,7 +150,8 @@ def render(page: Page) -> str:
     if page.verdicts:
         parts.append("<h2>Verdict</h2>")
         for ok, text in page.verdicts:
-            cls = {True: " ok", False: " fail"}.get(ok, "")
+            # a verdict None (no verdict) gets the default
+            cls = {True: " ok", False: " fail"}.get(ok, "")  # type: ignore[arg-type]
             parts.append(f'<div class="verdict{cls}">{html.escape(text)}</div>')
     for s in page.sections:
         parts.append(f"<h2>{html.escape(s.title)}</h2>")

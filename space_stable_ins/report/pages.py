@@ -8,8 +8,11 @@ generic page (every scalar, flat mapping and table of the JSON, units taken
 from the key's suffix).
 """
 
+from __future__ import annotations
+
 import math
 from pathlib import Path
+from typing import Any
 
 from ..studies import terms
 from .page import Column, Figure, Page, ReportError, Section, Table, format_value
@@ -26,7 +29,7 @@ WORDS = {"lat": "latitude", "lon": "east", "std": "1σ", "rms": "RMS", "tau": "�
          "rrw": "rate random walk", "p50": "50 %", "p95": "95 %", "cep": "CEP", "nmi": ""}
 
 
-def split_unit(key: str) -> tuple:
+def split_unit(key: str) -> tuple[str, str | None]:
     """('label', 'unit') of a JSON or scenario key from its suffix ('max_lat_nmi' -> 'max latitude', 'nmile');
     unit None when the key has no known suffix."""
     for suffix, unit in SUFFIX_UNITS:
@@ -52,7 +55,7 @@ def _fig(path, caption):
     return Figure(Path(path), caption)
 
 
-def describe_errors(errors: dict | None) -> str:
+def describe_errors(errors: dict[str, Any] | None) -> str:
     """The scenario's ``errors:`` mapping in words with units ('none' when empty)."""
     if not errors:
         return "none (no instrument errors)"
@@ -104,7 +107,7 @@ def _unit(u):
 
 # ------------------------------------------------------------------------------------------------ budget
 
-def budget(doc: dict, src: str, images: list) -> Page:
+def budget(doc: dict[str, Any], src: str, images: list[Path]) -> Page:
     target, days, lat = doc.get("target_nmi"), doc.get("days"), doc.get("latitude_deg")
     rows = [dict(r, symbol=f"{_sym(r['term'])} [{_unit(r['unit'])}]") for r in doc.get("rows", [])]
     page = Page("budget", f"Requirement allocation: {target:g} nmile in {_days(days)} at {lat:g}° N", src,
@@ -125,7 +128,8 @@ def budget(doc: dict, src: str, images: list) -> Page:
         page.verdicts.append((ok, (
             f"The paper's requirement set together gives {lo:.3g} … {hi:.3g} nmile over the sign combinations it "
             f"leaves open: {'it meets' if ok else 'it does not meet'} {target:g} nmile"
-            + ("" if ok else f" ({100 * frac:.0f} % of the sign combinations do; every term scaled by "
+            # a study JSON without this key: its TypeError is from_json's one line 'not a readable ... study'
+            + ("" if ok else f" ({100 * frac:.0f} % of the sign combinations do; every term scaled by "  # type: ignore[operator]
                              f"{ps.get('scale_to_meet_target_every_sign', math.nan):.3g} meets it whatever the "
                              "signs)") + ".")))
     page.verdicts.append((not alone_fail, (
@@ -164,7 +168,7 @@ def budget(doc: dict, src: str, images: list) -> Page:
 
 # ------------------------------------------------------------------------------------------------ physics
 
-def physics(doc: dict, src: str, images: list) -> Page:
+def physics(doc: dict[str, Any], src: str, images: list[Path]) -> Page:
     p = doc.get("params") or {}
     page = Page("physics", f"Comagnetometer physics requirements: {doc['target_nmi']:g} nmile in {_days(doc['days'])} "
                 f"at {doc['latitude_deg']:g}° N", src,
@@ -217,7 +221,7 @@ def _mc_inputs(doc):
             ("navigation rate", f"{doc.get('nav_rate_hz', math.nan):g} Hz"), ("executor", str(doc.get("executor")))]
 
 
-def montecarlo(doc: dict, src: str, images: list) -> Page:
+def montecarlo(doc: dict[str, Any], src: str, images: list[Path]) -> Page:
     n, hours = doc.get("runs"), doc.get("hours", math.nan)
     page = Page("montecarlo", f"Monte Carlo: {doc.get('scenario')}, {n} runs × {hours:g} h", src,
                 lead="How large is the position error over many random draws of the error model, and does it match "
@@ -249,7 +253,8 @@ def montecarlo(doc: dict, src: str, images: list) -> Page:
             ("lat_sigma_ratio", "RMS latitude MC / covariance 1σ"), ("east_sigma_ratio", "RMS east MC / covariance 1σ"),
             ("statistic", "χ² statistic"), ("dof", "degrees of freedom"), ("p_value", "p-value (two-sided)"),
             ("rejected", "rejected")), ag["rows"],
-            caption=f"Under agreement the spread ratio is 1 within about ±{2 * math.sqrt(2 / max(2 * n, 1)):.2f} "
+            # a study JSON without this key: its TypeError is from_json's one line 'not a readable ... study'
+            caption=f"Under agreement the spread ratio is 1 within about ±{2 * math.sqrt(2 / max(2 * n, 1)):.2f} "  # type: ignore[operator]
                     f"(2σ for {n} runs); an epoch is rejected when its p-value is below "
                     f"{100 * ag['level_per_epoch']:.3g} %.")))
     page.sections.append(Section("Error over time", figures=_figures(doc, images, [(
@@ -261,7 +266,7 @@ def montecarlo(doc: dict, src: str, images: list) -> Page:
 
 # ------------------------------------------------------------------------------------------------ covariance
 
-def covariance(doc: dict, src: str, images: list) -> Page:
+def covariance(doc: dict[str, Any], src: str, images: list[Path]) -> Page:
     hours = doc.get("hours", math.nan)
     page = Page("covariance", f"Covariance analysis: {doc.get('scenario')}, {hours:g} h", src,
                 lead="The 1σ position error of the linear error model (Eq. 9) for the scenario's random error "
@@ -289,13 +294,14 @@ def covariance(doc: dict, src: str, images: list) -> Page:
 
 # ------------------------------------------------------------------------------------------------ attribution
 
-def attribution(doc: dict, src: str, images: list) -> Page:
+def attribution(doc: dict[str, Any], src: str, images: list[Path]) -> Page:
     rows = [dict(r, name=_sym(r["source"])) for r in doc.get("rows", [])]
     page = Page("attribution", f"Error attribution: {doc.get('scenario')}, {doc.get('hours', math.nan):g} h", src,
                 lead="Which error source eats the budget? Each source's part of the position error and its share "
                      "of the mean-square radial error.")
     method = {"sim": "simulation: every non-zero source alone through the batch engine, same seed",
-              "eq14": "Eq. (12)/(14) for the constant terms"}.get(doc.get("method"), str(doc.get("method")))
+              # no 'method' in the JSON: get(None) gives the default, 'None'
+              "eq14": "Eq. (12)/(14) for the constant terms"}.get(doc.get("method"), str(doc.get("method")))  # type: ignore[arg-type]
     page.inputs = [("scenario", str(doc.get("scenario"))), ("full run", str(doc.get("full_from"))),
                    ("method", method), ("duration", f"{doc.get('hours', math.nan):g} h"),
                    ("error model", describe_errors(doc.get("errors")) if "errors" in doc else
@@ -345,7 +351,7 @@ RUN_COLUMNS = (("run", "run"), ("engine", "engine"), ("scenario", "scenario"), (
                Column("notes", "notes", text=True))
 
 
-def compare(doc: dict, src: str, images: list) -> Page:
+def compare(doc: dict[str, Any], src: str, images: list[Path]) -> Page:
     rows = doc.get("rows", [])
     page = Page("compare", "Comparison: " + " vs ".join(str(r.get("run")) for r in rows), src,
                 lead="The same question answered by several runs (graph or batch): their errors side by side and "
@@ -379,7 +385,7 @@ def compare(doc: dict, src: str, images: list) -> Page:
     return page
 
 
-def run_dir(rows: list, src: str, images: list) -> Page:
+def run_dir(rows: list[dict[str, Any]], src: str, images: list[Path]) -> Page:
     page = Page("run", f"Batch run: {Path(src).name}", src,
                 lead="The position error of each `ssins run` in this directory.")
     page.inputs = [("directory", src), ("runs", ", ".join(r["run"] for r in rows)),
@@ -435,7 +441,7 @@ def short_status(status: str) -> str:
     return "no design" if status.startswith("no design") else status
 
 
-def bandwidth(doc: dict, src: str, images: list) -> Page:
+def bandwidth(doc: dict[str, Any], src: str, images: list[Path]) -> Page:
     c = doc.get("conditions") or {}
     ss = c.get("sea_state") or {}
     d = doc.get("computation_delay_samples", c.get("computation_delay_samples"))
@@ -452,7 +458,8 @@ def bandwidth(doc: dict, src: str, images: list) -> Page:
                       f"{ss.get('pitch_deg', math.nan):.3g}° / {ss.get('pitch_period_s', math.nan):g} s, yaw "
                       f"{ss.get('yaw_deg', math.nan):.3g}° / {ss.get('yaw_period_s', math.nan):g} s; "
                       f"{c.get('speed_mps', 0):g} m/s at {c.get('latitude_deg', math.nan):g}° N"),
-        ("servo", f"{rate:g} Hz; zero-order hold on the torque + {d} sample(s) ({1e3 * d / rate:.3g} ms) of "
+        # a study JSON without this key: its TypeError is from_json's one line 'not a readable ... study'
+        ("servo", f"{rate:g} Hz; zero-order hold on the torque + {d} sample(s) ({1e3 * d / rate:.3g} ms) of "  # type: ignore[operator]
                   "computation delay"),
         ("loop design", _design_text(doc)),
         ("comagnetometer read-out noise", f"rate mode {format_value(comag.get('rate_noise_deg_sqrt_h'))} °/√h, angle "
@@ -557,7 +564,7 @@ BUILDERS = {"budget": budget, "physics": physics, "montecarlo": montecarlo, "cov
 
 # ------------------------------------------------------------------------------------------------ generic
 
-def generic(doc: dict, src: str, images: list) -> Page:
+def generic(doc: dict[str, Any], src: str, images: list[Path]) -> Page:
     """Any JSON with a 'kind': its scalars, flat sub-mappings and tables; units from the key suffixes."""
     kind = str(doc["kind"])
     page = Page(kind, f"{kind}: {doc.get('scenario', Path(src).stem)}", src)
@@ -599,7 +606,7 @@ def _tables(doc):
     return out
 
 
-def check_rows(rows: object, where: str) -> list:
+def check_rows(rows: object, where: str) -> list[dict[str, Any]]:
     if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
         raise ReportError(f"{where}: expected a list of flat mappings (a table)")
     for r in rows:

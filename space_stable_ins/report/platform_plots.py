@@ -1,7 +1,10 @@
 """PNG plots of the bandwidth study (studies/bandwidth.py): Bode plots, isolation vs bandwidth, error growth."""
 
+from __future__ import annotations
+
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -11,13 +14,17 @@ import numpy as np
 
 from ..core import servo, units
 
+if TYPE_CHECKING:
+    from ..studies.bandwidth import Row, StudyResult
 
-def plot_bode(path: str | Path, loops: list, reference: tuple | None = None,
+
+def plot_bode(path: str | Path, loops: list[tuple[str, servo.SampledLoop]],
+              reference: tuple[str, servo.SampledLoop] | None = None,
               computation_delay_samples: int = 1) -> str:
     """|L| and phase of each designed loop, rate mode left, angle mode right, coloured by the sensor's
     bandwidth; a dot at each gain crossover; ``reference``: (label, SampledLoop) drawn dashed (rate mode)."""
     fig, axes = plt.subplots(2, 2, figsize=(13, 7.5), sharex=True, sharey="row")
-    groups = {"rate": [], "angle": []}
+    groups: dict[str, list[tuple[str, Any]]] = {"rate": [], "angle": []}
     for label, loop in loops:
         groups["angle" if loop.angle else "rate"].append((label, loop))
     for col, (mode, items) in enumerate(groups.items()):
@@ -69,7 +76,7 @@ def _phase(loop, f):
     return ph[len(lo) - 1:]
 
 
-def plot_isolation(path: str | Path, rows: list) -> str:
+def plot_isolation(path: str | Path, rows: list[Row]) -> str:
     """Isolation error (rms, max) against the comagnetometer bandwidth, per mode."""
     fig, ax = plt.subplots(figsize=(8, 5))
     for mode, marker in (("rate", "o"), ("angle", "s")):
@@ -95,7 +102,7 @@ def plot_isolation(path: str | Path, rows: list) -> str:
     return _save(fig, path)
 
 
-def plot_error_growth(path: str | Path, rows: list, hours: float) -> str:
+def plot_error_growth(path: str | Path, rows: list[Row], hours: float) -> str:
     """Attitude knowledge error from the read-out noise vs time (window), extended as D sqrt(t); navigation."""
     fig, (ak, an) = plt.subplots(2, 1, figsize=(10, 8))
     bws = sorted({r.bandwidth_hz for r in rows})
@@ -128,14 +135,15 @@ def plot_error_growth(path: str | Path, rows: list, hours: float) -> str:
     return _save(fig, path)
 
 
-def write_study_plots(result: object, out_dir: str | Path) -> list:
+def write_study_plots(result: StudyResult, out_dir: str | Path) -> list[str]:
     """bode.png, isolation.png, error_growth.png of a bandwidth-study result into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ref = None
     if any(bw == 10.0 for bw, _ in result.reference_rows) and result.loops:
         from ..core import platform
-        cfg = platform.replace_sensor(result.reference_config, bandwidth_hz=10.0)
+        # reference_rows is empty when reference_config is None (studies.bandwidth.reference_loop)
+        cfg = platform.replace_sensor(result.reference_config, bandwidth_hz=10.0)  # type: ignore[arg-type]
         ref = (f"10 Hz sensor with the {result.options.reference_hz:g}-Hz loop ({result.reference_loop_hz:.3g} Hz)",
                servo.SampledLoop(cfg.plant.inertia[0], cfg.plant.viscous_friction, cfg.sensor, cfg.servo, cfg.dt,
                                  result.options.computation_delay_samples))

@@ -1,12 +1,18 @@
 """PNG plots of the studies (matplotlib, Agg backend)."""
 
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..core import units
 
@@ -26,10 +32,11 @@ def _symbol(name):
     return TERMS[name].symbol if name in TERMS else name
 
 
-def budget_vs_latitude(path, sweep, target_nmi, days, units_by_term, paper=None):
+def budget_vs_latitude(path: os.PathLike[str] | str, sweep: Mapping[str, Any], target_nmi: float, days: float,
+                       units_by_term: Mapping[str, str], paper: Mapping[str, float | None] | None = None) -> str:
     """Single-term limits against latitude, one panel per unit (deg/h, arcsec, ppm, ug)."""
     lats = np.asarray(sweep["latitudes"])
-    groups = {}
+    groups: dict[str, list[str]] = {}
     for name, unit in units_by_term.items():
         groups.setdefault(unit, []).append(name)
     fig, axes = plt.subplots(1, len(groups), figsize=(3.3 * len(groups), 3.6))
@@ -51,7 +58,8 @@ def budget_vs_latitude(path, sweep, target_nmi, days, units_by_term, paper=None)
     return _save(fig, path)
 
 
-def percentile_bands(path, t, stats, title, covariance=None):
+def percentile_bands(path: os.PathLike[str] | str, t: ArrayLike, stats: Mapping[str, Any], title: str,
+                     covariance: Mapping[str, Any] | None = None) -> str:
     """Monte Carlo radial error: median, 95 % band, RMS, mean; optional covariance 1-sigma envelope."""
     h = np.asarray(t) / units.HOUR
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
@@ -77,7 +85,7 @@ def percentile_bands(path, t, stats, title, covariance=None):
     return _save(fig, path)
 
 
-def covariance_envelope(path, t, cov, title):
+def covariance_envelope(path: os.PathLike[str] | str, t: ArrayLike, cov: Mapping[str, Any], title: str) -> str:
     h = np.asarray(t) / units.HOUR
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(h, cov["lat_sigma"], label="1-sigma latitude")
@@ -91,7 +99,8 @@ def covariance_envelope(path, t, cov, title):
     return _save(fig, path)
 
 
-def attribution_stack(path, t, parts, full, residual, title):
+def attribution_stack(path: os.PathLike[str] | str, t: ArrayLike, parts: Mapping[str, Any], full: Any,
+                      residual: Any, title: str) -> str:
     """Signed contributions stacked (positive up, negative down) for latitude and east, full run on top."""
     h = np.asarray(t) / units.HOUR
     names = list(parts)
@@ -118,7 +127,7 @@ def attribution_stack(path, t, parts, full, residual, title):
     return _save(fig, path)
 
 
-def attribution_shares(path, rows, title):
+def attribution_shares(path: os.PathLike[str] | str, rows: Sequence[Mapping[str, Any]], title: str) -> str:
     names = [_symbol(r["source"]) for r in rows]
     share = [100 * r["share_of_ms_radial"] for r in rows]
     fig, ax = plt.subplots(figsize=(8, 0.35 * len(rows) + 1.5))
@@ -129,7 +138,7 @@ def attribution_shares(path, rows, title):
     return _save(fig, path)
 
 
-def physics_requirements(path, rows, title):
+def physics_requirements(path: os.PathLike[str] | str, rows: Sequence[Mapping[str, Any]], title: str) -> str:
     """Bar chart (log) of the physics-level requirements: each parameter's allowed change."""
     fig, ax = plt.subplots(figsize=(8, 0.45 * len(rows) + 1.5))
     labels = [f"{r['parameter']} <- {r['limited_by']}" for r in rows]
