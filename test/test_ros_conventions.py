@@ -17,7 +17,7 @@ import yaml
 
 from space_stable_ins.bags import reader, runbag
 from space_stable_ins.graph import domain
-from space_stable_ins.graph.options import GraphOptions, prepare
+from space_stable_ins.graph.options import GraphError, GraphOptions, prepare
 from space_stable_ins.nodes import contract as tc
 from space_stable_ins.nodes.adapters import stamp_ns
 from space_stable_ins.nodes.spinner import Spinner
@@ -56,6 +56,8 @@ def test_graph_defaults_need_no_arguments(tmp_path, monkeypatch):
     scn, scenario_file, record, _summary, _log_dir = prepare(GraphOptions())
     assert scn.name == "default" and Path(scenario_file) == config_path("default.yaml").resolve()
     assert record.parent == Path("out") and record.name.startswith("default-")
+    with pytest.raises(GraphError, match="--scenario: an empty path"):       # one line, not a TypeError
+        prepare(GraphOptions(scenario_file=""))
 
 
 def test_a_consumer_takes_the_streams_scenario_and_refuses_another(ssins_node, tmp_path):

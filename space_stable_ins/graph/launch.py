@@ -117,8 +117,9 @@ FAST_DDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 """
 
 
-def graph_env(domain: int, dds_profile: str | None = "auto",
-              log_dir: os.PathLike[str] | str | None = None) -> dict[str, str]:
+def graph_env(domain: int, dds_profile: str | None, log_dir: os.PathLike[str] | str) -> dict[str, str]:
+    """The node processes' environment: the domain, loopback discovery, the DDS profile (``auto``: the
+    tuned one, written into ``log_dir``, unless the user set FASTRTPS_DEFAULT_PROFILES_FILE)."""
     env = dict(os.environ)
     if dds_profile == "auto":
         dds_profile = "none" if env.get("FASTRTPS_DEFAULT_PROFILES_FILE") else "tuned"
@@ -128,8 +129,7 @@ def graph_env(domain: int, dds_profile: str | None = "auto",
     # nodes need (bench_graph, 2 CPUs, two alternating pairs: +6 % IMU msg/s, 3-4.5 % less CPU per sample)
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
     if dds_profile == "tuned":
-        # a real gap: "auto" or "tuned" without a log_dir fails here (every caller passes one)
-        path = Path(log_dir) / "fastdds_graph.xml"  # type: ignore[arg-type]
+        path = Path(log_dir) / "fastdds_graph.xml"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(FAST_DDS_PROFILE)
         env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(path.resolve())

@@ -112,6 +112,8 @@ def prepare(opts: GraphOptions) -> tuple[Scenario, str, Path, Path, Path]:
             raise GraphError(f"--param bag_recorder.topics must include {missing}: the run's report and its "
                              "checks are read from the bag")
     text = None
+    if opts.scenario_file == "":
+        raise GraphError("--scenario: an empty path (leave it out for the default scenario)")
     if opts.play:
         if opts.pacing == "realtime":
             raise GraphError("--play runs bag_play in lockstep; pace a played bag with `ssins bag play --rate`")
@@ -121,8 +123,7 @@ def prepare(opts: GraphOptions) -> tuple[Scenario, str, Path, Path, Path]:
             raise GraphError(f"--play: {exc}") from None
     if opts.scenario_file is None and text is None:
         opts.scenario_file = str(config_path("default.yaml"))      # the installed default scenario
-    # a real gap: scenario_file="" without --play gets here with text None (a TypeError, not one line)
-    scn = scenario_mod.load(opts.scenario_file) if opts.scenario_file else scenario_mod.loads(text)  # type: ignore[arg-type]
+    scn = scenario_mod.load(opts.scenario_file) if opts.scenario_file else scenario_mod.loads(text or "")
     try:
         record = check_new_bag_path(opts.record or default_record(scn.name))
     except BagError as exc:
