@@ -37,7 +37,6 @@ def test_a_foreign_node_adding_publishers_at_every_check_is_reported_once(monkey
     node = _Node()
     roster = RunRoster(node, "", watch=["/ssins/imu"], persist_s=2.0, members=[])
     pub = SimpleNamespace(node_name="sensor_simulator", node_namespace="/")
-    node.infos = [pub]
     reported = []
     roster.on_foreign = reported.append
     for i in range(10):                              # 0.5-s checks; the copycat adds one more each time
