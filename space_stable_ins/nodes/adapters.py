@@ -4,68 +4,76 @@ The stamp of everything derived from IMU sample k is the end of its interval,
 t = (k + 1) dt; :func:`sample_index` inverts that.
 """
 
+from __future__ import annotations
+
 import math
 import struct
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..bags import cdr
 
+if TYPE_CHECKING:
+    from collections.abc import Iterable
+
+    Bytes = bytes | bytearray | memoryview     # a serialized message
+
 IMU = "sensor_msgs/msg/Imu"
 VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
 
 
-def stamp_to_sec(stamp):
+def stamp_to_sec(stamp: Any) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
-def stamp_ns(stamp):
+def stamp_ns(stamp: Any) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-def sec_to_stamp(t, stamp):
+def sec_to_stamp(t: float, stamp: Any) -> Any:
     """Fill a builtin_interfaces/Time from seconds (rounded to the nanosecond)."""
     ns = round(t * 1e9)
     stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
     return stamp
 
 
-def ns_to_stamp(ns, stamp):
+def ns_to_stamp(ns: int, stamp: Any) -> Any:
     """Fill a builtin_interfaces/Time from nanoseconds."""
     stamp.sec, stamp.nanosec = divmod(int(ns), 1_000_000_000)
     return stamp
 
 
-def sample_index(stamp, dt):
+def sample_index(stamp: Any, dt: float) -> int:
     """IMU sample number k of a sample whose interval ends at ``stamp`` (k = t/dt - 1)."""
     return round(stamp_to_sec(stamp) / dt) - 1
 
 
-def index_of_ns(ns, dt):
+def index_of_ns(ns: int, dt: float) -> int:
     """:func:`sample_index` of a stamp in nanoseconds."""
     return round(ns * 1e-9 / dt) - 1
 
 
-def on_grid(ns, dt, tol_ns=1000):
+def on_grid(ns: int, dt: float, tol_ns: int = 1000) -> bool:
     """Whether a stamp (ns) is a sample end time (k + 1) dt, k >= 0, within ``tol_ns``."""
     k = index_of_ns(ns, dt)
     return k >= 0 and abs(ns - round((k + 1) * dt * 1e9)) <= tol_ns
 
 
-def cdr_stamp_ns(data):
+def cdr_stamp_ns(data: Bytes) -> int:
     """The leading builtin_interfaces/Time of serialized (CDR) ``data``, in ns (header.stamp, Clock.clock)."""
     sec, nsec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, cdr.STAMP_AT)
     return sec * 1_000_000_000 + nsec
 
 
-def with_cdr_stamp(data, ns):
+def with_cdr_stamp(data: Bytes, ns: int) -> bytes:
     """A copy of serialized (CDR) ``data`` whose leading builtin_interfaces/Time is ``ns``."""
     buf = bytearray(data)
     struct.pack_into("<iI" if buf[1] == 1 else ">iI", buf, 4, *divmod(int(ns), 1_000_000_000))
     return bytes(buf)
 
 
-def cdr_frame_id(data):
+def cdr_frame_id(data: Bytes) -> bytes:
     """The header.frame_id bytes (no NUL) of a serialized message that starts with a std_msgs/Header."""
     n = cdr.frame_id_bytes(data)
     at = cdr.FRAME_ID_AT + 4
@@ -77,7 +85,7 @@ _VECTOR = ("vector.x",)
 _FRAME_AT = cdr.FRAME_ID_AT + 4
 
 
-def imu_from_cdr(data):
+def imu_from_cdr(data: Bytes) -> tuple[int, str, tuple[float, ...], tuple[float, ...]]:
     """(stamp ns, frame_id, angular_velocity, linear_acceleration) of a serialized sensor_msgs/Imu, read
     in place (~1 us instead of ~30 us to deserialize); struct.error / ValueError if it is too short."""
     end = "<" if data[1] == 1 else ">"
@@ -87,7 +95,7 @@ def imu_from_cdr(data):
             struct.unpack_from(end + "3d", data, at_w), struct.unpack_from(end + "3d", data, at_f))
 
 
-def vector3_from_cdr(data):
+def vector3_from_cdr(data: Bytes) -> tuple[int, str, tuple[float, ...]]:
     """(stamp ns, frame_id, vector) of a serialized geometry_msgs/Vector3Stamped."""
     end = "<" if data[1] == 1 else ">"
     sec, nsec, n = struct.unpack_from(end + "iII", data, cdr.STAMP_AT)
@@ -105,7 +113,7 @@ class CdrWriter:
     linear_acceleration; Vector3Stamped: vector).  The template's alignment bytes are zeroed (rclpy
     leaves them as its buffer had them), so two runs publish the same bytes."""
 
-    def __init__(self, template, vectors):
+    def __init__(self, template: Any, vectors: Iterable[str]) -> None:
         from rclpy.serialization import serialize_message
         t = type(template)
         msgtype = f"{t.__module__.split('.')[0]}/msg/{t.__name__}"
@@ -117,7 +125,7 @@ class CdrWriter:
             self._buf[a:b] = bytes(b - a)
         self._at = list(cdr.offsets(msgtype, tuple(f"{v}.x" for v in vectors), n))
 
-    def encode(self, stamp_ns_, *vectors):
+    def encode(self, stamp_ns_: int, *vectors: Any) -> bytes:
         buf = self._buf
         struct.pack_into("<iI", buf, 4, *divmod(int(stamp_ns_), 1_000_000_000))
         for at, v in zip(self._at, vectors, strict=True):
@@ -125,21 +133,21 @@ class CdrWriter:
         return bytes(buf)
 
 
-def vec(v3):
+def vec(v3: Any) -> np.ndarray:
     """geometry_msgs/Vector3 -> numpy (3,)."""
     return np.array([v3.x, v3.y, v3.z])
 
 
-def set_vec(v3, a):
+def set_vec(v3: Any, a: Any) -> Any:
     v3.x, v3.y, v3.z = float(a[0]), float(a[1]), float(a[2])
     return v3
 
 
-def all_finite(*arrays):
+def all_finite(*arrays: Any) -> bool:
     return all(np.all(np.isfinite(a)) for a in arrays)
 
 
-def fill_fix(msg, llh, variances_m2=None):
+def fill_fix(msg: Any, llh: Any, variances_m2: Any = None) -> Any:
     """Fill a NavSatFix: degrees, altitude above the WGS-84 ellipsoid, covariance (m^2, ENU order)."""
     from sensor_msgs.msg import NavSatFix, NavSatStatus
     msg.status.status = NavSatStatus.STATUS_FIX

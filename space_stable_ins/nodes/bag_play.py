@@ -18,9 +18,12 @@ and announces the end on ``/ssins/flow/end``.  docs/bag_play.md has the details 
 differences from ``ros2 bag play``.
 """
 
+from __future__ import annotations
+
 import os
 import sys
 import time
+from typing import TYPE_CHECKING
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.duration import Duration
@@ -55,6 +58,9 @@ from .qos_file import load_qos_overrides
 from .roster import RunRoster
 from .spinner import SLICE_S, Spinner, steady_clock
 from .subscriber_wait import SubscriberWait
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 NODE_NAME = t.PLAY
 #: what the downstream nodes (mechanization, error_monitor) take from a run: played by default
@@ -267,15 +273,15 @@ class BagPlayNode(Node):
         return text + (f" to {w.until_ns * 1e-9:.9g} s" if w.until_ns is not None else "")
 
     # -- the controls (services, keys) ---------------------------------------------
-    def is_paused(self):
+    def is_paused(self) -> bool:
         return self.clock.paused
 
-    def set_paused(self, paused):
+    def set_paused(self, paused: bool) -> None:
         if paused != self.clock.paused:
             (self.clock.pause if paused else self.clock.resume)()
             self.get_logger().info("paused" if paused else "resumed")
 
-    def play_next(self):
+    def play_next(self) -> tuple[bool, str]:
         """While paused: publish the next message now (rosbag2's play_next; one not read yet goes out as
         soon as it is); (done, why)."""
         if not self.clock.paused:
@@ -296,11 +302,11 @@ class BagPlayNode(Node):
     def _credit_allows(self, topic):
         return not (self.dt and topic == t.TOPIC_IMU and not self.credit.allows(self.k))
 
-    def change_rate(self, delta):
+    def change_rate(self, delta: float) -> None:
         if self.clock.set_rate(round(self.clock.rate + delta, 6)):
             self.get_logger().info(f"rate {self.clock.rate:g}")
 
-    def request_stop(self):
+    def request_stop(self) -> None:
         self._stop_asked = True
 
     def _keys(self):
@@ -328,7 +334,7 @@ class BagPlayNode(Node):
         if self._foreign and self.roster.run_id:
             raise NodeRuntimeError(f"{t.FOREIGN_FAILURE}{self._foreign[0]}; stopping")
 
-    def run(self):
+    def run(self) -> int:
         self._spin = Spinner(self)
         self.keyboard = Keyboard() if self._keyboard_wanted else None
         self._gate = CreditGate(self, self._spin, self.credit, list(self.pubs.values()), self.start_timeout,
@@ -558,7 +564,7 @@ class BagPlayNode(Node):
         self.get_logger().info(f"finished: {sum(self.played.values())} messages ({self.k} IMU samples) in "
                                f"{wall:.2f} s wall{late}")
 
-    def publish_diagnostics(self):
+    def publish_diagnostics(self) -> None:
         vals = {"bag": self.bag, "pacing": self.pacing, "rate": self.rate, "imu_samples_played": self.k,
                 "wall_time_s": time.monotonic() - self._wall0 if self._wall0 else 0.0}
         vals.update({f"played {x}": n for x, n in self.played.items()})
@@ -571,14 +577,14 @@ class BagPlayNode(Node):
         ns_to_stamp(self.last_stamp if self.last_stamp is not None else self.window.start_ns, arr.header.stamp)
         self.pub_diag.publish(arr)
 
-    def on_shutdown(self):
+    def on_shutdown(self) -> None:
         if self.keyboard is not None:
             self.keyboard.close()
         if self.context.ok() and self._wall0 is not None:
             self._final()
 
 
-def main(args=None):
+def main(args: Sequence[str] | None = None) -> int:
     status = run_node(BagPlayNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
     if stop_requested():
         # stopped by a signal: rclpy is shut down and nothing of ours is open; the interpreter's own

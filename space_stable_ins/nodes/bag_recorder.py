@@ -16,9 +16,12 @@ that topic; the last sample is acked for it once the topic's next message (at it
 would fall after the end.
 """
 
+from __future__ import annotations
+
 import json
 import struct
 import time
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -50,6 +53,9 @@ from .params import (
 from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node, stop_requested, stop_signal_name
 from .roster import RunRoster
 from .spinner import Spinner, steady_clock
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 NODE_NAME = t.RECORDER
 STORAGES = ("mcap", "sqlite3")
@@ -95,14 +101,14 @@ OWN_PARAMS = (
 PARAMS = OWN_PARAMS + FRAME_PARAMS + RUN_PARAMS
 
 
-def message_class(msgtype):
+def message_class(msgtype: str) -> Any:
     """'sensor_msgs/msg/Imu' -> the rclpy message class."""
     import importlib
     pkg, kind, name = msgtype.split("/")
     return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
-def finite_payload(msgtype, data):
+def finite_payload(msgtype: str, data: bytes | bytearray | memoryview) -> bool:
     """Whether the float64 fields of a serialized Imu / Vector3Stamped / NavSatFix are all finite."""
     if msgtype not in _PAYLOAD:
         return True
@@ -117,19 +123,19 @@ def finite_payload(msgtype, data):
 class TopicAcks:
     """The acks for one followed topic (consumer ``lockstep:TOPIC``): each message's stamp, and the end."""
 
-    def __init__(self, acker):
+    def __init__(self, acker: FlowAcker) -> None:
         self.acker = acker
-        self.last_ns = None
-        self.period_ns = None
+        self.last_ns: int | None = None
+        self.period_ns: int | None = None
 
-    def seen(self, ns):
+    def seen(self, ns: int) -> None:
         if self.last_ns is not None and ns > self.last_ns:
             self.period_ns = ns - self.last_ns
         if self.last_ns is None or ns > self.last_ns:
             self.last_ns = ns
             self.acker.done(ns)
 
-    def complete(self, final_ns):
+    def complete(self, final_ns: int) -> bool:
         """Whether the topic has all it will have up to the last sample (its next message would come after)."""
         return self.last_ns is not None and (self.last_ns >= final_ns or (
             self.period_ns is not None and self.last_ns + self.period_ns > final_ns))
@@ -243,9 +249,9 @@ class BagRecorder(Node):
         self._last_rx = time.monotonic()
 
     @property
-    def rejected(self):
+    def rejected(self) -> dict[str, dict[str, int]]:
         """{topic: {reason: count}} of the refused messages."""
-        out = {}
+        out: dict[str, dict[str, int]] = {}
         for (topic, reason), n in sorted(self.guard.counts.items()):
             out.setdefault(topic, {})[reason] = n
         return out
@@ -470,13 +476,13 @@ class BagRecorder(Node):
                 self._subscribe(topic, types[0])
 
     # -- run and shutdown ------------------------------------------------------
-    def attach(self, spinner):
+    def attach(self, spinner: Spinner) -> None:
         """In an in-process graph (graph/inprocess.py): spun by ``spinner``'s executor, flushed on a timer
         (what :meth:`run` does in a process of its own)."""
         self._spin = spinner
         self.create_timer(self.flush_s, self._flush_if_due, clock=steady_clock())
 
-    def run(self):
+    def run(self) -> int:
         self._spin = Spinner(self, poll_s=self.poll_s)
         try:
             while not stop_requested():
@@ -488,7 +494,7 @@ class BagRecorder(Node):
             raise
         return EXIT_OK
 
-    def on_shutdown(self):
+    def on_shutdown(self) -> str | None:
         """After a stop signal: take what is still in flight until DRAIN_QUIET_S of quiet (at most drain_s), close."""
         self._stopping = True
         if stop_requested():
@@ -505,7 +511,7 @@ class BagRecorder(Node):
                 pass
         return self.close()
 
-    def close(self):
+    def close(self) -> str | None:
         """Close the bag and write its counts; a write failure here is returned as one line (exit status 1)."""
         reported = self.write_error         # a write failure while recording already ended the node
         if self.rejected:
@@ -541,7 +547,7 @@ def _describe_os_error(exc):
     return f"{type(exc).__name__}: {exc}"
 
 
-def main(args=None):
+def main(args: Sequence[str] | None = None) -> int:
     return run_node(BagRecorder, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
 
 

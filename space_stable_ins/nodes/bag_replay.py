@@ -6,8 +6,11 @@ additive drift of each IMU sample on ``/ssins/replay/gyro`` for the sensor simul
 (``use_replay:=true``), never more than ``window_samples`` ahead of the simulator's ``/ssins/imu``.
 """
 
+from __future__ import annotations
+
 import struct
 import time
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -39,6 +42,9 @@ from .params import (
 from .process import EXIT_OK, NodeRuntimeError, run_node
 from .roster import RunRoster
 from .spinner import Spinner
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 NODE_NAME = "bag_replay"
 BLOCK = 1024                # drift samples computed at once
@@ -160,7 +166,7 @@ class BagReplayNode(Node):
         self._scenario_checked = True
 
     # ------------------------------------------------------------------ samples
-    def drift(self, k):
+    def drift(self, k: int) -> np.ndarray:
         """Additive drift delta_omega_d^p (rad/s, (3,)) of sample k: ``ReplayNoise.samples(k, 1)[0]``."""
         j = k - self._block_i0
         if self._block is None or not 0 <= j < BLOCK:
@@ -184,7 +190,7 @@ class BagReplayNode(Node):
             self.publish_diagnostics()
 
     # ------------------------------------------------------------------ main loop
-    def run(self):
+    def run(self) -> int:
         self._spin = Spinner(self)
         self._wait_for_simulator()
         self._wall0 = time.monotonic()
@@ -298,10 +304,10 @@ class BagReplayNode(Node):
             f"published drift x {rms[0]:.4g}, y {rms[1]:.4g}, z {rms[2]:.4g} deg/h")
 
     # ------------------------------------------------------------------ diagnostics
-    def rms_published(self):
+    def rms_published(self) -> np.ndarray:
         return np.sqrt(self._sumsq / max(self.k, 1))
 
-    def diagnostic_values(self):
+    def diagnostic_values(self) -> dict[str, Any]:
         r = self.report
         rms = self.rms_published() / units.DEG_PER_HOUR
         wall = time.monotonic() - self._wall0 if self._wall0 else 0.0
@@ -323,17 +329,17 @@ class BagReplayNode(Node):
                 "rms_published_z_deg_h": float(rms[2]), "report": r.format()}
         return vals
 
-    def publish_diagnostics(self):
+    def publish_diagnostics(self) -> None:
         self.pub_diag.publish(diagnostic_array(
             self, "ssins: bag replay", self.diagnostic_values(), level=DiagnosticStatus.OK,
             message=f"replaying {self.report.topic} of {self.report.file}"))
 
-    def on_shutdown(self):
+    def on_shutdown(self) -> None:
         if self.context.ok() and hasattr(self, "report"):
             self.publish_diagnostics()
 
 
-def main(args=None):
+def main(args: Sequence[str] | None = None) -> int:
     return run_node(BagReplayNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
 
 

@@ -4,6 +4,8 @@ and the QoS each topic uses (the README tabulates it).
 One place for what the nodes, the recorder, bag play and the launcher must agree on.
 """
 
+from __future__ import annotations
+
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..topics import *  # noqa: F403  (this module is the topics plus their QoS)
@@ -24,7 +26,7 @@ ROSTER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def qos_for(topic):
+def qos_for(topic: str) -> QoSProfile:
     """The QoS a node uses for ``topic``."""
     if topic in (TOPIC_SCENARIO, TOPIC_END):
         return LATCHED_QOS

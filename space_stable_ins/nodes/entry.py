@@ -4,6 +4,8 @@ Only the standard library is imported before the signal handlers are in place, s
 during a node's start-up (numpy, scipy, rclpy imports) ends it quietly with status 130.
 """
 
+from __future__ import annotations
+
 import contextlib
 import importlib
 import os
@@ -30,29 +32,29 @@ def _run(module):
     os._exit(status if isinstance(status, int) else 0)
 
 
-def sensor_simulator():
+def sensor_simulator() -> None:
     return _run("sensor_simulator")
 
 
-def gimbal_controller():
+def gimbal_controller() -> None:
     return _run("gimbal_controller")
 
 
-def mechanization():
+def mechanization() -> None:
     return _run("mechanization")
 
 
-def error_monitor():
+def error_monitor() -> None:
     return _run("error_monitor")
 
 
-def bag_recorder():
+def bag_recorder() -> None:
     return _run("bag_recorder")
 
 
-def bag_replay():
+def bag_replay() -> None:
     return _run("bag_replay")
 
 
-def bag_play():
+def bag_play() -> None:
     return _run("bag_play")

@@ -5,11 +5,14 @@ batch engine's math, ``core.batch.position_errors_m``) and the Eq. (12) predicti
 running summary (keys as ``BatchResult.summary()``) on ``/diagnostics`` and in ``summary_file``.
 """
 
+from __future__ import annotations
+
 import contextlib
 import json
 import math
 import os
 import tempfile
+from typing import TYPE_CHECKING, Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
@@ -23,6 +26,9 @@ from .consumer import CONSUMER_SCENARIO_PARAMS, StreamEnd, consumer_io, stream_s
 from .diagnostics import diagnostic_array
 from .params import FRAME_PARAMS, RUN_PARAMS, NodeParameterError, Param, declare_all, declare_frames
 from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, run_node
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 NODE_NAME = "error_monitor"
 MAX_BUFFER = 100000         # fixes buffered per side while the partner is missing
@@ -150,7 +156,7 @@ class ErrorMonitorNode(Node):
             self.get_logger().info(self.summary_text())
 
     # ------------------------------------------------------------------ summary
-    def summary(self):
+    def summary(self) -> dict[str, Any]:
         hours = self.t / units.HOUR
         return {
             "duration_h": hours,
@@ -170,14 +176,14 @@ class ErrorMonitorNode(Node):
             "scenario": self.scn.name,
         }
 
-    def summary_text(self):
+    def summary_text(self) -> str:
         s = self.summary()
         return (f"t = {s['duration_h']:.4g} h: max |lat err| {s['max_lat_nmi']:.4g} nmile, max |east err| "
                 f"{s['max_lon_nmi']:.4g} nmile, max radial {s['max_radial_nmi']:.4g} nmile "
                 f"(1 nmile per {s['hours_per_nmile']:.4g} h), max |sim - Eq. 12| "
                 f"{s['max_analytic_diff_nmi']:.3g} nmile, {s['dropped_messages']} dropped")
 
-    def publish_summary(self):
+    def publish_summary(self) -> None:
         s = self.summary()
         level, text = DiagnosticStatus.OK, self.summary_text()
         vals = dict(s)
@@ -187,7 +193,7 @@ class ErrorMonitorNode(Node):
                                                message=text, stamp_ns=round(self.t * 1e9)))
         self.write_summary(s)
 
-    def write_summary(self, s=None):
+    def write_summary(self, s: dict[str, Any] | None = None) -> None:
         if not self.summary_file:
             return
         s = s or self.summary()
@@ -211,14 +217,14 @@ class ErrorMonitorNode(Node):
                                   if missing else "; complete"))
         raise Finished(EXIT_INCOMPLETE if missing else EXIT_OK)
 
-    def on_shutdown(self):
+    def on_shutdown(self) -> None:
         if self.context.ok():
             self.publish_summary()
         else:
             self.write_summary()
 
 
-def main(args=None):
+def main(args: Sequence[str] | None = None) -> int:
     return run_node(ErrorMonitorNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
 
 

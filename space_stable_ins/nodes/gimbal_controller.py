@@ -7,8 +7,11 @@ the IMU rate, the scenario's servo design (``servo_*`` parameters unused), its d
 (``platform.ControllerMonitor``: the run fails), the gimbal-lock watch on the inner gimbal pick-off.
 """
 
+from __future__ import annotations
+
 import math
 import struct
+from typing import TYPE_CHECKING, Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
@@ -24,6 +27,9 @@ from .consumer import CONSUMER_SCENARIO_PARAMS, StreamEnd, consumer_io, stream_s
 from .diagnostics import diagnostic_array
 from .params import FRAME_PARAMS, RUN_PARAMS, NodeParameterError, Param, declare_all, declare_frames
 from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, NodeRuntimeError, run_node
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 NODE_NAME = "gimbal_controller"
 _G = ServoGains()
@@ -162,7 +168,7 @@ class GimbalControllerNode(Node):
             self.lock_events += near
             self.publish_diagnostics()
 
-    def diagnostic_values(self):
+    def diagnostic_values(self) -> dict[str, Any]:
         g = self.lock_gimbal
         vals = {"commands_published": self.commands, "sim_time_s": self._t,
                 "samples_missing": self.gaps.missed, f"{g}_gimbal_deg": self.lock_angle_deg,
@@ -172,7 +178,7 @@ class GimbalControllerNode(Node):
         vals.update(self.roster.diagnostic_values())
         return vals
 
-    def publish_diagnostics(self):
+    def publish_diagnostics(self) -> None:
         if self.near_lock:
             level, text = DiagnosticStatus.WARN, (f"gimbal-lock proximity: {self.lock_gimbal} gimbal "
                                                   f"{self.lock_angle_deg:.1f} deg")
@@ -192,12 +198,12 @@ class GimbalControllerNode(Node):
                                   if missing else "; complete"))
         raise Finished(EXIT_INCOMPLETE if missing else EXIT_OK)
 
-    def on_shutdown(self):
+    def on_shutdown(self) -> None:
         if self.context.ok():
             self.publish_diagnostics()
 
 
-def main(args=None):
+def main(args: Sequence[str] | None = None) -> int:
     return run_node(GimbalControllerNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
 
 

@@ -7,11 +7,14 @@ from __future__ import annotations
 
 import collections
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .adapters import all_finite, index_of_ns, on_grid, stamp_ns
 from .provenance import OwnStream
 from .spinner import steady_clock
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
 
 
 class InputGuard:
@@ -34,26 +37,27 @@ class InputGuard:
         self._n = n_samples
         self._max_ahead = max_ahead
         self._throttle = throttle_s
-        self._last_warn = {}
-        self._last_ns = {}
-        self._frames = {}
+        self._last_warn: dict[tuple[str, str], float] = {}
+        self._last_ns: dict[str, int] = {}
+        self._frames: dict[str, str] = {}
         self._verb = verb
-        self.counts = collections.Counter()      # (topic, problem) -> dropped
+        self.counts: collections.Counter[tuple[str, str]] = collections.Counter()  # (topic, problem) -> dropped
         self.own_stream = OwnStream()            # whose message is whose (the publisher's sequence)
-        self.on_foreign_message = None           # called after a message found foreign (the recorder marks its bag)
+        # called after a message found foreign (the recorder marks its bag)
+        self.on_foreign_message: Callable[[], Any] | None = None
 
     def set_grid(self, dt: float, n_samples: int | None) -> None:
         """The sample grid and the scenario's end, once known (the recorder learns them from the run)."""
         self._dt, self._n = dt, n_samples
 
-    def expect_frame(self, topic, frame_id):
+    def expect_frame(self, topic: str, frame_id: str) -> None:
         self._frames[topic] = frame_id
 
-    def header(self, topic, header):
+    def header(self, topic: str, header: Any) -> int | None:
         """The frame and stamp checks alone; returns the stamp in ns, or None (dropped)."""
         return self.stamp(topic, stamp_ns(header.stamp), header.frame_id)
 
-    def stamp(self, topic, ns, frame_id):
+    def stamp(self, topic: str, ns: int, frame_id: str) -> int | None:
         """:meth:`header` for a stamp (ns) and frame_id read from the serialized message."""
         frame = self._frames.get(topic)
         if frame is not None and frame_id != frame:
@@ -71,14 +75,14 @@ class InputGuard:
                 return None
         return ns
 
-    def finite(self, topic, *arrays):
+    def finite(self, topic: str, *arrays: Any) -> bool:
         """Only the NaN/inf check (for nodes that check the stamp order themselves)."""
         return True if all_finite(*arrays) else self.drop(topic, "non-finite value (NaN/inf)")
 
-    def check(self, topic, header, *arrays, seq=None):
+    def check(self, topic: str, header: Any, *arrays: Any, seq: int | None = None) -> bool:
         return self.check_parts(topic, stamp_ns(header.stamp), header.frame_id, *arrays, seq=seq)
 
-    def own(self, topic, seq, ns):
+    def own(self, topic: str, seq: int | None, ns: int) -> bool:
         """False (dropped, counted) for a message not from the run's own publisher of ``topic``: its
         publication sequence ``seq`` (rclpy's MessageInfo) breaks the stream's (nodes/provenance.py)."""
         if self.own_stream.own(topic, seq, ns):
@@ -88,7 +92,8 @@ class InputGuard:
             self.on_foreign_message()
         return False
 
-    def check_parts(self, topic, ns, frame_id, *arrays, max_index=None, seq=None):
+    def check_parts(self, topic: str, ns: int, frame_id: str, *arrays: Any, max_index: int | None = None,
+                    seq: int | None = None) -> bool:
         """:meth:`check` for a stamp (ns) and frame_id read from the serialized message.
 
         ``max_index``: the newest sample this message may be about (e.g. the last one published);
@@ -103,10 +108,12 @@ class InputGuard:
         if self.stamp(topic, ns, frame_id) is None:
             self.own_stream.passed_over(topic, seq)
             return False
-        if max_index is not None and index_of_ns(ns, self._dt) > max_index:
+        # max_index and max_ahead are given only with a grid (dt): every caller that passes them sets dt
+        if max_index is not None and index_of_ns(ns, self._dt) > max_index:  # type: ignore[arg-type]
             self.own_stream.passed_over(topic, seq)
             return self.drop(topic, "stamp of a sample not published yet",
-                             f" (sample {index_of_ns(ns, self._dt)}, last published {max_index})")
+                             f" (sample {index_of_ns(ns, self._dt)}, "  # type: ignore[arg-type]
+                             f"last published {max_index})")
         if not self.own(topic, seq, ns):
             return False
         last = self._last_ns.get(topic)
@@ -114,19 +121,19 @@ class InputGuard:
             return self.drop(topic, "duplicate stamp" if ns == last else "out-of-order stamp",
                              f" ({ns * 1e-9:.6f} s after {last * 1e-9:.6f} s)")
         if last is not None and self._max_ahead is not None and \
-                index_of_ns(ns, self._dt) - index_of_ns(last, self._dt) > self._max_ahead:
+                index_of_ns(ns, self._dt) - index_of_ns(last, self._dt) > self._max_ahead:  # type: ignore[arg-type]
             return self.drop(topic, f"stamp jump larger than {self._max_ahead} samples",
                              f" ({ns * 1e-9:.6f} s after {last * 1e-9:.6f} s)")
         self._last_ns[topic] = ns
         return True
 
-    def drop(self, topic, problem, detail=""):
+    def drop(self, topic: str, problem: str, detail: str = "") -> bool:
         """Count and report a dropped message; returns False."""
         self.counts[(topic, problem)] += 1
         self.warn(topic, f"{self._verb}: {problem}", detail, f" [{self.counts[(topic, problem)]} so far]")
         return False
 
-    def warn(self, topic, problem, detail="", suffix=""):
+    def warn(self, topic: str, problem: str, detail: str = "", suffix: str = "") -> None:
         """A warning about input on ``topic``, throttled per (topic, problem)."""
         key = (topic, problem)
         now = time.monotonic()
@@ -135,10 +142,10 @@ class InputGuard:
             self._node.get_logger().warning(f"{topic}: {problem}{detail}{suffix}")
 
     @property
-    def total(self):
+    def total(self) -> int:
         return sum(self.counts.values())
 
-    def diagnostic_values(self):
+    def diagnostic_values(self) -> dict[str, int]:
         """{'dropped': total, 'dropped <topic>: <problem>': n, ...}"""
         out = {"dropped": self.total}
         for (topic, problem), n in sorted(self.counts.items()):

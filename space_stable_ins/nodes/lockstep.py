@@ -7,11 +7,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from . import contract
 from .process import NodeRuntimeError
 from .spinner import steady_clock
+
+if TYPE_CHECKING:
+    from .flow import CreditWindow
+    from .spinner import Spinner
 
 #: consumer names of the form ``lockstep:/a/topic``: the recorder acks for a (user's) topic it records
 TOPIC_CONSUMER = "lockstep:"
@@ -51,8 +55,8 @@ class FlowAcker:
         self._msg = Header()
         self._msg.frame_id = name or node.get_name()
         self.publisher = publisher or node.create_publisher(Header, contract.TOPIC_ACK, contract.DATA_QOS)
-        self._done = None        # (sec, nanosec) of the latest processed sample
-        self._acked = None
+        self._done: tuple[int, int] | None = None        # (sec, nanosec) of the latest processed sample
+        self._acked: tuple[int, int] | None = None
         self._pending = 0
         self._hello_s = hello_s
         self._last_hello = -1e9
@@ -102,25 +106,26 @@ class CreditGate:
     START_SETTLE_S = 0.25       # all ready and matched for this long before the first sample
     CONSUMER_LOST_S = 10.0      # a lagging consumer absent from the graph this long: give up
 
-    def __init__(self, node, spin, window, data_pubs, start_timeout, finish_timeout, check):
+    def __init__(self, node: Any, spin: Spinner, window: CreditWindow, data_pubs: Iterable[Any],
+                 start_timeout: float, finish_timeout: float, check: Callable[[], Any]) -> None:
         self.node, self.spin, self.window = node, spin, window
         self.data_pubs = list(data_pubs)
         self.start_timeout, self.finish_timeout = start_timeout, finish_timeout
         self.check = check
         self.created = time.monotonic()
-        self._blocked_since = None
+        self._blocked_since: float | None = None
         self._last_warn = -1e9
-        self._lost_since = {}
+        self._lost_since: dict[str, float] = {}
 
-    def ack_publishers(self):
+    def ack_publishers(self) -> set[str]:
         return {i.node_name for i in self.node.get_publishers_info_by_topic(contract.TOPIC_ACK)}
 
-    def wait_for_consumers(self):
+    def wait_for_consumers(self) -> None:
         log = self.node.get_logger()
         consumers = list(self.window.acked)
         log.info(f"lockstep: waiting for the consumers {consumers} to say hello on {contract.TOPIC_ACK}")
         t0 = time.monotonic()
-        seen = {}
+        seen: dict[str, float] = {}
         ready_at = settled_at = None
         while True:
             self.spin.drain()
@@ -169,7 +174,7 @@ class CreditGate:
 
     DISCOVERY_S = 1.5           # a new participant has discovered the ones already on the domain
 
-    def settle_matches(self, timeout_s=None):
+    def settle_matches(self, timeout_s: float | None = None) -> None:
         """Realtime start: at least DISCOVERY_S after the node came up, until every subscription of
         ``data_pubs`` seen in the graph is matched (stable for START_SETTLE_S), at most ``timeout_s``
         more: a recorder or consumer already running then misses nothing."""
@@ -194,10 +199,10 @@ class CreditGate:
                     return
             self.spin.wait(0.05)
 
-    def running(self):
+    def running(self) -> None:
         self._blocked_since = None
 
-    def blocked(self, k, describe):
+    def blocked(self, k: int, describe: Callable[[], str]) -> None:
         """Sample k is held back: wait a little; ``describe()`` says why (for the warning)."""
         now = time.monotonic()
         if self._blocked_since is None:
@@ -211,7 +216,7 @@ class CreditGate:
                                                + describe())
             self._check_lost(laggers, now, k)
 
-    def describe_window(self, k):
+    def describe_window(self, k: int) -> str:
         laggers = self.window.laggers(k)
         return (f"waiting for the ack of sample {k - self.window.window} on {contract.TOPIC_ACK} from: "
                 + ", ".join(f"{n} (last ack {self.window.acked[n]})" if consumer_topic(n) is None else
@@ -231,7 +236,7 @@ class CreditGate:
                     f"consumer '{name}' left the graph (no publisher on {topic or contract.TOPIC_ACK} for "
                     f"{self.CONSUMER_LOST_S:.0f} s) at sample {k}; giving up")
 
-    def finish(self, last, strict=True):
+    def finish(self, last: int, strict: bool = True) -> None:
         """Until every consumer acked sample ``last`` (``strict=False``: those present; a warning on timeout)."""
         t0 = time.monotonic()
         while True:

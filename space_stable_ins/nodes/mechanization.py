@@ -12,9 +12,12 @@ IMU sample before the navigation computer) and :meth:`MechanizationNode.publish_
 navigation step's fix and velocity).
 """
 
+from __future__ import annotations
+
 import math
 import struct
 import time
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -35,6 +38,11 @@ from .params import FRAME_PARAMS, RUN_PARAMS, Param, declare_all, declare_frames
 from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, run_node
 from .spinner import steady_clock
 
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from ..core.simulator import NavOutput
+
 NODE_NAME = "mechanization"
 ATTITUDE_WAIT_S = 5.0       # wall seconds a step waits for its gimbal angles before giving up
 OWN_PARAMS = (
@@ -45,7 +53,7 @@ OWN_PARAMS = (
 PARAMS = CONSUMER_SCENARIO_PARAMS + OWN_PARAMS + FRAME_PARAMS + RUN_PARAMS
 
 
-def attitude_from_state(x, t, gimbal_angles_rad):
+def attitude_from_state(x: np.ndarray, t: float, gimbal_angles_rad: Any) -> np.ndarray:
     """``NavComputerCore.attitude`` for a saved navigation state ``x``: roll, pitch, heading (rad)."""
     C_pi = x[mech.C_].reshape(3, 3)
     C_bn = mech.attitude_bn(x[mech.R_], t, C_pi, C_bp_from_angles(gimbal_angles_rad))
@@ -170,7 +178,7 @@ class MechanizationNode(Node):
         self.process_sample(f, w, ns)
         self.end.progress(ns)
 
-    def process_sample(self, f_p, omega, ns):
+    def process_sample(self, f_p: np.ndarray, omega: np.ndarray, ns: int) -> None:
         """Input hook: IMU sample ``_next`` (specific force f_p, m/s^2, and indicated rate, rad/s, in the
         stable-element frame; its stamp in ns) into the navigation computer (Eq. 5)."""
         k = self._next
@@ -197,7 +205,7 @@ class MechanizationNode(Node):
             self._next_diag = (math.floor(out.t / self.diag_period + 1e-9) + 1) * self.diag_period
             self.publish_diagnostics()
 
-    def publish_step(self, stamp, out, variances_m2):
+    def publish_step(self, stamp: Any, out: NavOutput, variances_m2: Sequence[float]) -> None:
         """Output hook: one navigation step (``out``: core.simulator NavOutput, llh in rad/m, v_n in m/s NED)
         as a NavSatFix with its diagonal covariance (``variances_m2``: east, north, up in m^2, the
         core.covariance.FixCovariance of the scenario at ``out.t``) and a velocity."""
@@ -266,7 +274,7 @@ class MechanizationNode(Node):
             self._ack()
 
     # ------------------------------------------------------------------ diagnostics
-    def diagnostic_values(self):
+    def diagnostic_values(self) -> dict[str, Any]:
         vals = {"nav_steps": self.steps, "sim_time_s": self._t, "samples_processed": self._next,
                 "samples_filled": self.samples_filled, "largest_gap_samples": self.largest_gap,
                 "attitude_missing": self.attitude_missing,
@@ -280,7 +288,7 @@ class MechanizationNode(Node):
         return {"fix_sigma_north_m": math.sqrt(north), "fix_sigma_east_m": math.sqrt(east),
                 "fix_sigma_up_m": math.sqrt(up)}
 
-    def publish_diagnostics(self):
+    def publish_diagnostics(self) -> None:
         bad = self.guard.total + self.samples_filled + self.attitude_missing
         self.pub_diag.publish(diagnostic_array(
             self, "ssins: mechanization", self.diagnostic_values(),
@@ -304,12 +312,12 @@ class MechanizationNode(Node):
                f"exit status {EXIT_INCOMPLETE}" if incomplete else "; complete"))
         raise Finished(EXIT_INCOMPLETE if incomplete else EXIT_OK)
 
-    def on_shutdown(self):
+    def on_shutdown(self) -> None:
         if self.context.ok():
             self.publish_diagnostics()
 
 
-def main(args=None):
+def main(args: Sequence[str] | None = None) -> int:
     return run_node(MechanizationNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
 
 

@@ -59,7 +59,7 @@ def qos_profile(policies: Any) -> QoSProfile:
     """One topic's profile from its policy mapping (ValueError naming a bad key or value)."""
     if not isinstance(policies, dict):
         raise ValueError("expected a mapping of QoS policies")
-    kw = {}
+    kw: dict[str, Any] = {}
     for key, value in policies.items():
         if key in _DURATIONS:
             kw[key] = _duration(key, value)

@@ -43,17 +43,17 @@ class RunRoster:
         self.members = {m.lstrip("/") for m in members if m}
         self.watch = list(watch)
         self.on_foreign = on_foreign
-        self.peers = {}              # (node, pid) -> announcement
-        self.foreign = {}
-        self._suspect = {}           # topic -> first seen with too many publishers (monotonic)
-        self._reported = set()       # topics reported (once each)
+        self.peers: dict[tuple[str, int], dict[str, Any]] = {}     # (node, pid) -> announcement
+        self.foreign: dict[str, float] = {}
+        self._suspect: dict[str, float] = {}    # topic -> first seen with too many publishers (monotonic)
+        self._reported: set[str] = set()        # topics reported (once each)
         self.persist_s = persist_s
         self._pub = node.create_publisher(String, contract.TOPIC_RUN, contract.ROSTER_QOS)
         self._sub = node.create_subscription(String, contract.TOPIC_RUN, self._on_roster, contract.ROSTER_QOS)
         self._msg = String()
         node.create_timer(period_s, self.check, clock=steady_clock())
 
-    def announce(self):
+    def announce(self) -> None:
         """Publish this node's announcement (after all its publishers exist)."""
         publishes = sorted({p.topic_name for p in self.node.publishers
                             if p.topic_name not in (contract.TOPIC_RUN, "/rosout", "/parameter_events")})
@@ -71,10 +71,10 @@ class RunRoster:
             return
         self.peers[key] = a
 
-    def own(self):
+    def own(self) -> list[dict[str, Any]]:
         return [a for a in self.peers.values() if a.get("run_id") == self.run_id]
 
-    def problems(self):
+    def problems(self) -> list[str]:
         """What looks foreign right now (a list of descriptions)."""
         return list(self._problems().values())
 
@@ -105,7 +105,7 @@ class RunRoster:
                               f"foreign {', '.join(sorted(who))}")
         return out
 
-    def check(self):
+    def check(self) -> None:
         # a topic stays suspect while it has too many publishers, whatever their count (a foreign node
         # that keeps adding publishers changes the description at every check, not the problem)
         now = time.monotonic()
@@ -125,7 +125,7 @@ class RunRoster:
         if self.on_foreign is not None:
             self.on_foreign(description)
 
-    def diagnostic_values(self):
+    def diagnostic_values(self) -> dict[str, Any]:
         vals = {"run_id": self.run_id, "foreign_sources": len(self.foreign)}
         for i, d in enumerate(self.foreign):
             vals[f"foreign {i + 1}"] = d

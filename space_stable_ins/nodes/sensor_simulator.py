@@ -11,10 +11,13 @@ consumers) or ``lockstep`` (the credit window of nodes/flow.py: deterministic, n
 ``ssins graph`` and the launch file use it).  It runs on wall time and publishes ``/clock``.
 """
 
+from __future__ import annotations
+
 import gc
 import os
 import struct
 import time
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -50,6 +53,11 @@ from .params import (
 from .process import EXIT_OK, NodeRuntimeError, run_node
 from .roster import RunRoster
 from .spinner import Spinner
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from ..core.scenario import Scenario
 
 NODE_NAME = t.SIMULATOR
 DEFAULT_CONSUMERS = [t.CONTROLLER, t.MECHANIZATION, t.MONITOR, t.RECORDER]
@@ -233,13 +241,13 @@ class SensorSimulatorNode(Node):
         self.replay.put(sample_index(msg.header.stamp, self.dt), np.array(d), self.k)
 
     # ------------------------------------------------------------------ main loop
-    def run(self):
+    def run(self) -> int:
         self.start()
         self.advance(self.n)
         self.finish()
         return EXIT_OK
 
-    def start(self, spinner=None):
+    def start(self, spinner: Spinner | None = None) -> None:
         """Up to the first sample: the scenario out, the consumers ready (lockstep) or matched (realtime).
         ``spinner``: the executor of an in-process graph (graph/inprocess.py), else this node's own."""
         self._spin = spinner or Spinner(self)
@@ -253,7 +261,7 @@ class SensorSimulatorNode(Node):
         self._resolve_servo()
         self._wall0 = time.monotonic()
 
-    def advance(self, until):
+    def advance(self, until: int) -> None:
         """Publish samples up to (not including) sample ``until`` (at most the scenario's end)."""
         until = min(int(until), self.n)
         if self.pacer is None:
@@ -425,7 +433,7 @@ class SensorSimulatorNode(Node):
                     f"{self.sub_cmd.topic_name} (is gimbal_controller running? servo:=ideal runs without it)")
         return f"waiting for replay drift sample {self.k} on {self.sub_replay.topic_name}"
 
-    def finish(self):
+    def finish(self) -> None:
         """After the last sample: until the consumers acked it (realtime: those present in the graph), the
         final diagnostics, the end of stream."""
         self.gate.finish(self.n - 1, strict=self.pacer is None)
@@ -456,7 +464,7 @@ class SensorSimulatorNode(Node):
         self.pub_end.wait_for_all_acked(Duration(seconds=1.0))
 
     # ------------------------------------------------------------------ diagnostics
-    def diagnostic_values(self):
+    def diagnostic_values(self) -> dict[str, Any]:
         wall = time.monotonic() - self._wall0 if self._wall0 else 0.0
         vals = {"samples_published": self.k, "n_samples": self.n, "sim_time_s": self.k * self.dt,
                 "wall_time_s": wall, "samples_per_wall_s": self.k / wall if wall > 0 else 0.0,
@@ -492,12 +500,12 @@ class SensorSimulatorNode(Node):
             message=(f"{self.guard.total} input messages dropped, {len(self.roster.foreign)} foreign sources"
                      if bad else "OK"), stamp_ns=round(self.k * self.dt * 1e9)))
 
-    def on_shutdown(self):
+    def on_shutdown(self) -> None:
         if self.context.ok():
             self._publish_diagnostics()
 
 
-def command_delay(scn, value):
+def command_delay(scn: Scenario, value: int) -> int:
     """The command delay in samples for parameter value ``value`` (0: the scenario's
     ``platform.servo.command_delay_samples``, without ``platform:`` LEGACY_COMMAND_DELAY)."""
     if value:
@@ -505,7 +513,7 @@ def command_delay(scn, value):
     return scn.platform.command_delay_samples if scn.platform is not None else LEGACY_COMMAND_DELAY
 
 
-def main(args=None):
+def main(args: Sequence[str] | None = None) -> int:
     return run_node(SensorSimulatorNode, args=args, name=NODE_NAME, params=PARAMS, doc=__doc__)
 
 

@@ -61,7 +61,7 @@ class Spinner:
         from rclpy.task import Future
         self.node = node
         self.poll_s = poll_s
-        self.executor = share.executor if share is not None else events_executor(node.context)
+        self.executor: Any = share.executor if share is not None else events_executor(node.context)
         self.executor.add_node(node)
         self._peers: list[Spinner] = share._peers if share is not None else []
         self._peers.append(self)
@@ -94,7 +94,8 @@ class Spinner:
                 callback()
             except _PROPAGATE as exc:
                 self._raised = self._raised or exc
-        guarded.__signature__ = inspect.Signature()     # rclpy's events executor passes no TimerInfo then
+        # rclpy's events executor passes no TimerInfo then (a function attribute, not in the type of a function)
+        guarded.__signature__ = inspect.Signature()  # type: ignore[attr-defined]
         return guarded
 
     def _guard(self, callback: Any, topic: str) -> Any:
@@ -111,7 +112,8 @@ class Spinner:
                 self._raised = self._raised or exc
             except Exception as exc:        # noqa: BLE001 - one bad message never kills a node
                 self._callback_failed(topic, exc)
-        guarded.__signature__ = inspect.signature(callback)     # rclpy picks the callback type from it
+        # rclpy picks the callback type from it (a function attribute, not in the type of a function)
+        guarded.__signature__ = inspect.signature(callback)  # type: ignore[attr-defined]
         return guarded
 
     def _callback_failed(self, topic: str, exc: Exception) -> None:

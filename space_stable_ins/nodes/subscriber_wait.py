@@ -74,7 +74,7 @@ class SubscriberWait:
         return waited
 
     def absent_nodes(self) -> list[str]:
-        seen = set()
+        seen: set[str] = set()
         for pub in self.pubs:
             for info in self.node.get_subscriptions_info_by_topic(pub.topic_name):
                 ns = info.node_namespace.rstrip("/")
