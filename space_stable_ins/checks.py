@@ -7,6 +7,8 @@ the memory and disk a run would need against what the machine has.  Each check r
 exits 2.  Standard library and PyYAML only at import: the scenario loader (core/scenario.py) uses it too.
 """
 
+from __future__ import annotations
+
 import errno
 import math
 import os
@@ -14,6 +16,12 @@ import re
 import stat
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from .core.scenario import Scenario
 
 #: scenario and metadata YAML files are a few kB; PyYAML parses about 1 MB/s, so this caps a refusal at ~1 s
 MAX_YAML_BYTES = 1 << 20
@@ -96,7 +104,7 @@ def _path(path, what: str) -> Path:
     return Path(path).expanduser()
 
 
-def input_file(path, what: str, max_bytes: int | None = None) -> Path:
+def input_file(path: str | os.PathLike[str] | None, what: str, max_bytes: int | None = None) -> Path:
     """A regular, readable file of at most ``max_bytes``."""
     p = _path(path, what)
     st = _stat(p, what)
@@ -110,7 +118,7 @@ def input_file(path, what: str, max_bytes: int | None = None) -> Path:
     return p
 
 
-def input_path(path, what: str) -> Path:
+def input_path(path: str | os.PathLike[str] | None, what: str) -> Path:
     """A file or a directory that exists (a bag, a run's output directory), not a pipe or a device."""
     p = _path(path, what)
     st = _stat(p, what)
@@ -152,7 +160,7 @@ def _writable_dir(directory: Path, what: str, path: Path) -> None:
     os.unlink(probe)
 
 
-def output_file(path, what: str) -> Path:
+def output_file(path: str | os.PathLike[str] | None, what: str) -> Path:
     """A file to (re)write: not a directory, a pipe or a device; its directory can be made and written."""
     p = _path(path, what)
     st = _lstat(p, what)
@@ -168,7 +176,7 @@ def output_file(path, what: str) -> Path:
     return p
 
 
-def output_dir(path, what: str) -> Path:
+def output_dir(path: str | os.PathLike[str] | None, what: str) -> Path:
     """A directory to write into: an existing writable directory, or one that can be made."""
     p = _path(path, what)
     st = _lstat(p, what)
@@ -183,7 +191,7 @@ def output_dir(path, what: str) -> Path:
     return p
 
 
-def new_bag(path, what: str, force: bool = False) -> Path:
+def new_bag(path: str | os.PathLike[str] | None, what: str, force: bool = False) -> Path:
     """A bag directory to write: not there yet, or (``force``) a bag that may be replaced; its place writable."""
     from .bags.errors import BagError
     from .bags.writer import check_new_bag_path, is_bag_dir
@@ -200,7 +208,7 @@ def new_bag(path, what: str, force: bool = False) -> Path:
     return p
 
 
-def disk(n_bytes: float, path, what: str, hint: str = "") -> None:
+def disk(n_bytes: float, path: str | os.PathLike[str], what: str, hint: str = "") -> None:
     """Refuse writing about ``n_bytes`` at ``path`` when its file system has less free space."""
     import shutil
     anc = _existing_ancestor(Path(path), what)
@@ -212,7 +220,7 @@ def disk(n_bytes: float, path, what: str, hint: str = "") -> None:
 
 # --------------------------------------------------------------------------- text, YAML, XML
 
-def decode_text(data, what: str, max_bytes: int | None = None) -> str:
+def decode_text(data: str | bytes, what: str, max_bytes: int | None = None) -> str:
     """``data`` (bytes or str) as text: UTF-8, no NUL, at most ``max_bytes``; InputError naming the problem."""
     if max_bytes is not None and len(data) > max_bytes:
         raise InputError(f"{what}: {format_bytes(len(data))}, more than the {format_bytes(max_bytes)} allowed")
@@ -239,7 +247,7 @@ def _looks_binary(data: bytes) -> bool:
     return control > 0.05 * max(1, len(head))
 
 
-def read_text(path, what: str, max_bytes: int) -> str:
+def read_text(path: str | os.PathLike[str] | None, what: str, max_bytes: int) -> str:
     """The whole of a UTF-8 text file, checked as :func:`input_file` and :func:`decode_text`."""
     p = input_file(path, what, max_bytes)
     try:
@@ -259,7 +267,7 @@ def yaml_problem(exc: Exception) -> str:
     return lines[0] if lines else type(exc).__name__
 
 
-def load_yaml(text: str, what: str):
+def load_yaml(text: str, what: str) -> Any:
     """Parse YAML text (safe loader) with bounded nesting and expanded size; InputError when it cannot."""
     import yaml
 
@@ -326,13 +334,13 @@ def _expanded_size(value, limit: int) -> int:
     return size(value)
 
 
-def read_yaml(path, what: str, max_bytes: int = MAX_YAML_BYTES):
+def read_yaml(path: str | os.PathLike[str], what: str, max_bytes: int = MAX_YAML_BYTES) -> Any:
     """A YAML file's value, every check of :func:`read_text` and :func:`load_yaml` made."""
     text = read_text(path, what, max_bytes)
     return load_yaml(text, f"{what} {Path(path)}")
 
 
-def xml_file(path, what: str, roots=DDS_XML_ROOTS) -> Path:
+def xml_file(path: str | os.PathLike[str] | None, what: str, roots: Sequence[str] = DDS_XML_ROOTS) -> Path:
     """An XML file that parses and whose root element is one of ``roots`` (namespace ignored)."""
     import xml.etree.ElementTree as ET
     p = input_file(path, what, MAX_XML_BYTES)
@@ -352,7 +360,7 @@ def xml_file(path, what: str, roots=DDS_XML_ROOTS) -> Path:
 
 # --------------------------------------------------------------------------- numbers
 
-def positive(value, option: str, upper: float | None = None, upper_why: str = "") -> None:
+def positive(value: float, option: str, upper: float | None = None, upper_why: str = "") -> None:
     """``value`` is a finite number > 0 (and < ``upper``); InputError naming ``option`` and the bounds."""
     ok = isinstance(value, (int, float)) and math.isfinite(value) and value > 0
     if ok and (upper is None or value < upper):
@@ -408,22 +416,22 @@ BUDGET_STEP_S = 60.0
 GRAPH_BAG_BYTES_PER_SAMPLE = 560
 
 
-def output_rows(scn, hours: float | None = None) -> int:
+def output_rows(scn: Scenario, hours: float | None = None) -> int:
     """Output samples of a batch run of scenario ``scn`` (lasting ``hours`` instead of its own duration)."""
     n_nav = scn.n_nav if hours is None else round(hours * 3600.0 * scn.nav_rate)
     return n_nav // max(1, scn.nav_per_output) + 1
 
 
-def batch_bytes(scn, runs: int = 1, hours: float | None = None) -> float:
+def batch_bytes(scn: Scenario, runs: int = 1, hours: float | None = None) -> float:
     return runs * output_rows(scn, hours) * BATCH_ROW_BYTES
 
 
-def montecarlo_bytes(scn, runs: int, hours: float | None = None) -> float:
+def montecarlo_bytes(scn: Scenario, runs: int, hours: float | None = None) -> float:
     block = min(16, -(-runs // 4))            # studies.montecarlo.blocks in one process
     return output_rows(scn, hours) * (runs * MONTECARLO_RUN_ROW_BYTES + block * MONTECARLO_BLOCK_ROW_BYTES)
 
 
-def covariance_bytes(scn, hours: float | None = None) -> float:
+def covariance_bytes(scn: Scenario, hours: float | None = None) -> float:
     return output_rows(scn, hours) * COVARIANCE_ROW_BYTES
 
 
@@ -433,19 +441,19 @@ def _run(scn, hours: float | None = None) -> str:
     return f"{h:g}-h {scn.name} ({format_count(output_rows(scn, hours))} outputs every {scn.output_interval:g} s)"
 
 
-def batch_memory(scn, runs: int = 1, what: str | None = None, hours: float | None = None) -> None:
+def batch_memory(scn: Scenario, runs: int = 1, what: str | None = None, hours: float | None = None) -> None:
     """Refuse ``runs`` batch runs of ``scn`` held at once (reproduce keeps every case) that would not fit;
     ``hours``: the runs last that long (a command's --hours), not the scenario's duration."""
     memory(batch_bytes(scn, runs, hours), what or f"a run of {_run(scn, hours)}",
            "shorten the run (--hours) or raise output_interval_s")
 
 
-def montecarlo_memory(scn, runs: int, hours: float | None = None) -> None:
+def montecarlo_memory(scn: Scenario, runs: int, hours: float | None = None) -> None:
     memory(montecarlo_bytes(scn, runs, hours), f"a Monte Carlo of {runs} runs of {_run(scn, hours)}",
            "fewer runs, a shorter run (--hours) or a larger output_interval_s")
 
 
-def covariance_memory(scn, hours: float | None = None) -> None:
+def covariance_memory(scn: Scenario, hours: float | None = None) -> None:
     memory(covariance_bytes(scn, hours), f"a covariance of {_run(scn, hours)}",
            "shorten it (--hours) or raise output_interval_s")
 
@@ -457,7 +465,8 @@ def budget_memory(days: float) -> None:
            "a shorter mission (--days)")
 
 
-def graph_disk(scn, record, hours: float | None = None, imu_rate: float | None = None) -> None:
+def graph_disk(scn: Scenario, record: str | os.PathLike[str], hours: float | None = None,
+               imu_rate: float | None = None) -> None:
     """Refuse a node-graph run of ``scn`` (``hours`` long at ``imu_rate``, default the scenario's) whose bag
     would not fit on the disk of ``record``."""
     hours = scn.duration / 3600.0 if hours is None else hours

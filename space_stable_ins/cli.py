@@ -4,12 +4,15 @@ Each subcommand lives in its own module under ``space_stable_ins.commands``
 with ``add_parser(subparsers)`` registering it and setting ``func``.
 """
 
+from __future__ import annotations
+
 import argparse
 import errno
 import functools
 import importlib
 import os
 import sys
+from typing import NoReturn
 
 COMMANDS = ("run", "run_default", "reproduce", "graph", "raw", "allan", "bag", "compare",
             "budget", "montecarlo", "covariance", "attribute", "report", "study")
@@ -22,11 +25,11 @@ class CommandError(Exception):
 class Parser(argparse.ArgumentParser):
     """argparse with its errors on one line (no usage block): ``ssins run: error: ... (see ssins run --help)``."""
 
-    def error(self, message):
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
 
 
-def one_line(exc):
+def one_line(exc: object) -> str:
     """An error's text on one line (a library's message may span several), control characters escaped."""
     text = "; ".join(x.strip() for x in str(exc).splitlines() if x.strip()) or type(exc).__name__
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
@@ -71,7 +74,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return (CommandError, FileNotFoundError, *loaded)
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser(_command_module(argv)).parse_args(argv)    # imports command modules: Ctrl-C may come here
     except KeyboardInterrupt:

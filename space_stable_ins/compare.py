@@ -7,8 +7,11 @@ the coarser of the two output intervals (on the coarser run's stamps; the finer 
 the same stamps, interpolated linearly only where it has none).  No rclpy import.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -16,6 +19,9 @@ import yaml
 from .bags import reader, runbag
 from .bags.errors import BagError, TopicNotFoundError
 from .core import units
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Mapping, Sequence
 
 #: what a bag needs to be compared
 REQUIRED_TOPICS = (runbag.TOPIC_ERROR_POSITION,)
@@ -31,19 +37,19 @@ class Run:
     label: str
     path: str
     engine: str                 # "batch", "graph" or "bag" (a bag of neither)
-    scenario: dict              # the stored scenario mapping (None: none stored)
+    scenario: dict | None       # the stored scenario mapping (None: none stored)
     series: dict                # runbag.error_series
     summary: dict               # runbag.error_summary
     interval_s: float           # median spacing of the error stamps
     notes: list = field(default_factory=list)
 
     @property
-    def start_s(self):
+    def start_s(self) -> float:
         """When the run began: one output interval before its first error stamp (sim time 0 for ssins runs)."""
         return max(0.0, float(self.series["t"][0]) - self.interval_s)
 
     @property
-    def scenario_name(self):
+    def scenario_name(self) -> str:
         return str((self.scenario or {}).get("name", "?"))
 
 
@@ -59,7 +65,7 @@ def _label(path, taken):
     return label
 
 
-def load_run(path, label=None):
+def load_run(path: str | Path, label: str | None = None) -> Run:
     """A :class:`Run` from a graph or batch bag; a bag without the needed topics is a
     :class:`TopicNotFoundError` listing the topics it has."""
     topics, custom = reader.bag_info(path)
@@ -95,7 +101,8 @@ def load_run(path, label=None):
                summary=runbag.error_summary(series), interval_s=interval, notes=notes)
 
 
-def load_runs(paths):
+def load_runs(paths: Iterable[str | Path]) -> list[Run]:
+    taken: set[str]
     runs, taken = [], set()
     for p in paths:
         run = load_run(p, _label(p, taken))
@@ -106,7 +113,7 @@ def load_runs(paths):
 
 # ---------------------------------------------------------------- scenarios
 
-def flatten(mapping, prefix=""):
+def flatten(mapping: Mapping[str, Any] | None, prefix: str = "") -> dict[str, Any]:
     """{"a": {"b": 1}} -> {"a.b": 1}; lists stay values."""
     out = {}
     for k, v in (mapping or {}).items():
@@ -125,7 +132,7 @@ def _same(a, b):
     return a == b
 
 
-def scenario_diff(runs):
+def scenario_diff(runs: Iterable[Run]) -> list[dict[str, Any]]:
     """[{"key": dotted key, "values": {run label: value (None: absent)}}] of every key whose stored value
     differs between the runs (runs without a stored scenario are left out)."""
     flat = {r.label: flatten(r.scenario) for r in runs if r.scenario is not None}
@@ -154,7 +161,7 @@ def _at(run, grid):
     return np.interp(grid, t, run.series["lat"]), np.interp(grid, t, run.series["lon"]), True
 
 
-def difference(ref, run):
+def difference(ref: Run, run: Run) -> dict[str, Any]:
     """``run`` - ``ref`` over their common span at the coarser interval (nmile)."""
     ta, tb = ref.series["t"], run.series["t"]
     lo, hi = max(ta[0], tb[0]), min(ta[-1], tb[-1])
@@ -180,24 +187,24 @@ def difference(ref, run):
     return out
 
 
-def public(d):
+def public(d: Mapping[str, Any]) -> dict[str, Any]:
     """A difference dict without its arrays (for JSON)."""
     return {k: v for k, v in d.items() if k not in ("t", "d_lat", "d_lon")}
 
 
 @dataclass
 class Comparison:
-    runs: list
-    diffs: list                 # difference(runs[0], r) for r in runs[1:]
-    scenario_diff: list
-    plots: list = field(default_factory=list)
+    runs: list[Run]
+    diffs: list[dict[str, Any]]     # difference(runs[0], r) for r in runs[1:]
+    scenario_diff: list[dict[str, Any]]
+    plots: list[Path] = field(default_factory=list)
 
     @property
-    def largest(self):
+    def largest(self) -> dict[str, Any] | None:
         found = [d for d in self.diffs if d["max_radial_nmi"] is not None]
         return max(found, key=lambda d: d["max_radial_nmi"]) if found else None
 
-    def rows(self):
+    def rows(self) -> list[dict[str, Any]]:
         """One flat dict per run."""
         by_run = {d["run"]: d for d in self.diffs}
         out = []
@@ -215,19 +222,19 @@ class Comparison:
                         "notes": "; ".join(r.notes)})
         return out
 
-    def max_difference(self):
+    def max_difference(self) -> dict[str, Any]:
         big = self.largest
         return {"reference": self.runs[0].label, "pairs": [public(d) for d in self.diffs],
                 "max_radial_nmi": big["max_radial_nmi"] if big else None,
                 "between": [big["reference"], big["run"]] if big else None}
 
-    def as_json(self):
+    def as_json(self) -> Any:
         """The comparison as strict-JSON data (inf, e.g. "1 nmile per inf hours" of an error-free run, is null)."""
         return jsonable({"kind": "compare", "rows": self.rows(), "scenario_diff": self.scenario_diff,
                 "max_difference": self.max_difference(), "plots": [str(p) for p in self.plots]})
 
 
-def jsonable(obj):
+def jsonable(obj: Any) -> Any:
     """``obj`` with numpy scalars as Python numbers and inf/NaN as None (strict JSON)."""
     if isinstance(obj, dict):
         return {str(k): jsonable(v) for k, v in obj.items()}
@@ -244,7 +251,7 @@ def jsonable(obj):
     return obj
 
 
-def compare(paths):
+def compare(paths: Sequence[str | Path]) -> Comparison:
     """Load the bags at ``paths`` (at least two) and compare them; returns a :class:`Comparison`."""
     if len(paths) < 2:
         raise CompareError("give at least two runs (graph or batch bags)")
@@ -253,7 +260,7 @@ def compare(paths):
     return Comparison(runs=runs, diffs=diffs, scenario_diff=scenario_diff(runs))
 
 
-def write_plots(cmp, out_dir, name="compare"):
+def write_plots(cmp: Comparison, out_dir: str | Path, name: str = "compare") -> list[Path]:
     """Overlay of the errors and of the differences from the reference; returns the PNG paths."""
     from . import plots
     out = Path(out_dir)
@@ -279,7 +286,7 @@ def _interval(s):
     return f"{s:g} s" if s < 120 else f"{s / 60:g} min"
 
 
-def format_table(cmp):
+def format_table(cmp: Comparison) -> str:
     head = ["run", "engine", "scenario", "hours", "interval", "max lat", "max east", "max radial", "RMS lat",
             "RMS east", "RMS radial", "1 nmile per", "max |diff| vs ref"]
     lines = [head]
@@ -297,7 +304,7 @@ def format_table(cmp):
     return "errors in nmile (east = (R_N + h) cos L d_lambda)\n" + "\n".join(text)
 
 
-def format_report(cmp):
+def format_report(cmp: Comparison) -> str:
     out = [format_table(cmp)]
     for r in cmp.runs:
         if r.notes:

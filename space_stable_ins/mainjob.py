@@ -9,17 +9,23 @@ config/default.yaml, and the node graph checked against it.
 The result (``<out>/default_summary.json``) is the 7-day figure and the graph-vs-batch agreement.
 """
 
+from __future__ import annotations
+
 import json
 import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from . import compare as cmp_mod
 from . import runs
 from .bags import runbag
 from .core import scenario, units
 from .resources import config_path
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
 
 #: graph vs batch on the same scenario (test_graph.py, test_compare.py): 1e-6 nmile; measured about 1e-9
 TOLERANCE_NMI = 1e-6
@@ -28,18 +34,18 @@ TOLERANCE_NMI = 1e-6
 @dataclass
 class MainJobResult:
     ok: bool
-    failure: str
+    failure: str | None
     scenario_file: str
-    batch_summary: dict = None
-    batch_bag: dict = None
+    batch_summary: dict[str, float] | None = None
+    batch_bag: dict[str, Any] | None = None
     graph_ok: bool = False
     graph_status: str = ""
     graph_report: str = ""
-    graph_bag: str = None
-    comparison: object = None
-    agreement_nmi: float = None
+    graph_bag: str | None = None
+    comparison: cmp_mod.Comparison | None = None
+    agreement_nmi: float | None = None
     plots: list = field(default_factory=list)
-    summary_path: Path = None
+    summary_path: Path | None = None
     wall_s: dict = field(default_factory=dict)
 
 
@@ -58,8 +64,9 @@ def _clear(paths):
             p.unlink()
 
 
-def main_job(out_dir="out", *, hours=168.0, graph_hours=0.05, storage="mcap", domain_id=None,
-             scenario_file=None, say=_say):
+def main_job(out_dir: str | Path = "out", *, hours: float = 168.0, graph_hours: float = 0.05, storage: str = "mcap",
+             domain_id: int | None = None, scenario_file: str | Path | None = None,
+             say: Callable[[str], None] = _say) -> MainJobResult:
     """Run the three steps; returns a :class:`MainJobResult` (``ok``: graph OK and within TOLERANCE_NMI)."""
     from .graph.runner import GraphError, GraphOptions, format_report, run_graph
     from .plots import plot_error_series
@@ -79,7 +86,7 @@ def main_job(out_dir="out", *, hours=168.0, graph_hours=0.05, storage="mcap", do
     bres, res.batch_bag = runs.run_batch(scn, str(batch_bag), storage=storage, force=True, out=say)
     res.batch_summary = bres.summary()
     res.wall_s["batch"] = time.perf_counter() - t0
-    say(runs.format_bag(res.batch_bag))
+    say(runs.format_bag(res.batch_bag))  # type: ignore[arg-type]  # not a gap: a bag is written (record given)
     png = plot_error_series(out / "default_168h_errors.png", runbag.error_series(batch_bag),
                             title=f"{scn.name}: position error over {hours:g} h (batch engine, read from its bag)",
                             label="batch engine (bag /ssins/error/position)")
@@ -91,7 +98,7 @@ def main_job(out_dir="out", *, hours=168.0, graph_hours=0.05, storage="mcap", do
         opts = GraphOptions(scenario_file=scenario_file, hours=float(graph_hours), record=str(graph_bag),
                             storage=storage, domain_id=domain_id, summary=str(out / "default_graph_summary.json"),
                             log_dir=str(out / "default_graph_logs"), force=True)
-        g = run_graph(opts, out=_Writer(say))
+        g = run_graph(opts, out=_Writer(say))  # type: ignore[arg-type]  # not a gap: run_graph only writes and flushes
     except GraphError as exc:
         res.failure = f"node graph: {exc}"
         return _finish(res, t_start)
@@ -151,7 +158,7 @@ def _finish(res, t_start):
     return res
 
 
-def format_result(res):
+def format_result(res: MainJobResult) -> str:
     """The short readable answer."""
     lines = ["", "=" * 78]
     s = res.batch_summary
@@ -161,7 +168,7 @@ def format_result(res):
         lines.append(f"  max radial {s['max_radial_nmi']:.3f} nmile (latitude {s['max_lat_nmi']:.3f}, "
                      f"east {s['max_lon_nmi']:.3f}) -> 1 nmile per {s['hours_per_nmile']:.1f} hours")
     if res.agreement_nmi is not None:
-        d = res.comparison.diffs[0]
+        d = res.comparison.diffs[0]  # type: ignore[union-attr]  # not a gap: set with agreement_nmi
         verdict = "agree" if res.agreement_nmi < TOLERANCE_NMI else "DISAGREE"
         lines.append(f"node graph vs batch engine: {verdict} to {res.agreement_nmi:.2g} nmile over their common "
                      f"{d['common_span_h'] * units.HOUR / 60:.3g} min (every {d['interval_s']:g} s; tolerance "

@@ -1,6 +1,9 @@
 """PNG plots of position-error time histories (matplotlib, Agg backend)."""
 
+from __future__ import annotations
+
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -9,14 +12,24 @@ import matplotlib.pyplot as plt
 
 from .core import units
 
+if TYPE_CHECKING:
+    from collections.abc import Mapping, Sequence
 
-def error_axes(ax_lat, ax_lon, t, lat, lon, label, style="-", **kw):
+    import numpy as np
+    from matplotlib.axes import Axes
+    from numpy.typing import ArrayLike
+
+    from .compare import Run
+
+
+def error_axes(ax_lat: Axes, ax_lon: Axes, t: np.ndarray, lat: ArrayLike, lon: ArrayLike, label: str, style: str = "-",
+               **kw: Any) -> None:
     h = t / units.HOUR
     ax_lat.plot(h, lat, style, label=label, **kw)
     ax_lon.plot(h, lon, style, label=label, **kw)
 
 
-def finish_error_axes(ax_lat, ax_lon, title=None):
+def finish_error_axes(ax_lat: Axes, ax_lon: Axes, title: str | None = None) -> None:
     ax_lat.set_ylabel("latitude error [nmile]")
     ax_lon.set_ylabel("longitude (east) error [nmile]")
     ax_lon.set_xlabel("time [h]")
@@ -27,7 +40,9 @@ def finish_error_axes(ax_lat, ax_lon, title=None):
         ax_lat.set_title(title)
 
 
-def plot_errors(path, t, lat, lon, analytic=None, title=None, label="simulation"):
+def plot_errors(path: str | Path, t: np.ndarray, lat: ArrayLike, lon: ArrayLike,
+                analytic: tuple[ArrayLike, ArrayLike] | None = None, title: str | None = None,
+                label: str = "simulation") -> str | Path:
     """Latitude and east error vs time, optionally with the analytic (Eq. 12/14) curves overlaid."""
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     error_axes(a1, a2, t, lat, lon, label)
@@ -43,7 +58,8 @@ def plot_errors(path, t, lat, lon, analytic=None, title=None, label="simulation"
 SCHULER_PERIOD_S = 5064.0
 
 
-def plot_error_series(path, series, title=None, label="node graph (bag /ssins/error/position)"):
+def plot_error_series(path: str | Path, series: Mapping[str, np.ndarray], title: str | None = None,
+                      label: str = "node graph (bag /ssins/error/position)") -> str | Path:
     """PNG of an :func:`bags.runbag.error_series`: latitude / east error and the Eq. (12) prediction."""
     from pathlib import Path
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
@@ -67,7 +83,7 @@ def _run_style(i):
     return {"lw": 2.2 if i == 0 else 1.2, "ls": "-" if i == 0 else ("--", ":", "-.")[(i - 1) % 3], "alpha": 0.9}
 
 
-def plot_compare_errors(path, runs, diffs):
+def plot_compare_errors(path: str | Path, runs: Sequence[Run], diffs: Sequence[Mapping[str, Any]]) -> str | Path:
     """Latitude / east / radial error of every run (``compare.Run``) overlaid; with a zoom on the common
     span when it is much shorter than the longest run."""
     import numpy as np
@@ -99,7 +115,7 @@ def plot_compare_errors(path, runs, diffs):
     return path
 
 
-def plot_compare_differences(path, diffs):
+def plot_compare_differences(path: str | Path, diffs: Sequence[Mapping[str, Any]]) -> str | Path:
     """Each run minus the reference on the common span (at the coarser interval)."""
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for i, d in enumerate(diffs):

@@ -10,12 +10,21 @@ Eq. (14), the paper prints 1.18 nmile (a factor ten: 10 ppm would give
 1.16) - a misprint we report and do not tune to.
 """
 
+from __future__ import annotations
+
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .core import analytic, batch, scenario, units
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Iterable, Mapping
+
+    from .core.batch import BatchResult
+    from .core.scenario import Scenario
 
 LATITUDE_DEG = 40.0
 DURATION_H = 168.0
@@ -38,7 +47,8 @@ _MAGNITUDE = {"eps_x": 1e-4 * units.DEG_PER_HOUR, "eps_y": 1e-4 * units.DEG_PER_
               "alpha_yz": 2.0 * units.ARCSEC, "dS_z": 1e-6}
 
 
-def case_scenario(case, hours=DURATION_H, nav_rate=10.0, horizontal_damping=False, latitude_deg=LATITUDE_DEG):
+def case_scenario(case: str, hours: float = DURATION_H, nav_rate: float = 10.0, horizontal_damping: bool = False,
+                  latitude_deg: float = LATITUDE_DEG) -> Scenario:
     errors, _ = CASES[case]
     return scenario.from_mapping({
         "name": f"table2_{case}", "start": {"latitude_deg": latitude_deg, "longitude_deg": 116.3,
@@ -47,7 +57,7 @@ def case_scenario(case, hours=DURATION_H, nav_rate=10.0, horizontal_damping=Fals
         "damping": {"vertical": True, "horizontal": bool(horizontal_damping)}, "errors": errors})
 
 
-def analytic_max(term, L, hours=DURATION_H, n=200001):
+def analytic_max(term: str, L: float, hours: float = DURATION_H, n: int = 200001) -> tuple[float, float]:
     """Max |lat|, |east| error (nmile) of Eq. (14) over [0, hours] for the Sect. 5.1 magnitude."""
     t = np.linspace(0.0, hours * units.HOUR, n)
     dL, dE = analytic.table1_law(term, t, L)
@@ -55,19 +65,23 @@ def analytic_max(term, L, hours=DURATION_H, n=200001):
     return float(np.max(np.abs(lat))), float(np.max(np.abs(lon)))
 
 
-def infer_latitude(terms=("eps_x", "eps_y", "eps_z", "alpha_xz", "alpha_yz")):
+def infer_latitude(terms: Iterable[str] = ("eps_x", "eps_y", "eps_z", "alpha_xz", "alpha_yz")) -> float:
     """Latitude (deg) that best explains Table 2's longitude column under Eq. (14)."""
     grid = np.arange(20.0, 60.0001, 0.1)
-    cost = [sum(np.log(analytic_max(k, np.radians(Ld), n=20001)[1] / CASES[k][1][1]) ** 2 for k in terms)
+    # a narrow contract, not a gap for its callers: ``terms`` must be Table 2 cases (the acc_* cases have no
+    # paper entry, None: a TypeError)
+    cost = [sum(np.log(analytic_max(k, np.radians(Ld), n=20001)[1] / CASES[k][1][1]) ** 2 for k in terms)  # type: ignore[index]
             for Ld in grid]
     return float(grid[int(np.argmin(cost))])
 
 
-def run_table2(hours=DURATION_H, nav_rate=10.0, horizontal_damping=False, progress=None):
+def run_table2(hours: float = DURATION_H, nav_rate: float = 10.0, horizontal_damping: bool = False,
+               progress: Callable[[str], Callable[[float], None]] | None = None
+               ) -> tuple[dict[str, Any], dict[str, BatchResult]]:
     """Run every Sect. 5.1 case; returns the Table-2 dict (see README for the JSON layout)."""
-    out = {"latitude_deg": LATITUDE_DEG, "duration_h": hours, "nav_rate_hz": nav_rate,
-           "horizontal_damping": bool(horizontal_damping), "lon_convention": batch.LON_CONVENTION,
-           "cases": {}}
+    out: dict[str, Any] = {"latitude_deg": LATITUDE_DEG, "duration_h": hours, "nav_rate_hz": nav_rate,
+                           "horizontal_damping": bool(horizontal_damping), "lon_convention": batch.LON_CONVENTION,
+                           "cases": {}}
     results = {}
     for case, (_, paper) in CASES.items():
         scn = case_scenario(case, hours, nav_rate, horizontal_damping)
@@ -86,7 +100,7 @@ def run_table2(hours=DURATION_H, nav_rate=10.0, horizontal_damping=False, progre
     return out, results
 
 
-def format_table2(table):
+def format_table2(table: Mapping[str, Any]) -> str:
     rows = [f"Table 2 at L = {table['latitude_deg']:.1f} deg N, {table['duration_h']:g} h, "
             f"longitude error as {table['lon_convention']}; "
             f"horizontal damping {'on' if table['horizontal_damping'] else 'off'}",
@@ -102,7 +116,7 @@ def format_table2(table):
     return "\n".join(rows)
 
 
-def write_fig3(results, directory):
+def write_fig3(results: Mapping[str, BatchResult], directory: str | Path) -> list[str | Path]:
     """PNGs like Figure 3a-h: one per case, plus a grid of all of them."""
     import matplotlib.pyplot as plt
 
@@ -133,7 +147,7 @@ def write_fig3(results, directory):
     return [*paths, grid]
 
 
-def table1_check(results):
+def table1_check(results: Mapping[str, BatchResult]) -> list[dict[str, Any]]:
     """Fit each Table-1 law to the simulation: k = <sim, law> / <law, law>; expect k = error magnitude."""
     rows = []
     for term in TABLE1_TERMS:
@@ -141,7 +155,7 @@ def table1_check(results):
         L = res.scenario.trajectory.L0
         dL, dE = analytic.table1_law(term, res.t, L)
         lat_law, lon_law = analytic.to_nmile(dL, dE, L)
-        entry = {"term": term, "lat_law": analytic.TABLE1[term][0], "lon_law": analytic.TABLE1[term][1]}
+        entry: dict[str, Any] = {"term": term, "lat_law": analytic.TABLE1[term][0], "lon_law": analytic.TABLE1[term][1]}
         for name, sim, law in (("lat", res.lat_err_nmi, lat_law), ("lon", res.lon_err_nmi, lon_law)):
             if np.allclose(law, 0.0):
                 entry[f"{name}_ratio"] = None
@@ -154,7 +168,7 @@ def table1_check(results):
     return rows
 
 
-def format_table1(rows):
+def format_table1(rows: Iterable[Mapping[str, Any]]) -> str:
     lines = ["Table 1 error laws (w = omega_ie), checked against 168-h single-error simulations:",
              "fitted amplitude / configured error (1.000 = the law holds), and max residual [nmile]",
              f"{'term':9s} | {'latitude law':18s} | {'longitude law':20s} | {'lat fit':>8s} | "
@@ -167,6 +181,6 @@ def format_table1(rows):
     return "\n".join(lines)
 
 
-def write_json(obj, path):
+def write_json(obj: Any, path: str | Path) -> None:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text(json.dumps(obj, indent=2))

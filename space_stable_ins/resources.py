@@ -3,6 +3,9 @@
 Works for a colcon/ament install, a source checkout and a plain pip install.
 No ROS import at module import time.
 """
+
+from __future__ import annotations
+
 import sys
 from pathlib import Path
 
@@ -15,7 +18,7 @@ def _has_data(path):
     return (path / 'config').is_dir() and (path / 'msg_defs').is_dir()
 
 
-def share_dir():
+def share_dir() -> Path:
     """Return the directory that contains ``config/`` and ``msg_defs/``."""
     # 1. ament index (colcon install, or a venv on AMENT_PREFIX_PATH)
     try:
@@ -33,17 +36,17 @@ def share_dir():
     return Path(sys.prefix) / 'share' / PACKAGE
 
 
-def config_path(name):
+def config_path(name: str) -> Path:
     """Path of a config file, e.g. ``config_path('default.yaml')``."""
     return share_dir() / 'config' / name
 
 
-def msg_defs_dir():
+def msg_defs_dir() -> Path:
     """Directory holding the .msg definitions."""
     return share_dir() / 'msg_defs'
 
 
-def shipped_scenarios():
+def shipped_scenarios() -> dict[str, Path]:
     """{name: path} of the scenarios in config/ (``default``, ``paper_168h``, ...), by name."""
     config = share_dir() / 'config'
     return {p.stem: p for p in sorted(config.glob('*.yaml')) if p.name != NODE_PARAMETERS}

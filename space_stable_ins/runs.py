@@ -1,19 +1,29 @@
 """A batch run as a user starts it: the scenario's raw-data replay read from its bag, progress on stderr,
 and optionally the run's bag (bags/batchbag.py).  Used by ``ssins run`` and the main job."""
 
+from __future__ import annotations
+
 import time
+from typing import TYPE_CHECKING, Any
 
 from .bags import batchbag, replay
 from .bags.writer import check_new_bag_path, is_bag_dir
 from .core import batch, units
 from .progress import Progress
 
+if TYPE_CHECKING:
+    from collections.abc import Callable, Mapping
+    from pathlib import Path
+
+    from .core.batch import BatchResult
+    from .core.scenario import Scenario
+
 
 class RunError(Exception):
     """The run cannot be made as asked (message names the problem)."""
 
 
-def check_record(record, force=False):
+def check_record(record: str | Path, force: bool = False) -> Path:
     """The bag path to write (BagWriteError / RunError naming what is wrong), before the run starts."""
     path = check_new_bag_path(record)
     if path.exists() and not force:
@@ -27,7 +37,8 @@ def _say(text):
     print(text, flush=True)
 
 
-def run_batch(scn, record=None, storage=None, force=False, label=None, out=_say):
+def run_batch(scn: Scenario, record: str | Path | None = None, storage: str | None = None, force: bool = False,
+              label: str | None = None, out: Callable[[str], None] = _say) -> tuple[BatchResult, dict[str, Any] | None]:
     """The batch engine on ``scn`` (with its raw-data replay, if any) with progress; with ``record`` also its
     bag (``storage`` default: sqlite3 for a ``.db3`` path, else mcap).  Returns (BatchResult, bag info or None)."""
     if record:
@@ -43,12 +54,13 @@ def run_batch(scn, record=None, storage=None, force=False, label=None, out=_say)
     run_s = time.perf_counter() - t0
     bag = None
     if record:
-        bag = batchbag.write_batch_bag(record, res, storage, overwrite=force, progress=Progress("write bag"))
+        # not a gap: storage was set above, whenever record is given
+        bag = batchbag.write_batch_bag(record, res, storage, overwrite=force, progress=Progress("write bag"))  # type: ignore[arg-type]
         bag["run_s"] = run_s
     return res, bag
 
 
-def format_bag(bag):
+def format_bag(bag: Mapping[str, Any]) -> str:
     n = sum(bag["counts"].values())
     return (f"wrote bag {bag['path']} ({bag['storage']}): {n} messages on {len(bag['counts'])} topics, "
             f"{bag['bytes'] / 1e6:.2f} MB, written in {bag['write_s']:.2f} s (batch run {bag['run_s']:.1f} s)")

@@ -15,19 +15,25 @@ Layouts (``--dataset`` names the array, the npz member or the HDF5 dataset or gr
 (said in the table).  HDF5 is h5py slicing.  Positions are 0-based row indices.
 """
 
+from __future__ import annotations
+
 import hashlib
 import os
 import zipfile
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..core.rawimport import ImportOptionError
 
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
 CHUNK_ROWS = 1 << 18
 
 
-def file_sha256(path) -> str:
+def file_sha256(path: str | os.PathLike[str]) -> str:
     with open(path, "rb") as f:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
@@ -109,10 +115,10 @@ class ArraySource:
         self.kind = kind
         self.size = os.path.getsize(self.path)
         self.dataset = dataset
-        self.sha256 = None
-        self.notes = []
-        self.units = {}
-        self._closers = []
+        self.sha256: str | None = None
+        self.notes: list[str] = []
+        self.units: dict[str, str | None] = {}
+        self._closers: list[Callable[[], object]] = []
         try:
             {"npy": self._open_npy, "npz": self._open_npz, "hdf5": self._open_hdf5}[kind]()
         except (OSError, zipfile.BadZipFile, KeyError, ValueError) as exc:
@@ -230,7 +236,8 @@ class ArraySource:
     def take_bad_rows(self) -> list:
         return []             # arrays have no rows with a wrong number of fields
 
-    def chunks(self, selected: list, progress=None, chunk_rows: int = CHUNK_ROWS) -> Iterator[tuple]:
+    def chunks(self, selected: list, progress: Callable[[float], None] | None = None,
+               chunk_rows: int = CHUNK_ROWS) -> Iterator[tuple]:
         """Yield ``(pos, k, values)``: row indices (twice) and the ``selected`` columns, float64."""
         want = [self.labels[i] for i in selected]
         try:

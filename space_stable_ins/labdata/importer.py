@@ -9,6 +9,8 @@ table.  The bag is written under a temporary name next to ``--out`` and renamed 
 a refused or failed import leaves no bag and never touches an existing one.
 """
 
+from __future__ import annotations
+
 import datetime as dt
 import math
 import os
@@ -17,6 +19,7 @@ import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -38,6 +41,12 @@ from ..core.rawimport import (
     split_header_unit,
 )
 
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from .arraysource import ArraySource
+    from .textsource import TextSource
+
 #: custom_data key of the import record (YAML mapping)
 IMPORT_KEY = "ssins.import"
 FORMATS = {".csv": "csv", ".tsv": "csv", ".tab": "csv", ".txt": "csv", ".dat": "csv", ".log": "csv",
@@ -52,26 +61,26 @@ WRITE_ROWS = 1 << 16            # messages serialised per write_block call
 class ImportOptions:
     """What ``ssins raw import`` was asked (users' units; see its ``--help``)."""
     file: str
-    out: str = None
+    out: str | None = None
     source_format: str = "auto"
-    delimiter: str = None
+    delimiter: str | None = None
     comment: str = "#"
-    header: bool = None
+    header: bool | None = None
     skip_rows: int = 0
-    dataset: str = None
-    time: str = None
-    time_unit: str = None
-    rate_hz: float = None
-    start: str = None
+    dataset: str | None = None
+    time: str | None = None
+    time_unit: str | None = None
+    rate_hz: float | None = None
+    start: str | None = None
     axes: dict = field(default_factory=dict)        # {axis: column}
     fields: dict = field(default_factory=dict)      # {other message field: column}, SI
     units: dict = field(default_factory=dict)       # {axis or "*": unit}
     scale: dict = field(default_factory=dict)       # {axis or "*": V per scale_unit}
     offset: dict = field(default_factory=dict)      # {axis or "*": offset, in the column's unit}
-    scale_unit: str = None
+    scale_unit: str | None = None
     msgtype: str = "comag"
     topic: str = "/comag/raw"
-    frame_id: str = None
+    frame_id: str | None = None
     storage: str = "mcap"
     compress: bool = False
     actions: dict = field(default_factory=dict)
@@ -85,7 +94,7 @@ class ImportOptions:
 class ImportResult:
     """What an import read, found, did and wrote."""
     options: ImportOptions
-    source: object
+    source: TextSource | ArraySource
     checker: rawchecks.StreamChecker
     columns: list                    # ColumnCal per message field
     stamps: dict
@@ -93,7 +102,7 @@ class ImportResult:
     refused: bool = False
     seconds: float = 0.0
     peak_rss_bytes: int = 0
-    record: dict = None              # the ssins.import metadata
+    record: dict | None = None       # the ssins.import metadata
 
     def refusal(self) -> str:
         """The one line naming what was refused and the option that would accept it."""
@@ -161,7 +170,7 @@ def source_format(o: ImportOptions) -> str:
     return fmt
 
 
-def open_source(o: ImportOptions):
+def open_source(o: ImportOptions) -> TextSource | ArraySource:
     """The source object of :mod:`.textsource` / :mod:`.arraysource` for the file."""
     if not os.path.isfile(o.file):
         raise ImportOptionError(f"{o.file}: no such file")
@@ -190,7 +199,7 @@ def resolve_column(ref: str, labels: list, what: str) -> int:
     raise ImportOptionError(f"{what}: no column {ref!r}; the columns are {shown}")
 
 
-def column_label(i: int, labels: list, source) -> str:
+def column_label(i: int, labels: list, source: TextSource | ArraySource) -> str:
     lab = labels[i]
     return f"column {i + 1}" if lab == str(i + 1) and source.kind == "csv" else f"column {i + 1} {lab!r}"
 
@@ -240,7 +249,7 @@ def _time_column(o: ImportOptions, labels, src) -> tuple:
     return tcol, TIME_UNITS[unit], f"{column_label(tcol, labels, src)} in {unit} ({tnote})"
 
 
-def plan_columns(o: ImportOptions, src) -> tuple:
+def plan_columns(o: ImportOptions, src: TextSource | ArraySource) -> tuple:
     """``(time column index or None, time ns per unit, its unit note, [ColumnCal], [column index])``."""
     msgtype, axis_fields, _ = MSGTYPES[o.msgtype]
     labels = src.labels
@@ -315,7 +324,7 @@ def _output_dirs(o):
     return final, tmpdir, tmpdir / final.name
 
 
-def run_import(o: ImportOptions, progress=None) -> ImportResult:
+def run_import(o: ImportOptions, progress: Callable[[float], None] | None = None) -> ImportResult:
     """Import ``o.file`` as :class:`ImportOptions` say; returns the :class:`ImportResult`.
 
     Problems with the file or the options raise :class:`ImportOptionError` (one line); a refused
@@ -432,12 +441,13 @@ def peak_rss() -> int:
         return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
 
 
-def import_record(res: ImportResult, src, frame_id: str, msgtype: str, start_ns: int) -> dict:
+def import_record(res: ImportResult, src: TextSource | ArraySource, frame_id: str, msgtype: str,
+                  start_ns: int) -> dict:
     """The ``ssins.import`` mapping stored in the bag."""
     o, ch = res.options, res.checker
     opts = {k: v for k, v in asdict(o).items() if v not in (None, {}, False) or k in ("header",)}
     opts.pop("force", None)
-    checks = {}
+    checks: dict[str, dict[str, Any]] = {}
     for name, c in ch.counts.items():
         checks[name] = {"count": c.count, "first": c.first, "action": c.action, "done": c.done}
         if c.first_t_s is not None and math.isfinite(c.first_t_s):

@@ -21,6 +21,8 @@ SHA-256 of the file is computed on the same reads.  The preamble (``--skip-rows`
 empty lines, the header) is read here with the :mod:`csv` module.
 """
 
+from __future__ import annotations
+
 import csv
 import hashlib
 import io
@@ -28,10 +30,14 @@ import os
 import re
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..core.rawimport import ImportOptionError, split_header_unit
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
 
 HEAD_BYTES = 1 << 20
 BLOCK_BYTES = 2 << 20          # 1 MiB: 0.79 M rows/s, +21 MiB; 4 MiB: 1.03 M rows/s, +77 MiB (measured)
@@ -123,7 +129,7 @@ class TextSource:
         self.path = os.fspath(path)
         self.size = os.path.getsize(self.path)
         self.comment = comment or ""
-        self.sha256 = None
+        self.sha256: str | None = None
         self.skip_rows = int(skip_rows)
         with open(self.path, "rb") as f:
             head = f.read(HEAD_BYTES)
@@ -161,7 +167,7 @@ class TextSource:
         self._sep = sep
         self._marker = sep * self.ncols
         self.comment_lines = 0
-        self.bad_rows = []           # positions reported to on_bad_rows, not yet taken
+        self.bad_rows: list[int] = []  # positions reported to on_bad_rows, not yet taken
 
     def _preamble(self, head):
         """The first two content lines (number, byte offset, text) of the file's head."""
@@ -200,7 +206,7 @@ class TextSource:
             d["skip_rows"] = self.skip_rows
         return d
 
-    def chunks(self, selected: list, progress=None) -> Iterator[tuple]:
+    def chunks(self, selected: list, progress: Callable[[float], None] | None = None) -> Iterator[tuple]:
         """Yield ``(pos, k, values)`` per block: line numbers, data-row numbers (0-based; bad rows
         count, comment and empty lines do not) and the ``selected`` columns (indices) as float64
         (n, len(selected)); NaN where a field is empty or "nan"."""
