@@ -34,7 +34,7 @@ from ..report.graph_run import (
 )
 from .domain import DomainError, lease_domain, new_run_id
 from .launch import FAST_DDS_PROFILE, graph_env, node_specs, run_members
-from .options import RECORDER, SIMULATOR, START_ORDER, GraphError, GraphOptions, prepare, with_replay
+from .options import RECORDER, SIMULATOR, START_ORDER, GraphError, GraphOptions, prepare, stall_limit, with_replay
 from .supervisor import NodeProcess, describe_exit
 
 if TYPE_CHECKING:
@@ -355,10 +355,11 @@ class InProcessGraph:
         k = self.sim.k
         if k != self._progress[0]:
             self._progress = (k, now)
-        elif self._started and self._t_first is not None and now - self._progress[1] > self.opts.stall_timeout:
+        elif self._started and self._t_first is not None and \
+                now - self._progress[1] > (limit := stall_limit(self.opts, SIMULATOR, k >= self.sim.n)):
             gate = getattr(self.sim, "gate", None)
             self._fail(f"stalled: sim time stuck at {k * self.sim.dt:.3f} s (sample {k}) for "
-                       f"{self.opts.stall_timeout:g} s: {gate.describe_window(k) if gate else '?'}; "
+                       f"{limit:g} s: {gate.describe_window(k) if gate else '?'}; "
                        f"{self._users_line()}")
 
     def _users_line(self) -> str:

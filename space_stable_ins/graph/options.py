@@ -161,6 +161,20 @@ def prepare(opts: GraphOptions) -> tuple[Scenario, str, Path, Path, Path]:
     return scn, str(scenario_path(scenario_file).resolve()), record, summary, log_dir
 
 
+END_MARGIN_S = 10.0         # at the stream's end the producer's own finish_timeout_s runs first, then this
+
+
+def stall_limit(opts: GraphOptions, producer: str, at_end: bool) -> float:
+    """How long sim time may stand still: ``stall_timeout``; after the last sample at least the producer's
+    ``finish_timeout_s`` + END_MARGIN_S, since the producer then waits that long for the consumers' last acks
+    (realtime: then it ends the stream anyway, and a late consumer ends INCOMPLETE): that wait is the
+    producer's to end, not a stall."""
+    if not at_end:
+        return opts.stall_timeout
+    own = (opts.node_params or {}).get(producer, {}).get("finish_timeout_s", t.FINISH_TIMEOUT_S)
+    return max(opts.stall_timeout, float(own) + END_MARGIN_S)
+
+
 def check_node_params(node_params: Mapping[str, Mapping[str, Any]]) -> None:
     """``--param NODE.NAME=VALUE`` against each node's declared parameters (type, choices, check), before any
     node starts: one GraphError naming the first problem (a user's replacement node declares its own)."""

@@ -17,13 +17,12 @@ from ..nodes import contract as t
 from ..nodes.process import EXIT_INCOMPLETE
 from ..report.graph_run import GraphResult, read_back, summary_ready, timing, write_summary
 from .launch import graph_env, node_specs, run_members
-from .options import PLAY, RECORDER, REPLAY, SIMULATOR, GraphOptions, with_replay
+from .options import PLAY, RECORDER, REPLAY, SIMULATOR, GraphOptions, stall_limit, with_replay
 from .shm import clean_dead_segments
 from .supervisor import Supervisor, describe_exit, machine_cpu_seconds
 from .watch import Watch
 
 EARLY_EXIT_S = 3.0          # a node that ends (exit 0) this long before the producer's end fails the run
-END_MARGIN_S = 10.0         # at the stream's end the producer's own finish_timeout_s runs first, then this
 
 
 class HookState:
@@ -147,8 +146,8 @@ class RunSupervision:
                 return True
         if self.t_first_clock is None and now - self.t0 > opts.startup_timeout:
             self.failure = f"no /clock from {self.producer} within {opts.startup_timeout:g} s of starting"
-        elif self.t_first_clock is not None and now - self.t_last_change > self._stall_limit():
-            self.failure = (f"stalled: sim time stuck at {self.last_sim:.1f} s for {self._stall_limit():g} s "
+        elif self.t_first_clock is not None and now - self.t_last_change > (limit := self._stall_limit()):
+            self.failure = (f"stalled: sim time stuck at {self.last_sim:.1f} s for {limit:g} s "
                             f"(consumers with the oldest ack: {self.stall_laggers or '?'})")
         if self.failure:
             return True
@@ -161,14 +160,10 @@ class RunSupervision:
         return False
 
     def _stall_limit(self) -> float:
-        """The stall limit; after the last sample the producer waits ``finish_timeout_s`` for the consumers'
-        acks (realtime: then it ends the stream anyway, and a late consumer ends INCOMPLETE): that wait
-        is the producer's to end, not a stall."""
+        """:func:`options.stall_limit`, at the end once /clock has reached the stream's last tick."""
         params = (self.opts.node_params or {}).get(self.producer, {})
         clock_period = 1.0 / (params.get("clock_rate_hz") or self.scn.nav_rate)    # /clock's last tick
-        if self.last_sim < self.scn.duration - clock_period - 1e-9:
-            return self.opts.stall_timeout
-        return max(self.opts.stall_timeout, float(params.get("finish_timeout_s", t.FINISH_TIMEOUT_S)) + END_MARGIN_S)
+        return stall_limit(self.opts, self.producer, self.last_sim >= self.scn.duration - clock_period - 1e-9)
 
     def _check_finish(self, now) -> bool:
         em = self.sup.procs.get(t.MONITOR)

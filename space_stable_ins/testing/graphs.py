@@ -102,6 +102,7 @@ def graph_options(directory: str | Path, scenario: Any = "default", hours: float
     sim = params.setdefault("sensor_simulator", {})
     if timeout is not None:
         sim.setdefault("start_timeout_s", float(timeout))
+        sim.setdefault("finish_timeout_s", float(timeout))     # the last ack too (the stall limit waits for it)
         options.setdefault("stall_timeout", float(timeout))
         options.setdefault("startup_timeout", float(timeout))
     if window is not None:
