@@ -18,6 +18,8 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .resources import expand_user
+
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
@@ -101,7 +103,7 @@ def _kind(mode: int) -> str:
 def _path(path, what: str) -> Path:
     if path is None or not str(path).strip():
         raise InputError(f"{what}: empty path")
-    return Path(path).expanduser()
+    return expand_user(path)
 
 
 def input_file(path: str | os.PathLike[str] | None, what: str, max_bytes: int | None = None) -> Path:

@@ -52,13 +52,22 @@ def shipped_scenarios() -> dict[str, Path]:
     return {p.stem: p for p in sorted(config.glob('*.yaml')) if p.name != NODE_PARAMETERS}
 
 
+def expand_user(path: str | Path) -> Path:
+    """``Path(path).expanduser()``; a ``~user`` that names nobody stays as written (as a shell leaves it), so
+    the file check that follows names it, instead of pathlib's RuntimeError."""
+    try:
+        return Path(path).expanduser()
+    except RuntimeError:
+        return Path(path)
+
+
 def scenario_path(name_or_path: str | Path) -> Path:
     """The file of a scenario given as a path or as the name of a shipped one (``default``, ``paper_168h.yaml``).
 
     An existing file, or anything with a directory part, is a path; a bare name that is not a file here is
     looked up among :func:`shipped_scenarios` (returned unchanged when it is none of them).
     """
-    path = Path(name_or_path).expanduser()
+    path = expand_user(name_or_path)
     try:
         if path.exists() or path.parent != Path('.'):
             return path

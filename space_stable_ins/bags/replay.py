@@ -4,12 +4,12 @@ The result is the batch engine's ``extra_gyro_noise`` and what ``bag_replay`` pu
 """
 
 from collections.abc import Callable
-from pathlib import Path
 
 from ..core import replay as rp
 from ..core import units
 from ..core.noise import CHUNK_S
 from ..core.scenario import Scenario
+from ..resources import expand_user
 from . import reader
 from .errors import MessageTypeError
 from .typestore import COMAG_SAMPLE
@@ -41,7 +41,7 @@ def _axis_map(cfg, msgtype):
 def check(cfg: dict) -> None:
     """Check a ``replay:`` mapping against its bag without reading the data (a launcher's start check)."""
     c = rp.parse_config(cfg)
-    path = Path(c["file"]).expanduser()
+    path = expand_user(c["file"])
     topics = reader.bag_topics(path)
     if c["topic"] not in topics:
         reader.read_series(path, c["topic"], [])         # raises TopicNotFoundError listing the topics
@@ -59,7 +59,7 @@ def load(cfg: dict, imu_rate: float, duration: float | None = None,
     c = rp.parse_config(cfg)
     rep = rp.ReplayReport(detrend=c["detrend"], thermal_regression=c["thermal_regression"],
                        level_deg_h=c["level_deg_h"], imu_rate_hz=float(imu_rate), recycle=c["recycle"])
-    path = Path(c["file"]).expanduser()
+    path = expand_user(c["file"])
     topics = reader.bag_topics(path)
     if c["topic"] not in topics:
         # let the reader raise its TopicNotFoundError with the list of topics

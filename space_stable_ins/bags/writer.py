@@ -39,6 +39,7 @@ from typing import Any, BinaryIO, Literal
 import numpy as np
 from rosbags.typesys.store import Typestore
 
+from ..resources import expand_user
 from . import cdr, mcapfile
 from . import metadata as meta
 from .errors import BagWriteError
@@ -76,7 +77,7 @@ def check_new_bag_path(output: str | Path) -> Path:
         raise BagWriteError("no bag path given")
     if "\0" in str(output):
         raise BagWriteError(f"bag path {str(output)!r} contains a NUL byte")
-    path = Path(output).expanduser()
+    path = expand_user(output)
     if path.name in ("", ".", ".."):
         raise BagWriteError(f"bag path {str(output)!r} names no bag (ends in {path.name!r})")
     parent = path.parent
