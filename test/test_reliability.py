@@ -9,6 +9,7 @@
   130 for SIGINT and 143 for SIGTERM; the FAILED line once.
 """
 
+import contextlib
 import json
 import math
 import os
@@ -239,12 +240,27 @@ def test_ctrl_c_in_a_long_command_is_one_line_and_exit_130(tmp_path):
     assert p.returncode == 130 and out.strip().endswith("ssins run: interrupted") and "Traceback" not in out, out
 
 
-@pytest.mark.parametrize("delay_s", [0.2, 0.5, 2.0])
+def _wait_for_sigterm_handler(p: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    """Until the process catches SIGTERM: the entry point's first line has run.  Python itself never
+    catches SIGTERM, so before that bit is set the interpreter is still in its own start-up (site
+    import), where a Ctrl-C is CPython's fatal error for every Python program, ``ros2 run`` included."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and p.poll() is None:
+        with contextlib.suppress(FileNotFoundError):
+            for line in Path(f"/proc/{p.pid}/status").read_text().splitlines():
+                if line.startswith("SigCgt:") and int(line.split()[1], 16) & (1 << (signal.SIGTERM - 1)):
+                    return
+        time.sleep(0.005)
+    raise AssertionError(f"the node never installed its SIGTERM handler in {timeout_s} s")
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.2, 0.5, 2.0])
 def test_ctrl_c_during_start_up_is_quiet(ros_env, delay_s):
-    """From the first line of the package on (about 50 ms after exec; before that Python's own site
-    import is running) a Ctrl-C ends a node with 130 and no traceback."""
+    """From the entry point's first line on (before it Python's own site import is running), a Ctrl-C
+    ends a node with 130 and no traceback, whatever the node is importing or starting then."""
     exe = str(Path(sys.executable).parent / "sensor_simulator")
     p = subprocess.Popen([exe], env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    _wait_for_sigterm_handler(p)
     time.sleep(delay_s)
     p.send_signal(signal.SIGINT)
     out, _ = p.communicate(timeout=30)
