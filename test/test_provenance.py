@@ -95,3 +95,37 @@ def test_an_irregular_stream_beside_another_counter_keeps_its_skipped_steps():
     assert not s.own("/a", 3, 81 * DT)              # a number given before: two publishers
     assert "/a" in s.contested and "/a" in s.irregular
     assert s.own("/a", 13, 120 * DT)                # the run's next, a step skipped: still its own
+
+
+def test_a_copy_taken_before_the_run_s_first_message_is_held_and_then_refused():
+    """On a loaded machine the recorder's first take can come after a copy started (its own counter from
+    1, the next samples' stamps): held, then taken in stamp order, the run's stream anchors the sequence
+    and the copy's messages are refused, also when only one of the run's messages was held."""
+    from space_stable_ins.nodes.provenance import StartHold
+    for n_run_held in (1, 2, 150):
+        s, hold = OwnStream(), StartHold(since=0.0)
+        copy = [(seq, (200 + seq) * DT) for seq in range(1, 21)]
+        for seq, ns in copy:
+            hold.add(ns, seq, ("copy", seq, ns))
+        assert not hold.two_counters and not hold.due(0.1, crowded=True) and hold.due(2.0, crowded=True)
+        for seq in range(1, n_run_held + 1):
+            hold.add(seq * DT, seq, ("run", seq, seq * DT))
+        assert hold.two_counters and hold.due(0.0, crowded=True)
+        held, step = hold.release()
+        assert step == DT and [x[0] for x in held[:n_run_held]] == ["run"] * n_run_held
+        s.seed_step("/ssins/imu", step)
+        taken = [who for who, seq, ns in held if s.own("/ssins/imu", seq, ns)]
+        taken += ["run" for seq in range(n_run_held + 1, 400) if s.own("/ssins/imu", seq, seq * DT)]
+        assert taken == ["run"] * 399, n_run_held
+        assert s.foreign["/ssins/imu"] == 20
+
+
+def test_a_hold_of_one_stream_releases_it_in_order():
+    """No second counter (the other publisher's messages never came): due when the topic is no longer
+    crowded; the messages in their order."""
+    from space_stable_ins.nodes.provenance import StartHold
+    hold = StartHold(since=0.0)
+    for seq in range(1, 6):
+        hold.add(seq * DT, seq, seq)
+    assert not hold.due(0.5, crowded=True) and hold.due(0.5, crowded=False)
+    assert hold.release() == ([1, 2, 3, 4, 5], DT)

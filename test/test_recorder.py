@@ -266,6 +266,43 @@ def test_signal_with_messages_in_flight_loses_nothing(ros_context, ssins_node, s
     assert json.loads(counts_path(bag).read_text())["counts"]["/ssins/imu"] == n
 
 
+def test_a_copy_in_before_the_run_s_first_message_is_refused_and_the_run_recorded(ros_context, ssins_node,
+                                                                                   spin_until, tmp_path):
+    """A second /ssins/imu publisher whose messages (its own counter from 1, stamps from sample 200 on)
+    reach the recorder before the run's first one, as on a loaded machine: the recorder holds them until
+    the run's stream shows, then records the run's 400 samples and refuses the copy's 20."""
+    import time
+
+    import rclpy
+
+    from space_stable_ins.nodes import contract as tc
+    bag = tmp_path / "copy.mcap"
+    pub = Publisher(ros_context)
+    copycat = rclpy.create_node("copycat", context=ros_context)
+    copy = copycat.create_publisher(pub.types["imu"], "/ssins/imu", tc.DATA_QOS)
+    pub.publish_scenario()
+    proc = start_recorder(ssins_node, bag, idle_ack_s=60.0)
+    handshake(pub, proc, spin_until)
+    for k in range(200, 220):
+        imu = pub.types["imu"]()
+        imu.header.stamp.sec, imu.header.stamp.nanosec = divmod(stamp_ns(k), 1_000_000_000)
+        imu.header.frame_id = "stable_element"
+        imu.angular_velocity.x = -1.0
+        copy.publish(imu)
+    time.sleep(0.5)                             # the copy's messages are in first
+    n = 400
+    for k in range(n):
+        pub.publish_sample(k)
+    assert pub.spin_until(spin_until, lambda: stamp_ns(n - 1) in pub.acks, 30.0, [proc]), proc.describe()
+    assert proc.stop() == 130, proc.describe()
+    copycat.destroy_node()
+    imu = read_rosbags(bag)[0]["/ssins/imu"]
+    assert [t for t, _ in imu] == [stamp_ns(k) for k in range(n)]
+    assert [m.angular_velocity.x for _, m in imu] == [float(k) for k in range(n)]
+    counts = json.loads(counts_path(bag).read_text())
+    assert counts["rejected"]["/ssins/imu"] == {"not from the run's publisher (publication sequence)": 20}, counts
+
+
 def test_sqlite3_storage(ros_context, ssins_node, spin_until, tmp_path):
     bag = tmp_path / "run.db3"
     pub = Publisher(ros_context)

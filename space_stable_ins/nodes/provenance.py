@@ -8,8 +8,10 @@ the stream's rate and stamps, has a sequence of its own and breaks both (a copy 
 smaller one).  A copy that publishes faster than the run catches up with the run's numbers, though; so
 once a number has come twice on a topic (the proof of a second publisher), a regular stream's next
 message must also carry the stamp its number implies (one stamp step per number).  The first message
-of a topic is taken as the run's (a publisher present before the run fails it at start: the launcher's
-roster).
+of a topic is taken as the run's, unless another publisher is on the topic by then (a copy that started
+before the recorder's first take, on a loaded machine): :class:`StartHold` then holds the first messages
+until both counters show and takes them in stamp order, so the stream that began first (the run's)
+anchors the sequence.
 
 Messages refused before this check (their content: NaN, a stamp off the grid) or for their old stamp
 keep their place in the sequence (:meth:`OwnStream.passed_over`): a bad message of the run's own
@@ -19,6 +21,8 @@ own whatever was passed over.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 
 class OwnStream:
@@ -76,6 +80,53 @@ class OwnStream:
         span[0], span[1] = min(span[0], ns), max(span[1], ns)
         return False
 
+    def started(self, topic: str) -> bool:
+        """Whether the run's stream on ``topic`` has an own message (its anchor) yet."""
+        return topic in self._last
+
+    def seed_step(self, topic: str, step_ns: int) -> None:
+        """The stamp step of ``topic``'s stream, known before two own messages (:meth:`StartHold.release`)."""
+        if step_ns > 0:
+            self._step.setdefault(topic, step_ns)
+
     def _take(self, topic: str, seq: int, ns: int) -> None:
         self._last[topic] = (seq, ns)
         self._chain.pop(topic, None)
+
+
+class StartHold:
+    """The first messages of a topic that had more publishers than the run's at its first message: held
+    (neither taken nor written) until the run's stream can be told from the other.
+
+    Due once a sequence number came twice (both counters are in), once the topic has no publisher but the
+    run's (see ``due``), or after ``hold_s`` wall seconds.  :meth:`release` gives them in stamp order: a
+    copy joined mid-run, so the run's messages come first and anchor :class:`OwnStream`, and the copy's
+    numbers are then refused; the stamp step is seeded from the held pairs of consecutive numbers, so
+    that the copy is refused even when only one of the run's messages was held.
+    """
+
+    def __init__(self, since: float, hold_s: float = 2.0) -> None:
+        self.since = since
+        self.hold_s = hold_s
+        self.items: list[tuple[int, int | None, Any]] = []      # (stamp ns, sequence, the message)
+        self._seqs: set[int | None] = set()
+        self.two_counters = False
+
+    def add(self, ns: int, seq: int | None, item: Any) -> None:
+        self.two_counters = self.two_counters or seq in self._seqs
+        self._seqs.add(seq)
+        self.items.append((ns, seq, item))
+
+    def due(self, now: float, crowded: bool) -> bool:
+        return self.two_counters or not crowded or now - self.since >= self.hold_s
+
+    def release(self) -> tuple[list[Any], int | None]:
+        """(the held messages in stamp order, the smallest stamp step between consecutive numbers)."""
+        by_seq: dict[int, list[int]] = {}
+        for ns, seq, _ in self.items:
+            if seq is not None:
+                by_seq.setdefault(seq, []).append(ns)
+        steps = [b - a for seq, stamps in by_seq.items() for a in stamps for b in by_seq.get(seq + 1, ())
+                 if b > a]
+        order = sorted(range(len(self.items)), key=lambda i: self.items[i][0])
+        return [self.items[i][2] for i in order], min(steps) if steps else None

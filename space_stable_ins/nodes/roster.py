@@ -94,9 +94,7 @@ class RunRoster:
                 continue        # started by hand: every consumer acks, and nothing says who belongs
             infos = [i for i in self.node.get_publishers_info_by_topic(topic)
                      if i.node_name != "_NODE_NAME_UNKNOWN_"]
-            # members the launcher started that do not announce (users' plain nodes) publish as the run's own
-            silent = sum(1 for i in infos if i.node_name in self.members and i.node_name not in own_names)
-            expected = sum(a["publishes"].count(topic) for a in own) + silent if self.run_id else 1 + silent
+            expected = self._expected(topic, infos, own)
             if len(infos) > expected:
                 names = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
                 odd = {n for n in names if n.rsplit("/", 1)[-1] not in own_names | self.members}
@@ -104,6 +102,19 @@ class RunRoster:
                 out[topic] = (f"{len(infos)} publishers on {topic} where this run has {expected}: "
                               f"foreign {', '.join(sorted(who))}")
         return out
+
+    def _expected(self, topic, infos, own):
+        """How many publishers on ``topic`` the run has: its announced nodes' and the members the launcher
+        started that do not announce (users' plain nodes), or one for a node started alone."""
+        own_names = {a["node"] for a in own}
+        silent = sum(1 for i in infos if i.node_name in self.members and i.node_name not in own_names)
+        return sum(a["publishes"].count(topic) for a in own) + silent if self.run_id else 1 + silent
+
+    def crowded(self, topic: str) -> bool:
+        """Whether ``topic`` has more publishers right now than the run has (endpoints whose node is not
+        known yet included: a message's origin is in doubt until they are)."""
+        infos = self.node.get_publishers_info_by_topic(topic)
+        return len(infos) > self._expected(topic, infos, self.own())
 
     def check(self) -> None:
         # a topic stays suspect while it has too many publishers, whatever their count (a foreign node
