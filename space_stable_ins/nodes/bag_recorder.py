@@ -20,11 +20,12 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import struct
 import time
+from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import yaml
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -110,16 +111,22 @@ def message_class(msgtype: str) -> Any:
     return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
+@lru_cache(maxsize=64)
+def _float64s(msgtype: str, frame_id_len: int, little: bool) -> tuple[int, struct.Struct]:
+    pos, count = cdr.float64_span(msgtype, frame_id_len)
+    return pos, struct.Struct(f"{'<' if little else '>'}{count}d")
+
+
 def finite_payload(msgtype: str, data: bytes | bytearray | memoryview) -> bool:
-    """Whether the float64 fields of a serialized Imu / Vector3Stamped / NavSatFix are all finite."""
+    """Whether the float64 fields of a serialized Imu / Vector3Stamped / NavSatFix are all finite (one
+    struct unpack and ``math.isfinite``: 2 us an IMU message, numpy's frombuffer and isfinite 10 us)."""
     if msgtype not in _PAYLOAD:
         return True
     try:
-        pos, count = cdr.float64_span(msgtype, cdr.frame_id_bytes(data))
-        v = np.frombuffer(data, "<f8" if data[1] == 1 else ">f8", count=count, offset=pos)
-    except (ValueError, IndexError):
+        pos, layout = _float64s(msgtype, cdr.frame_id_bytes(data), data[1] == 1)
+        return all(map(math.isfinite, layout.unpack_from(data, pos)))
+    except (ValueError, IndexError, struct.error):
         return False
-    return bool(np.isfinite(v).all())
 
 
 class TopicAcks:
