@@ -46,6 +46,7 @@ sensor_simulator:
                                  # scenario's platform.servo.command_delay_samples (without platform: 10)
     use_replay: false            # wait for the additive gyro drift of sample k on /ssins/replay/gyro
     start_timeout_s: 30.0        # consumers must say hello within this (else exit status 1)
+    start_settle_s: 0.25         # then all ready and matched this long before the first sample (0 in one process)
     finish_timeout_s: 60.0       # ... and ack the last sample within this after it
     clock_rate_hz: 0.0           # /clock per sim second; 0 = the navigation rate
     gimbal_angles_every_samples: 0   # /ssins/gimbal/angles period in samples; 0 = once per navigation step

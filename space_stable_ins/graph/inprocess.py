@@ -183,6 +183,8 @@ class InProcessGraph:
                 args += ["-p", "realtime_priority:=0"]      # never SCHED_FIFO on the caller's process
             if spec.name == RECORDER and not self.user_specs:
                 args += ["-p", "drain_s:=0.05"]            # nothing in flight from other processes
+            if spec.name == SIMULATOR and not self.user_specs:
+                args += ["-p", "start_settle_s:=0.0"]      # one participant: its endpoints match at once
             try:
                 node = classes[spec.name](context=self.ctx, cli_args=args)
                 check_unknown_parameters(node, args)

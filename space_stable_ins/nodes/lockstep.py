@@ -107,8 +107,10 @@ class CreditGate:
     CONSUMER_LOST_S = 10.0      # a lagging consumer absent from the graph this long: give up
 
     def __init__(self, node: Any, spin: Spinner, window: CreditWindow, data_pubs: Iterable[Any],
-                 start_timeout: float, finish_timeout: float, check: Callable[[], Any]) -> None:
+                 start_timeout: float, finish_timeout: float, check: Callable[[], Any],
+                 settle_s: float = START_SETTLE_S) -> None:
         self.node, self.spin, self.window = node, spin, window
+        self.settle_s = settle_s        # START_SETTLE_S; 0 in one process (local endpoints match at once)
         self.data_pubs = list(data_pubs)
         self.start_timeout, self.finish_timeout = start_timeout, finish_timeout
         self.check = check
@@ -147,7 +149,7 @@ class CreditGate:
                     # the two directions of DDS endpoint discovery are independent: give the
                     # writer side a moment to see every reader the consumers' hellos imply
                     settled_at = settled_at or now
-                    if now - settled_at >= self.START_SETTLE_S:
+                    if now - settled_at >= self.settle_s:
                         break
                 elif now - ready_at > self.MATCH_SETTLE_S:
                     log.warning(f"starting with unmatched subscriptions on {unmatched} (incompatible QoS?)")
@@ -195,7 +197,7 @@ class CreditGate:
                 settled_at = None
             else:
                 settled_at = settled_at or now
-                if now - settled_at >= self.START_SETTLE_S:
+                if now - settled_at >= self.settle_s:
                     return
             self.spin.wait(0.05)
 

@@ -82,6 +82,9 @@ OWN_PARAMS = (
     Param("servo", "auto", "auto: closed loop while a gimbal_controller publishes, else ideal", choices=SERVO_MODES),
     Param("use_replay", False, "add the raw-data drift from bag_replay (/ssins/replay/gyro)"),
     Param("start_timeout_s", 30.0, "lockstep: wait this long for the consumers", lambda v: v > 0, "must be > 0"),
+    Param("start_settle_s", CreditGate.START_SETTLE_S, "consumers ready and subscriptions matched for this long "
+          "before the first sample (each direction of DDS discovery comes on its own; 0: all in one process)",
+          lambda v: 0 <= v <= 60, "must be in [0, 60] s"),
     Param("finish_timeout_s", t.FINISH_TIMEOUT_S, "wait this long for the last sample's acks", lambda v: v > 0,
           "must be > 0"),
     Param("clock_rate_hz", 0.0, "/clock messages per sim second (0: the navigation rate, 10 Hz by default: "
@@ -132,6 +135,7 @@ class SensorSimulatorNode(Node):
                 raise NodeParameterError(f"parameter 'command_delay_samples' ({self.delay}): {exc}") from None
         self.use_replay = p["use_replay"]
         self.start_timeout = p["start_timeout_s"]
+        self.start_settle = p["start_settle_s"]
         self.finish_timeout = p["finish_timeout_s"]
         self.clock_every = max(1, round(scn.imu_rate / p["clock_rate_hz"])) if p["clock_rate_hz"] else spn
         self.angles_every = p["gimbal_angles_every_samples"] or spn
@@ -252,7 +256,7 @@ class SensorSimulatorNode(Node):
         ``spinner``: the executor of an in-process graph (graph/inprocess.py), else this node's own."""
         self._spin = spinner or Spinner(self)
         self.gate = CreditGate(self, self._spin, self.window, self._data_pubs, self.start_timeout,
-                                  self.finish_timeout, self._check)
+                                  self.finish_timeout, self._check, settle_s=self.start_settle)
         self.pub_scn.publish(String(data=yaml.safe_dump(self.scn.raw, sort_keys=False)))
         if self.pacer is None or self.start_handshake:        # ssins graph: nobody misses the start
             self.gate.wait_for_consumers()
