@@ -28,6 +28,7 @@ setup(
         'numba',
         'pyyaml',
         'rosbags',
+        'ruamel.yaml.clib',
         'apsw',
         'mcap',
         'matplotlib',
