@@ -269,8 +269,26 @@ def yaml_problem(exc: Exception) -> str:
     return lines[0] if lines else type(exc).__name__
 
 
+#: text -> its value, for texts up to 64 KB (a copy given out): the nodes of an in-process graph each read the
+#: same scenario, the file and then the stream's copy of it
+_PARSED: dict[str, Any] = {}
+
+
 def load_yaml(text: str, what: str) -> Any:
     """Parse YAML text (safe loader) with bounded nesting and expanded size; InputError when it cannot."""
+    import copy
+
+    if text in _PARSED:
+        return copy.deepcopy(_PARSED[text])
+    value = _load_yaml(text, what)
+    if len(text) <= 65536:
+        if len(_PARSED) >= 16:
+            _PARSED.pop(next(iter(_PARSED)))
+        _PARSED[text] = copy.deepcopy(value)
+    return value
+
+
+def _load_yaml(text: str, what: str) -> Any:
     import yaml
 
     class Loader(yaml.SafeLoader):

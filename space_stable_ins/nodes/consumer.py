@@ -86,11 +86,13 @@ class ScenarioCheck:
                                              contract.LATCHED_QOS)
 
     def _on_scenario(self, msg: Any) -> None:
+        loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)        # libyaml's: ~5x faster, same values
         try:
-            other = yaml.safe_load(msg.data)
+            other = yaml.load(msg.data, Loader=loader)
         except yaml.YAMLError:
             other = None
-        mine = yaml.safe_load(yaml.safe_dump(self.scn.raw, sort_keys=False))
+        mine = yaml.load(yaml.dump(self.scn.raw, Dumper=getattr(yaml, "CSafeDumper", yaml.SafeDumper),
+                                   sort_keys=False), Loader=loader)
         diff = first_difference(mine, other) if isinstance(other, dict) else "not a scenario mapping"
         self.checked = True
         if diff:
