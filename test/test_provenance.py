@@ -129,3 +129,34 @@ def test_a_hold_of_one_stream_releases_it_in_order():
         hold.add(seq * DT, seq, seq)
     assert not hold.due(0.5, crowded=True) and hold.due(0.5, crowded=False)
     assert hold.release() == ([1, 2, 3, 4, 5], DT)
+
+
+def test_held_start_passes_a_clean_stream_through_and_holds_a_crowded_one():
+    """HeldStart (the recorder's and the mechanization's IMU callback): no other publisher at the first
+    message, every message goes straight through; with one, the first messages wait and are taken in
+    stamp order, the copy's then refused by the node's own check; poll(force=True) releases a hold."""
+    from space_stable_ins.nodes.provenance import HeldStart
+    for crowded in (False, True):
+        s, taken = OwnStream(), []
+
+        def take(data, info, s=s, taken=taken):
+            if s.own("/ssins/imu", info["publication_sequence_number"], data):
+                taken.append(data)
+        held = HeldStart("/ssins/imu", take, lambda c=crowded: c, lambda s=s: s, stamp=lambda data: data)
+        for seq in range(1, 21):                        # the copy first: its counter, stamps from sample 200
+            held(DT * (200 + seq), {"publication_sequence_number": seq})
+        assert (held.hold is not None) == crowded and len(taken) == (0 if crowded else 20)
+        for seq in range(1, 301):
+            held(DT * seq, {"publication_sequence_number": seq})
+        if crowded:
+            assert held.hold is None and taken == [DT * k for k in range(1, 301)]
+            assert s.foreign["/ssins/imu"] == 20
+        else:                                           # no hold: the copy anchored (what the hold prevents)
+            assert taken[:20] == [DT * (200 + k) for k in range(1, 21)]
+    s, taken = OwnStream(), []
+    held = HeldStart("/t", lambda data, info: taken.append(data), lambda: True, lambda: s, stamp=lambda d: d)
+    held(3 * DT, {"publication_sequence_number": 1})
+    held.poll()
+    assert held.hold is not None and taken == []
+    held.poll(force=True)
+    assert held.hold is None and taken == [3 * DT]

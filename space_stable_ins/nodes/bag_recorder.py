@@ -53,7 +53,7 @@ from .params import (
     explicit_parameters,
 )
 from .process import EXIT_OK, NodeRuntimeError, Stopped, process_args, run_node, stop_requested, stop_signal_name
-from .provenance import StartHold
+from .provenance import HeldStart
 from .roster import RunRoster
 from .spinner import Spinner, steady_clock
 
@@ -185,7 +185,7 @@ class BagRecorder(Node):
             self.guard.expect_frame(topic, frame)
         self._tracked = {x: 0 for x in complete if x}
         self._subs = {}
-        self._holds = {}                 # topic -> (StartHold, take): first messages held while in doubt
+        self._holds = []                 # HeldStart of each sample-stamped topic: first messages held while in doubt
         self._pending = []
         self.acker = None                # the lockstep acker, once every publisher in the graph is matched
         self._stopping = False
@@ -283,16 +283,9 @@ class BagRecorder(Node):
     def _sample_cb(self, conn, topic, msgtype):
         is_imu = topic == t.TOPIC_IMU
         tracked = self._tracked if topic in self._tracked else None
-        first = [True]
 
-        def cb(data, info):
-            seq = info.get("publication_sequence_number")
-            if (first[0] or self._holds) and self._held(topic, data, seq, first, take):
-                return
-            take(data, seq)
-
-        def take(data, seq):
-            ns = self._accept_sample(topic, msgtype, data, seq)
+        def take(data, info):
+            ns = self._accept_sample(topic, msgtype, data, info.get("publication_sequence_number"))
             if ns is None:
                 return
             self._write(conn, ns, data)
@@ -303,42 +296,10 @@ class BagRecorder(Node):
                     tracked[topic] = ns
                 if self._final is not None:
                     self._try_final()
-        return cb
-
-    def _held(self, topic, data, seq, first, take):
-        """Whether the message is held (provenance.StartHold): the topic's first message, when the topic
-        has more publishers than the run's by then, starts a hold; the hold is released (its messages
-        taken in stamp order) once it is due."""
-        hold = self._holds.get(topic)
-        if hold is None:
-            if not first[0]:
-                return False
-            first[0] = False
-            if seq is None or self.own_stream.started(topic) or not self.roster.crowded(topic):
-                return False
-            hold = self._holds[topic] = (StartHold(time.monotonic()), take)
-        try:
-            ns = cdr_stamp_ns(data)
-        except (ValueError, IndexError, struct.error):
-            ns = -1                     # refused as unreadable when released
-        hold[0].add(ns, seq, (data, seq))
-        if hold[0].two_counters:
-            self._release(topic)
-        return True
-
-    def _release(self, topic):
-        hold, take = self._holds.pop(topic)
-        held, step = hold.release()
-        if step is not None:
-            self.own_stream.seed_step(topic, step)
-        for data, seq in held:
-            take(data, seq)
-
-    def _release_due(self, force=False):
-        now = time.monotonic()
-        for topic, (hold, _) in list(self._holds.items()):
-            if force or hold.due(now, self.roster.crowded(topic)):
-                self._release(topic)
+        # a copy in before the run's first message must not anchor the run's sequence (provenance.StartHold)
+        held = HeldStart(topic, take, lambda: self.roster.crowded(topic), lambda: self.own_stream, cdr_stamp_ns)
+        self._holds.append(held)
+        return held
 
     def _stamped_cb(self, conn):
         def cb(data):
@@ -476,8 +437,8 @@ class BagRecorder(Node):
                 acks.acker.done(final_ns, force=True)
 
     def _on_tick(self):
-        if self._holds:
-            self._release_due()
+        for held in self._holds:
+            held.poll()
         if self._final is not None:
             self._try_final()
         if self._pending:
@@ -563,9 +524,10 @@ class BagRecorder(Node):
                         break
             except Stopped:
                 pass
-        if self._holds and self.write_error is None:
+        if self.write_error is None:
             with contextlib.suppress(Stopped):
-                self._release_due(force=True)
+                for held in self._holds:
+                    held.poll(force=True)
         return self.close()
 
     def close(self) -> str | None:

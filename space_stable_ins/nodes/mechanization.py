@@ -36,6 +36,7 @@ from .consumer import CONSUMER_SCENARIO_PARAMS, StreamEnd, consumer_io, stream_s
 from .diagnostics import diagnostic_array
 from .params import FRAME_PARAMS, RUN_PARAMS, Param, declare_all, declare_frames
 from .process import EXIT_INCOMPLETE, EXIT_OK, Finished, run_node
+from .provenance import HeldStart
 from .spinner import steady_clock
 
 if TYPE_CHECKING:
@@ -79,7 +80,11 @@ class MechanizationNode(Node):
         self.pub_vel = self.create_publisher(Vector3Stamped, t.TOPIC_NAV_VELOCITY, q)
         self.pub_att = self.create_publisher(Vector3Stamped, t.TOPIC_NAV_ATTITUDE, q)
         self.pub_diag = self.create_publisher(DiagnosticArray, t.TOPIC_DIAGNOSTICS, q)
-        self.sub_imu = self.create_subscription(Imu, t.TOPIC_IMU, self._on_imu, q, raw=True)
+        # a copy in before the run's first sample must not anchor the run's sequence (provenance.StartHold)
+        self._imu_in = HeldStart(t.TOPIC_IMU, self._on_imu, lambda: self.roster.crowded(self._imu_in.topic),
+                                 lambda: self.guard.own_stream, ad.cdr_stamp_ns)
+        self.sub_imu = self.create_subscription(Imu, t.TOPIC_IMU, self._imu_in, q, raw=True)
+        self._imu_in.topic = self.sub_imu.topic_name         # as remapped: the guard's name for it
         self.sub_angles = self.create_subscription(Vector3Stamped, t.TOPIC_GIMBAL_ANGLES,
                                                    self._on_angles, q)
         io = consumer_io(
@@ -257,7 +262,9 @@ class MechanizationNode(Node):
             self.acker.done(last)
 
     def _check_pending(self):
-        """Steady timer: give up on attitudes whose angles did not come within ATTITUDE_WAIT_S."""
+        """Steady timer: give up on attitudes whose angles did not come within ATTITUDE_WAIT_S (and release the
+        IMU stream's start hold once it is due)."""
+        self._imu_in.poll()
         if not self._steps:
             self._pending_since = None
             return
@@ -299,6 +306,7 @@ class MechanizationNode(Node):
 
     def _on_end(self, end_ns):
         """The producer's stream ended: what never came up to it is missing, then finish."""
+        self._imu_in.poll(force=True)
         k_end = ad.index_of_ns(end_ns, self.dt)
         missing = max(0, k_end + 1 - self._next)
         if missing:

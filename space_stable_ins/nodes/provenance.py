@@ -22,6 +22,9 @@ own whatever was passed over.
 
 from __future__ import annotations
 
+import struct
+import time
+from collections.abc import Callable
 from typing import Any
 
 
@@ -130,3 +133,50 @@ class StartHold:
                  if b > a]
         order = sorted(range(len(self.items)), key=lambda i: self.items[i][0])
         return [self.items[i][2] for i in order], min(steps) if steps else None
+
+
+class HeldStart:
+    """A raw subscription's callback ``take(data, info)`` behind a :class:`StartHold`: at the topic's first
+    message ``crowded()`` is asked whether the topic has more publishers than the run's; if so, its messages
+    are held until the hold is due (a number twice at once; the rest from :meth:`poll`, on a timer), then
+    taken in stamp order.  ``own_stream()``: the node's :class:`OwnStream` (its anchor, its seeded step);
+    ``stamp(data)``: a message's stamp (ns).  Without a hold, one attribute test per message."""
+
+    def __init__(self, topic: str, take: Callable[[Any, Any], Any], crowded: Callable[[], bool],
+                 own_stream: Callable[[], OwnStream], stamp: Callable[[Any], int]) -> None:
+        self.topic, self.take, self.crowded, self.own_stream, self.stamp = topic, take, crowded, own_stream, stamp
+        self.hold: StartHold | None = None
+        self._first = True
+
+    def __call__(self, data: Any, info: Any) -> Any:
+        if self.hold is None:
+            if not self._first:
+                return self.take(data, info)
+            self._first = False
+            seq = info.get("publication_sequence_number")
+            if seq is None or self.own_stream().started(self.topic) or not self.crowded():
+                return self.take(data, info)
+            self.hold = StartHold(time.monotonic())
+        try:
+            ns = self.stamp(data)
+        except (ValueError, IndexError, struct.error):
+            ns = -1                     # refused as unreadable when taken
+        self.hold.add(ns, info.get("publication_sequence_number"), (data, info))
+        if self.hold.two_counters:
+            self.release()
+        return None
+
+    def poll(self, force: bool = False) -> None:
+        """Release a hold that is due (``force``: at once, e.g. before the node closes)."""
+        if self.hold is not None and (force or self.hold.due(time.monotonic(), self.crowded())):
+            self.release()
+
+    def release(self) -> None:
+        hold, self.hold = self.hold, None
+        if hold is None:
+            return
+        held, step = hold.release()
+        if step is not None:
+            self.own_stream().seed_step(self.topic, step)
+        for data, info in held:
+            self.take(data, info)
