@@ -119,7 +119,7 @@ def _float64s(msgtype: str, frame_id_len: int, little: bool) -> tuple[int, struc
 
 def finite_payload(msgtype: str, data: bytes | bytearray | memoryview) -> bool:
     """Whether the float64 fields of a serialized Imu / Vector3Stamped / NavSatFix are all finite (one
-    struct unpack and ``math.isfinite``: 2 us an IMU message, numpy's frombuffer and isfinite 10 us)."""
+    struct unpack and ``math.isfinite``: 4 us an IMU message, numpy's frombuffer and isfinite 11 us)."""
     if msgtype not in _PAYLOAD:
         return True
     try:
