@@ -71,12 +71,12 @@ def test_a_consumer_takes_the_streams_scenario_and_refuses_another(ssins_node, t
     mech = ssins_node("mechanization")                                      # no scenario_file
     wrong = ssins_node("error_monitor", params={"scenario_file": str(other_path)}, name="wrong_monitor")
     sim = ssins_node("sensor_simulator", params={"scenario_file": str(scn_path), "pacing": "realtime",
-                                                 "real_time_factor": 4.0})
+                                                 "real_time_factor": 4.0, "finish_timeout_s": 5.0})
     assert mech.wait_for_log("scenario 'stream_scenario' from /ssins/scenario"), mech.describe()
     assert wrong.wait(40.0) == 2, wrong.describe()
     line = next(x for x in wrong.log().splitlines() if "parameter error" in x)
     assert "is not the stream's on /ssins/scenario" in line and "duration_h" in line, line
-    # (realtime: the simulator waits up to finish_timeout_s = 60 s for the consumer's last ack)
+    # (realtime: the simulator waits up to finish_timeout_s for the last acks: the refused monitor's never comes)
     assert sim.wait(90.0) == 0, sim.describe() + mech.describe()
     # the simulator's end of stream ends the consumer that followed it (exit 0, or 3 with samples missed)
     assert mech.wait(30.0) in (0, 3), mech.describe()
