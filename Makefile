@@ -29,7 +29,7 @@ run: $(STAMP)
 	$(VENV)/bin/ssins run-default
 
 test: $(STAMP)
-	$(PY) -m pytest -n 2 test
+	$(PY) -m pytest -n 2 --dist loadgroup test
 
 bench: $(STAMP)
 	@set -e; for f in bench/*.py; do \

@@ -23,6 +23,8 @@ from space_stable_ins.report import html as report
 from space_stable_ins.resources import config_path
 
 SSINS = str(Path(sys.executable).parent / "ssins")
+#: one worker builds the pages once (the module fixture would run on every worker that takes one of these tests)
+pytestmark = pytest.mark.xdist_group("report_pages")
 KINDS = ("budget", "physics", "montecarlo", "covariance", "attribution", "compare", "run", "bandwidth")
 WIDTH = 1400
 UNIT = re.compile(r"\[[^\]]+\]$")
