@@ -88,12 +88,13 @@ class NoiseStream:
         return normals.reshape(-1, group, N_CH).sum(axis=1, dtype=np.float64)
 
     def next_slow(self, group: int = 1) -> np.ndarray | None:
-        from scipy.signal import lfilter  # here, not at import (seconds of scipy.signal)
         """Bias instability + rate random walk of the next chunk, (n_chunk / group, 6); sequential.
 
         With ``group`` > 1 the values are summed over groups of samples (batch engine)."""
         if not self.has_slow:
             return None
+        # here, and only with slow noise: importing scipy.signal takes 2.2 s (a node's start-up without it)
+        from scipy.signal import lfilter
         rng = self._rng(self._chunk, 1)
         self._chunk += 1
         w = rng.standard_normal((2, self._n_knots, N_CH))
