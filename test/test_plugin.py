@@ -102,6 +102,8 @@ def test_a_replaced_node_that_never_acks(ssins_graph):
 '''
 
 
+#: one worker runs the outside suite once (the module fixture would run on every worker that takes one of these)
+pytestmark = pytest.mark.xdist_group("outside_suite")
 MC_SEEDS = 3         # the examples' Monte Carlo here (8 by default): the 2x overconfident filter is still caught
 
 
