@@ -11,6 +11,7 @@ from typing import Any
 
 import yaml
 
+from .. import checks
 from ..core import scenario as scenario_mod
 from ..core.scenario import Scenario
 from . import contract
@@ -86,13 +87,12 @@ class ScenarioCheck:
                                              contract.LATCHED_QOS)
 
     def _on_scenario(self, msg: Any) -> None:
-        loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)        # libyaml's: ~5x faster, same values
+        # the project's YAML check (nesting bounded; the stream's text, parsed once per process)
         try:
-            other = yaml.load(msg.data, Loader=loader)
-        except yaml.YAMLError:
+            other = checks.load_yaml(msg.data, f"the scenario on {contract.TOPIC_SCENARIO}")
+        except checks.InputError:
             other = None
-        mine = yaml.load(yaml.dump(self.scn.raw, Dumper=getattr(yaml, "CSafeDumper", yaml.SafeDumper),
-                                   sort_keys=False), Loader=loader)
+        mine = checks.load_yaml(yaml.safe_dump(self.scn.raw, sort_keys=False), "this node's scenario")
         diff = first_difference(mine, other) if isinstance(other, dict) else "not a scenario mapping"
         self.checked = True
         if diff:
