@@ -201,6 +201,7 @@ def test_sigterm_and_sigint_exit_143_and_130_with_one_failed_line(tmp_path, ros_
     (["graph", "--scenario", "{tmp}/replay.yaml", "--record", "{tmp}/r.mcap"], "the scenario's raw-data replay"),
     (["graph", "--scenario", "{tmp}/seed.yaml", "--record", "{tmp}/q.mcap"], "seed: expected a whole number"),
     (["run", "~0"], "cannot read scenario file ~0: no such file"),        # a ~user that names nobody
+    (["raw", "import", "{tmp}/nan", "--out", "{tmp}/nan_bag"], "nan: no such file"),   # no "importing" line first
 ])
 def test_bad_command_input_is_one_line_and_exit_2(tmp_path, capsys, argv, needle):
     (tmp_path / "afile").write_text("a file")

@@ -253,11 +253,12 @@ def run_import(args: argparse.Namespace) -> int:
         rate_tolerance=args.rate_tolerance, force=args.force, dry_run=args.dry_run)
     if args.out is None and not args.dry_run:       # before any output: one line, as every bad option
         raise CommandError("give --out BAG (or --dry-run)")
-    if not args.quiet:
-        print(f"importing {args.file}" + (f" -> {args.out}" if args.out and not args.dry_run else " (dry run)"),
-              file=sys.stderr)
+    def started():      # once the file and the options are checked: a bad one stays one line
+        if not args.quiet:
+            print(f"importing {args.file}" + (f" -> {args.out}" if args.out and not args.dry_run else " (dry run)"),
+                  file=sys.stderr)
     try:
-        res = importer.run_import(opts, progress=Progress("import", enabled=not args.quiet))
+        res = importer.run_import(opts, progress=Progress("import", enabled=not args.quiet), started=started)
     except ImportOptionError as exc:
         raise CommandError(str(exc)) from None
     print(res.format())

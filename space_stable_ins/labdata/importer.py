@@ -324,11 +324,13 @@ def _output_dirs(o):
     return final, tmpdir, tmpdir / final.name
 
 
-def run_import(o: ImportOptions, progress: Callable[[float], None] | None = None) -> ImportResult:
+def run_import(o: ImportOptions, progress: Callable[[float], None] | None = None,
+               started: Callable[[], None] | None = None) -> ImportResult:
     """Import ``o.file`` as :class:`ImportOptions` say; returns the :class:`ImportResult`.
 
-    Problems with the file or the options raise :class:`ImportOptionError` (one line); a refused
-    check returns a result with ``refused`` set (and no bag)."""
+    Problems with the file or the options raise :class:`ImportOptionError` (one line) before any work;
+    ``started()`` is called once they are all checked, before the first row is read.  A refused check
+    returns a result with ``refused`` set (and no bag)."""
     t0 = time.perf_counter()
     if o.msgtype not in MSGTYPES:
         raise ImportOptionError(f"--type {o.msgtype!r}: use comag or imu")
@@ -349,6 +351,8 @@ def run_import(o: ImportOptions, progress: Callable[[float], None] | None = None
               "1970-01-01T00:00:00Z (the Unix epoch; --start sets it)",
               "period_from": f"--rate {o.rate_hz:g} Hz" if o.rate_hz else "estimated: median interval"}
     res = ImportResult(o, src, checker, cals, stamps)
+    if started is not None:
+        started()
     store = tsm.get_typestore()
     selected = ([tcol] if tcol is not None else []) + cols
     if dirs is None:
