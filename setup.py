@@ -27,6 +27,7 @@ setup(
         'scipy',
         'numba',
         'pyyaml',
+        'threadpoolctl',
         'rosbags',
         'ruamel.yaml.clib',
         'apsw',

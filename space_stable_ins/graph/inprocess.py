@@ -21,6 +21,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from threadpoolctl import threadpool_limits
+
 from ..nodes import contract as t
 from ..nodes.process import EXIT_INCOMPLETE, Finished, NodeParameterError, NodeRuntimeError, Stopped
 from ..report.graph_run import (
@@ -146,6 +148,7 @@ class InProcessGraph:
         self.spin: Any = None
         self.recorder: Any = None
         self._capture_node: Any = None
+        self._blas: Any = None
         self._started = self._finished = self._closed = False
         self._t0 = time.monotonic()
         self._t0_wall = time.time()
@@ -208,6 +211,9 @@ class InProcessGraph:
         # what the multi-process launcher reads back from the bag, taken as it is published
         self._own = {x: self.capture(x) for x in (t.TOPIC_DIAGNOSTICS, t.TOPIC_ERROR_POSITION, t.TOPIC_ERROR_ANALYTIC)}
         self.captures.clear()
+        # a node's linear algebra is 3x3: OpenBLAS's worker threads only spin beside it (graph_env gives node
+        # processes OPENBLAS_NUM_THREADS=1); after the nodes' imports, so every BLAS loaded is held; undone at close()
+        self._blas = threadpool_limits(limits=1, user_api="blas")
         self._started = True
         self._call(self.sim.start, self.spin)
         self._refuse_foreign()
@@ -430,6 +436,8 @@ class InProcessGraph:
                 rclpy.try_shutdown(context=self.ctx)
                 self.ctx.destroy()          # the participant leaves the domain now, not at garbage collection
             self.lease.release()
+            if self._blas is not None:
+                self._blas.restore_original_limits()
             if self.sim is not None and self.sim.pacer is not None:
                 import gc
                 gc.unfreeze()              # the realtime loop froze the collector's view of this process
