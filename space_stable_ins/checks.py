@@ -389,6 +389,14 @@ def positive(value: float, option: str, upper: float | None = None, upper_why: s
     raise InputError(f"{option} must be {bounds} and finite, got {value!r}")
 
 
+def hours(value: float, option: str, rate_hz: float = 1e6) -> None:
+    """A run length in hours: :func:`positive`, and its sample count at ``rate_hz`` (default: above any IMU
+    rate) a finite number, so that no estimate downstream overflows; InputError naming ``option``."""
+    positive(value, option)
+    if not math.isfinite(value * 3600.0 * rate_hz):
+        raise InputError(f"{option} {value:g} h is beyond any run (its sample count overflows)")
+
+
 # --------------------------------------------------------------------------- memory
 
 def available_memory() -> int:
@@ -490,7 +498,10 @@ def graph_disk(scn: Scenario, record: str | os.PathLike[str], hours: float | Non
     """Refuse a node-graph run of ``scn`` (``hours`` long at ``imu_rate``, default the scenario's) whose bag
     would not fit on the disk of ``record``."""
     hours = scn.duration / 3600.0 if hours is None else hours
-    n = round(hours * 3600.0 * (imu_rate or scn.imu_rate))
+    n = hours * 3600.0 * (imu_rate or scn.imu_rate)
+    if not math.isfinite(n):
+        raise InputError(f"a {hours:g}-h graph run of {scn.name} is beyond any run (its sample count overflows)")
+    n = round(n)
     disk(n * GRAPH_BAG_BYTES_PER_SAMPLE, record,
          f"the bag of a {hours:g}-h graph run of {scn.name} ({format_count(n)} IMU samples)",
          "shorten the run (--hours) or record fewer topics (--param bag_recorder.topics=[...])")

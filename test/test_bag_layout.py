@@ -76,8 +76,11 @@ def test_a_run_is_one_rosbag2_folder_that_every_reader_reads(tmp_path, storage):
     assert re.search(r"/v +geometry_msgs/msg/Vector3Stamped +50 +QoS: reliable keep_last\(5000\) volatile",
                      "\n".join(info_lines(runbag.summary(bag))))
     if storage == "mcap":
-        from mcap_ros2.reader import read_ros2_messages
-        got = [m.ros_msg.vector.x for m in read_ros2_messages(str(bag / "run_0.mcap"))]
+        from mcap.reader import make_reader
+        from mcap_ros2.decoder import DecoderFactory
+        with open(bag / "run_0.mcap", "rb") as fh:
+            got = [m.vector.x for _, _, _, m in make_reader(fh, decoder_factories=[DecoderFactory()])
+                   .iter_decoded_messages()]
         assert got == [float(i) for i in range(50)]
     else:
         import sqlite3

@@ -162,7 +162,7 @@ def cases(p: dict) -> list:
     out_file_bad = [p[k] for k in ("adir", "under_file", "proc", "longname", "fifo.json")] + [""]
     out_dir_bad = [p[k] for k in ("afile", "under_file", "proc", "longname", "fifo.json")] + [""]
     bag_out_bad = [p[k] for k in ("afile", "notbag", "under_file", "proc", "longname")] + [""]
-    durations = ["nan", "inf", "-inf", "0", "-1", "1e12", "1e300", "abc", ""]
+    durations = ["nan", "inf", "-inf", "0", "-1", "1e12", "1e300", "1e308", "abc", ""]
     rates = ["nan", "inf", "0", "-5", "abc"]
     ints = ["-1", "abc", "1.5", ""]
     out = []

@@ -48,7 +48,7 @@ def load_run(path: str | Path, hours: float | None = None) -> tuple[Scenario, tu
                            + ", ".join(shipped_scenarios()))
     checks.input_path(path, "RUN")
     if hours is not None:
-        checks.positive(hours, "--hours")
+        checks.hours(hours, "--hours")
     if _is_bag(path):
         from ..bags import runbag  # errors are BagError, printed by cli.main
         scn = scenario.loads(runbag.scenario_text(path))

@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> None:
     from ..report import plots
     from ..studies import covariance
     if args.hours is not None:
-        checks.positive(args.hours, "--hours")
+        checks.hours(args.hours, "--hours")
     checks.output_dir(args.out, "--out")
     if args.json is not None:
         checks.output_file(args.json, "--json")

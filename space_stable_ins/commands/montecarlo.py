@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int | None:
     if args.runs < 1:
         raise CommandError(f"--runs must be >= 1, got {args.runs}")
     if args.hours is not None:
-        checks.positive(args.hours, "--hours")
+        checks.hours(args.hours, "--hours")
     if args.nav_rate is not None:
         checks.positive(args.nav_rate, "--nav-rate")
     if args.workers < 1:

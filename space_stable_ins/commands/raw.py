@@ -106,7 +106,7 @@ def model_from_args(args: argparse.Namespace) -> RawModel:
 
 
 def run_synth(args: argparse.Namespace) -> int:
-    checks.positive(args.hours, "--hours")
+    checks.hours(args.hours, "--hours")
     checks.positive(args.rate, "--rate")
     model = model_from_args(args)
     out = checks.new_bag(args.out, "--out", args.force)

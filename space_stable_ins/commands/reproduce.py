@@ -34,7 +34,7 @@ def _progress(case):
 
 def _check(args):
     """Options of table1 / table2, checked before the first run: numbers, outputs, the memory of every case."""
-    checks.positive(args.hours, "--hours")
+    checks.hours(args.hours, "--hours")
     checks.positive(args.nav_rate, "--nav-rate")
     if args.json is not None:
         checks.output_file(args.json, "--json")

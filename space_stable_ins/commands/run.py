@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> None:
     if args.record is not None:
         checks.new_bag(args.record, "--record", args.force)
     if args.hours is not None:
-        checks.positive(args.hours, "--hours")
+        checks.hours(args.hours, "--hours")
     if args.seed is not None and args.seed < 0:
         raise CommandError(f"--seed must be >= 0, got {args.seed}")
     scn = scenario.load(args.scenario)

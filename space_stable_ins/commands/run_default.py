@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from ..graph.domain import DomainError, explicit_domain
     from ..mainjob import format_result, main_job
     for name in ("hours", "graph_hours"):
-        checks.positive(getattr(args, name), f"--{name.replace('_', '-')}")
+        checks.hours(getattr(args, name), f"--{name.replace('_', '-')}")
     checks.output_dir(args.out, "--out")
     try:
         explicit_domain(args.domain_id)

@@ -56,8 +56,8 @@ def run_bandwidth(args: argparse.Namespace) -> None:
     bad = [m for m in modes if m not in ("rate", "angle")]
     if bad or not modes:
         raise cli.CommandError(f"--modes: {args.modes!r}: use rate and/or angle")
-    for name in ("window_s", "hours"):
-        checks.positive(getattr(args, name), f"--{name.replace('_', '-')}")
+    checks.positive(args.window_s, "--window-s")
+    checks.hours(args.hours, "--hours")
     if args.computation_delay < 0:
         raise cli.CommandError(f"--computation-delay: must be >= 0 samples, got {args.computation_delay}")
     if args.workers < 1:
