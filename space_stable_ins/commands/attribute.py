@@ -9,7 +9,6 @@ from typing import TYPE_CHECKING
 
 from .. import checks
 from ..cli import CommandError
-from ..core import scenario
 from ..progress import Progress
 from ..resources import scenario_path, shipped_scenarios
 from . import Subparsers
@@ -38,6 +37,7 @@ def _is_bag(path):
 
 def load_run(path: str | Path, hours: float | None = None) -> tuple[Scenario, tuple | None]:
     """(scenario, recorded (t, lat, lon) or None) of a scenario file or a bag."""
+    from ..core import scenario  # here, not at import: `ssins --help` imports every command's module
     path = scenario_path(path)
     try:
         exists = path.exists()

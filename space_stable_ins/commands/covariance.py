@@ -6,7 +6,6 @@ from pathlib import Path
 
 from .. import checks
 from ..cli import CommandError
-from ..core import scenario
 from . import Subparsers
 
 
@@ -25,6 +24,7 @@ def add_parser(sub: Subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
+    from ..core import scenario  # here, not at import (`ssins --help` imports every command's module)
     from ..report import plots
     from ..studies import covariance
     if args.hours is not None:

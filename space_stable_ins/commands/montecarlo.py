@@ -7,7 +7,6 @@ from pathlib import Path
 
 from .. import checks
 from ..cli import CommandError
-from ..core import scenario
 from ..progress import Progress
 from . import Subparsers
 
@@ -37,6 +36,7 @@ def add_parser(sub: Subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int | None:
+    from ..core import scenario  # here, not at import (`ssins --help` imports every command's module)
     from ..report import plots
     from ..studies import covariance, montecarlo
     if args.runs < 1:

@@ -1,6 +1,6 @@
 """``ssins reproduce table1|table2|fig6``: the paper's results, computed."""
 
-from .. import checks, reproduce
+from .. import checks
 from ..progress import Progress
 from . import Subparsers
 
@@ -11,7 +11,7 @@ def add_parser(sub: Subparsers) -> None:
     for name, helptext in (("table2", "Sect. 5.1 single-error cases, 168 h: Table 2 (+ Figure 3 plots)"),
                            ("table1", "Table 1 error laws, each checked against simulation")):
         q = what.add_parser(name, help=helptext)
-        q.add_argument("--hours", type=float, default=reproduce.DURATION_H)
+        q.add_argument("--hours", type=float, default=None, help="run length, h (default: the paper's 168 h)")
         q.add_argument("--nav-rate", type=float, default=10.0, help="navigation rate, Hz")
         q.add_argument("--horizontal-damping", action="store_true",
                        help="damp Schuler/Foucault oscillations with a zero-velocity reference")
@@ -34,6 +34,9 @@ def _progress(case):
 
 def _check(args):
     """Options of table1 / table2, checked before the first run: numbers, outputs, the memory of every case."""
+    from .. import reproduce  # here, not at import (`ssins --help` imports every command's module)
+    if args.hours is None:
+        args.hours = reproduce.DURATION_H
     checks.hours(args.hours, "--hours")
     checks.positive(args.nav_rate, "--nav-rate")
     if args.json is not None:
@@ -47,6 +50,7 @@ def _check(args):
 
 
 def _run_table2(args):
+    from .. import reproduce
     _check(args)
     print(f"latitude inferred from Table 2 (Eq. 14 fit of its longitude column): "
           f"{reproduce.infer_latitude():.1f} deg; running at {reproduce.LATITUDE_DEG} deg N")
@@ -61,6 +65,7 @@ def _run_table2(args):
 
 
 def _run_table1(args):
+    from .. import reproduce
     _check(args)
     _, results = reproduce.run_table2(args.hours, args.nav_rate, args.horizontal_damping, _progress)
     rows = reproduce.table1_check(results)

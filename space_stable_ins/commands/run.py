@@ -3,11 +3,8 @@ PNG, and optionally a rosbag2 bag with the node graph's result topics (bags/batc
 
 import argparse
 
-import numpy as np
-
-from .. import checks, runs
+from .. import checks
 from ..cli import CommandError
-from ..core import scenario
 from . import Subparsers
 
 
@@ -27,6 +24,10 @@ def add_parser(sub: Subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
+    import numpy as np  # here, not at import: `ssins --help` imports every command's module
+
+    from .. import runs
+    from ..core import scenario
     out = checks.output_dir(args.out, "--out")
     if args.record is not None:
         checks.new_bag(args.record, "--record", args.force)

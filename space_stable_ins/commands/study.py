@@ -7,7 +7,6 @@ import time
 from pathlib import Path
 
 from .. import checks, cli
-from ..core import scenario
 from ..progress import Progress
 from ..resources import config_path
 from . import Subparsers
@@ -51,6 +50,7 @@ def _floats(text, what):
 
 
 def run_bandwidth(args: argparse.Namespace) -> None:
+    from ..core import scenario  # here, not at import (`ssins --help` imports every command's module)
     from ..studies import bandwidth
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
     bad = [m for m in modes if m not in ("rate", "angle")]

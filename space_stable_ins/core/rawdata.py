@@ -70,7 +70,6 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
-from scipy import signal
 
 from . import units as u
 
@@ -204,11 +203,17 @@ class RawModel:
         return d
 
 
+def _signal():
+    """scipy.signal at first use: its import costs ~1 s, which the commands that only read a model skip."""
+    import scipy.signal
+    return scipy.signal
+
+
 def _lowpass(model, rate):
     """Second-order Butterworth (Eq. 2 with zeta = 1/sqrt 2) at the bandwidth, or None."""
     if model.bandwidth_hz <= 0 or model.bandwidth_hz >= 0.45 * rate:
         return None
-    return signal.butter(2, model.bandwidth_hz, fs=rate, output="sos")
+    return _signal().butter(2, model.bandwidth_hz, fs=rate, output="sos")
 
 
 def white_gain(model: RawModel, rate: float) -> float:
@@ -219,7 +224,7 @@ def white_gain(model: RawModel, rate: float) -> float:
     n = int(50 * rate / model.bandwidth_hz) + 100
     imp = np.zeros(n)
     imp[0] = 1.0
-    return float(np.sum(signal.sosfilt(sos, imp) ** 2))
+    return float(np.sum(_signal().sosfilt(sos, imp) ** 2))
 
 
 def _detrend_loss(r):
@@ -232,8 +237,8 @@ def _detrend_loss(r):
     k = np.exp(-np.abs(np.arange(-n + 1, n)) / (r * n))
     ones = np.ones(n)
     lin = 2.0 * x - 1.0
-    conv1 = signal.fftconvolve(k, ones, mode="valid")       # [i] = sum_j k(i - j)
-    conv2 = signal.fftconvolve(k, lin, mode="valid")        # [i] = sum_j k(i - j) lin_j
+    conv1 = _signal().fftconvolve(k, ones, mode="valid")       # [i] = sum_j k(i - j)
+    conv2 = _signal().fftconvolve(k, lin, mode="valid")        # [i] = sum_j k(i - j) lin_j
     loss = (np.dot(ones, conv1) + 3.0 * np.dot(lin, conv2)) / n ** 2
     return float(loss)
 
@@ -266,7 +271,7 @@ class _Channel:
         self.zi = None
         if self.sos is not None and model.arw > 0:     # start the filter in steady state (1 s warm-up)
             warm = rng0.standard_normal(int(rate) + 1) * (model.arw / math.sqrt(self.dt))
-            _, self.zi = signal.sosfilt(self.sos, warm, zi=np.zeros((self.sos.shape[0], 2)))
+            _, self.zi = _signal().sosfilt(self.sos, warm, zi=np.zeros((self.sos.shape[0], 2)))
         self.phi = np.exp(-self.dt / np.asarray(model.flicker_taus_s))
         self.q = model.flicker_sigma
         self.gm = self.q * rng0.standard_normal(len(self.phi))      # stationary start
@@ -284,12 +289,12 @@ class _Channel:
         if m.arw > 0:
             w = normals() * (m.arw / math.sqrt(self.dt))
             if self.sos is not None:
-                w, self.zi = signal.sosfilt(self.sos, w, zi=self.zi)
+                w, self.zi = _signal().sosfilt(self.sos, w, zi=self.zi)
             out += w
         if self.q > 0:
             for j, phi in enumerate(self.phi):
                 c = self.q * math.sqrt(1.0 - phi * phi)
-                x, _ = signal.lfilter([c], [1.0, -phi], normals(), zi=[phi * self.gm[j]])
+                x, _ = _signal().lfilter([c], [1.0, -phi], normals(), zi=[phi * self.gm[j]])
                 self.gm[j] = x[-1]
                 out += x
         if m.rrw > 0:

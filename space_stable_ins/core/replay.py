@@ -75,7 +75,6 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 
 import numpy as np
-from scipy import signal
 
 from . import units as u
 from .scenario import ScenarioError
@@ -397,7 +396,8 @@ def resample(e: np.ndarray, from_rate: float, to_rate: float) -> tuple[np.ndarra
     if abs(float(frac) / ratio - 1.0) > RATE_TOLERANCE:
         raise ReplayError(f"cannot resample {from_rate:.6g} Hz to {to_rate:.6g} Hz: the ratio is not "
                           f"close to a fraction with denominator <= 1000")
-    return signal.resample_poly(e, frac.numerator, frac.denominator), (frac.numerator, frac.denominator)
+    from scipy.signal import resample_poly  # here, not at import: scipy.signal costs ~1 s
+    return resample_poly(e, frac.numerator, frac.denominator), (frac.numerator, frac.denominator)
 
 
 def mirror_index(i: np.ndarray, n: int) -> np.ndarray:
