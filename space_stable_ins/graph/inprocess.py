@@ -14,6 +14,7 @@ its :class:`~report.graph_run.GraphResult`, as the multi-process launcher gives 
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import os
 import resource
@@ -214,6 +215,7 @@ class InProcessGraph:
         # a node's linear algebra is 3x3: OpenBLAS's worker threads only spin beside it (graph_env gives node
         # processes OPENBLAS_NUM_THREADS=1); after the nodes' imports, so every BLAS loaded is held; undone at close()
         self._blas = threadpool_limits(limits=1, user_api="blas")
+        gc.freeze()     # what exists now (the caller's objects, the nodes) is not scanned again until close()
         self._started = True
         self._call(self.sim.start, self.spin)
         self._refuse_foreign()
@@ -438,9 +440,7 @@ class InProcessGraph:
             self.lease.release()
             if self._blas is not None:
                 self._blas.restore_original_limits()
-            if self.sim is not None and self.sim.pacer is not None:
-                import gc
-                gc.unfreeze()              # the realtime loop froze the collector's view of this process
+                gc.unfreeze()          # frozen with the limits at start()
 
     def _shutdown(self, name: str, node: Any) -> None:
         try:

@@ -7,6 +7,7 @@ but some input samples were missing and filled, 128 + the signal after SIGINT (1
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -114,6 +115,7 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None, name
             raise Stopped()
         node = factory()
         params_mod.check_unknown_parameters(node, args)
+        gc.freeze()         # the imports' and the set-up's objects: never scanned again by the collector
         if hasattr(node, "run"):
             status = node.run() or EXIT_OK
         else:
