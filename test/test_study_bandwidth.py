@@ -70,6 +70,7 @@ def test_full_method_runs_the_servo_for_the_whole_duration(tmp_path):
     (["--modes", "spin"], "--modes"),
     (["--bandwidths", "10,-3"], "--bandwidths"),
     (["--window-s", "0"], "--window-s"),
+    (["--window-s", "60", "--hours", "0.5"], "--window-s 60 leaves too few knowledge samples"),   # was an IndexError
     (["--computation-delay", "-1"], "--computation-delay"),
     (["--workers", "0"], "--workers"),
 ])

@@ -76,6 +76,7 @@ def run_bandwidth(args: argparse.Namespace) -> None:
     options = bandwidth.StudyOptions(bandwidths=bandwidths, modes=modes,
                                      window_s=args.window_s, hours=args.hours, full=args.method == "full",
                                      computation_delay_samples=args.computation_delay, workers=args.workers)
+    bandwidth.check_span(scn, options)
     n_rows = len(modes) * len(options.bandwidths)
     est = bandwidth.estimate_seconds(scn, options)
     print(f"study bandwidth: {n_rows} rows, method {args.method}, {args.workers} worker(s): estimated "

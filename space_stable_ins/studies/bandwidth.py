@@ -282,7 +282,7 @@ def run_row(scn: scenario.Scenario, mode: str, bandwidth_hz: float, options: Stu
 
     try:
         res = batch.run_platform(_with_platform(scn, cfg, hours), progress=part(0.0, 0.45 if not options.full else 1),
-                                 knowledge_every_s=60.0 if options.full else 10.0)
+                                 knowledge_every_s=_knowledge_every(options))
         det = None if options.full or cfg.sensor.noise == 0 else \
             batch.run_platform(_with_platform(scn, platform.replace_sensor(cfg, noise=0.0), hours),
                                progress=part(0.45, 0.9))
@@ -398,14 +398,31 @@ def estimate_seconds(scn: scenario.Scenario, options: StudyOptions) -> float:
     return math.ceil(n / options.workers) * row_cost_s(options, scn.imu_rate) + 2 * DESIGN_CPU_S
 
 
+def _knowledge_every(options: StudyOptions) -> float:
+    """Seconds between the stable element's knowledge-error samples of a row's run."""
+    return 60.0 if options.full else 10.0
+
+
+def check_span(scn: scenario.Scenario, options: StudyOptions) -> None:
+    """ScenarioError unless ``scn`` has a platform and each row's servo-on span leaves two knowledge samples
+    after the platform's ``settle_s`` (the drift is a slope over them)."""
+    if scn.platform is None:
+        raise scenario.ScenarioError("study bandwidth: the scenario has no platform: section")
+    span_s = options.hours * units.HOUR if options.full else options.window_s
+    least_s = scn.platform.settle_s + 2 * _knowledge_every(options)
+    if span_s < least_s:
+        what = f"--hours {options.hours:g}" if options.full else f"--window-s {options.window_s:g}"
+        raise scenario.ScenarioError(f"study bandwidth: {what} leaves too few knowledge samples after the platform's "
+                                     f"settle_s ({scn.platform.settle_s:g} s): give at least {least_s:g} s")
+
+
 def run_bandwidth_study(scn: scenario.Scenario, options: StudyOptions | None = None,
                         progress: Callable | None = None) -> StudyResult:
     """The whole study on base scenario ``scn`` (it must have a ``platform:`` section).
 
     ``progress(label, fraction)`` is called from the worker threads (serialised here)."""
     options = (options or StudyOptions()).check()
-    if scn.platform is None:
-        raise scenario.ScenarioError("study bandwidth: the scenario has no platform: section")
+    check_span(scn, options)
     t0 = time.perf_counter()
     jobs = [(mode, bw) for mode in options.modes for bw in options.bandwidths]
     done = [0.0] * len(jobs)
