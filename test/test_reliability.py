@@ -166,30 +166,30 @@ def test_foreign_messages_during_a_run_fail_it_and_stay_out_of_the_bag(ssins_gra
     assert "node 'sensor_simulator'" in str(info.value) or "foreign" in str(info.value)
 
 
-def test_sigterm_and_sigint_exit_143_and_130_with_one_failed_line(tmp_path, ros_env):
+# signalled while recording (the bag is open), and while the nodes are still starting (one case each, so
+# that xdist spreads the three launches)
+@pytest.mark.parametrize("sig, code, when", [(signal.SIGTERM, 143, "recording"), (signal.SIGINT, 130, "recording"),
+                                             (signal.SIGTERM, 143, "starting")], ids=lambda v: getattr(v, "name", v))
+def test_sigterm_and_sigint_exit_143_and_130_with_one_failed_line(tmp_path, ros_env, sig, code, when):
     env = {k: v for k, v in ros_env.items() if k != "ROS_DOMAIN_ID"}       # the launcher finds a free domain
-    # signalled while recording (the bag is open), and while the nodes are still starting
-    for sig, code, when in ((signal.SIGTERM, 143, "recording"), (signal.SIGINT, 130, "recording"),
-                            (signal.SIGTERM, 143, "starting")):
-        name = f"{sig.name}-{when}"
-        log, bag = tmp_path / f"{name}.out", tmp_path / f"{name}.mcap"
-        with open(log, "w") as out:
-            p = subprocess.Popen(_graph_cmd(tmp_path, name), env=env, stdout=out, stderr=subprocess.STDOUT)
-        if when == "recording":     # "sim 0.0" comes 3 s after the start, and a loaded machine may not record yet
-            assert _wait_for(p, log, "sim 0.0") and _wait_until(lambda bag=bag: (bag / "metadata.yaml").exists()
-                                                                or any(bag.glob("*.mcap"))), log.read_text()
-        else:
-            assert _wait_for(p, log, "ssins graph: scenario"), log.read_text()
-        p.send_signal(sig)
-        assert p.wait(60) == code, log.read_text()
-        text = log.read_text()
-        assert text.count("FAILED") == 1 and f"FAILED: interrupted ({sig.name})" in text, text
-        assert "Traceback" not in text
-        if when == "recording":
-            assert (bag / "metadata.yaml").exists(), text       # the bag was closed
-        else:       # closed, or never opened, and the report says which
-            assert (bag / "metadata.yaml").exists() or ("none recorded" in text and not list(bag.glob("*.mcap"))), \
-                text
+    name = f"{sig.name}-{when}"
+    log, bag = tmp_path / f"{name}.out", tmp_path / f"{name}.mcap"
+    with open(log, "w") as out:
+        p = subprocess.Popen(_graph_cmd(tmp_path, name), env=env, stdout=out, stderr=subprocess.STDOUT)
+    if when == "recording":     # "sim 0.0" comes 3 s after the start, and a loaded machine may not record yet
+        assert _wait_for(p, log, "sim 0.0") and _wait_until(lambda bag=bag: (bag / "metadata.yaml").exists()
+                                                            or any(bag.glob("*.mcap"))), log.read_text()
+    else:
+        assert _wait_for(p, log, "ssins graph: scenario"), log.read_text()
+    p.send_signal(sig)
+    assert p.wait(60) == code, log.read_text()
+    text = log.read_text()
+    assert text.count("FAILED") == 1 and f"FAILED: interrupted ({sig.name})" in text, text
+    assert "Traceback" not in text
+    if when == "recording":
+        assert (bag / "metadata.yaml").exists(), text       # the bag was closed
+    else:       # closed, or never opened, and the report says which
+        assert (bag / "metadata.yaml").exists() or ("none recorded" in text and not list(bag.glob("*.mcap"))), text
 
 
 @pytest.mark.parametrize("argv, needle", [
