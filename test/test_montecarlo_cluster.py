@@ -11,6 +11,7 @@ from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import pytest
+import terminal
 
 from space_stable_ins import cli
 from space_stable_ins.core import scenario
@@ -34,7 +35,8 @@ def test_ctrl_c_to_the_process_group_with_a_local_cluster_is_one_line_and_130(tm
                           "--executor", "dask", "--workers", "1", "--out", str(tmp_path)],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
                          # a worker whose scheduler went first may log a heartbeat traceback (Dask's, not ours)
-                         env=dict(os.environ, PYTHONUNBUFFERED="1", DASK_LOGGING__DISTRIBUTED="critical"))
+                         env=dict(os.environ, PYTHONUNBUFFERED="1", DASK_LOGGING__DISTRIBUTED="critical"),
+                         preexec_fn=terminal.foreground)
     first = p.stdout.readline()            # 'montecarlo: Dask LocalCluster of 1 worker at tcp://...'
     time.sleep(1.0)                        # the worker at its first block
     os.killpg(p.pid, signal.SIGINT)        # as a terminal does: the launcher and its worker processes

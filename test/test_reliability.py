@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
+import terminal
 import yaml
 
 from space_stable_ins import cli
@@ -233,7 +234,7 @@ def test_ctrl_c_in_a_long_command_is_one_line_and_exit_130(tmp_path):
     """A 168-h batch run interrupted: 'ssins run: interrupted', status 130, no traceback."""
     p = subprocess.Popen([*SSINS, "run", str(config_path("paper_168h.yaml")), "--out", str(tmp_path)],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                         env=dict(os.environ, PYTHONUNBUFFERED="1"), preexec_fn=terminal.foreground)
     first = p.stdout.readline()             # 'scenario paper_168h: 168 h, ...' as the batch run starts
     p.send_signal(signal.SIGINT)
     out = first + p.communicate(timeout=60)[0]

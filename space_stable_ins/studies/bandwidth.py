@@ -404,10 +404,10 @@ def _knowledge_every(options: StudyOptions) -> float:
 
 
 def check_span(scn: scenario.Scenario, options: StudyOptions) -> None:
-    """ScenarioError unless ``scn`` has a platform and each row's servo-on span leaves two knowledge samples
-    after the platform's ``settle_s`` (the drift is a slope over them)."""
+    """ScenarioError unless each row's servo-on span leaves two knowledge samples after the platform's
+    ``settle_s`` (the drift is a slope over them); a scenario without a platform is refused by the study."""
     if scn.platform is None:
-        raise scenario.ScenarioError("study bandwidth: the scenario has no platform: section")
+        return
     span_s = options.hours * units.HOUR if options.full else options.window_s
     least_s = scn.platform.settle_s + 2 * _knowledge_every(options)
     if span_s < least_s:
@@ -422,6 +422,8 @@ def run_bandwidth_study(scn: scenario.Scenario, options: StudyOptions | None = N
 
     ``progress(label, fraction)`` is called from the worker threads (serialised here)."""
     options = (options or StudyOptions()).check()
+    if scn.platform is None:
+        raise scenario.ScenarioError("study bandwidth: the scenario has no platform: section")
     check_span(scn, options)
     t0 = time.perf_counter()
     jobs = [(mode, bw) for mode in options.modes for bw in options.bandwidths]
