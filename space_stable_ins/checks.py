@@ -389,11 +389,14 @@ def positive(value: float, option: str, upper: float | None = None, upper_why: s
     raise InputError(f"{option} must be {bounds} and finite, got {value!r}")
 
 
-def hours(value: float, option: str, rate_hz: float = 1e6) -> None:
-    """A run length in hours: :func:`positive`, and its sample count at ``rate_hz`` (default: above any IMU
-    rate) a finite number, so that no estimate downstream overflows; InputError naming ``option``."""
+MAX_RATE_HZ = 1e6      # above any IMU rate: a run length whose sample count at it is finite overflows nothing
+
+
+def hours(value: float, option: str) -> None:
+    """A run length in hours: :func:`positive`, and its sample count at :data:`MAX_RATE_HZ` a finite number,
+    so that no estimate downstream overflows; InputError naming ``option``."""
     positive(value, option)
-    if not math.isfinite(value * 3600.0 * rate_hz):
+    if not math.isfinite(value * 3600.0 * MAX_RATE_HZ):
         raise InputError(f"{option} {value:g} h is beyond any run (its sample count overflows)")
 
 
