@@ -392,6 +392,14 @@ def positive(value: float, option: str, upper: float | None = None, upper_why: s
 MAX_RATE_HZ = 1e6      # above any IMU rate: a run length whose sample count at it is finite overflows nothing
 
 
+def sample_count(hours: float, rate_hz: float, what: str) -> int:
+    """The samples of a run ``hours`` long at ``rate_hz``; InputError naming ``what`` when the count overflows."""
+    n = hours * 3600.0 * rate_hz
+    if not math.isfinite(n):
+        raise InputError(f"{what} is beyond any run (its sample count overflows)")
+    return round(n)
+
+
 def hours(value: float, option: str) -> None:
     """A run length in hours: :func:`positive`, and its sample count at :data:`MAX_RATE_HZ` a finite number,
     so that no estimate downstream overflows; InputError naming ``option``."""
@@ -501,10 +509,7 @@ def graph_disk(scn: Scenario, record: str | os.PathLike[str], hours: float | Non
     """Refuse a node-graph run of ``scn`` (``hours`` long at ``imu_rate``, default the scenario's) whose bag
     would not fit on the disk of ``record``."""
     hours = scn.duration / 3600.0 if hours is None else hours
-    n = hours * 3600.0 * (imu_rate or scn.imu_rate)
-    if not math.isfinite(n):
-        raise InputError(f"a {hours:g}-h graph run of {scn.name} is beyond any run (its sample count overflows)")
-    n = round(n)
+    n = sample_count(hours, imu_rate or scn.imu_rate, f"a {hours:g}-h graph run of {scn.name}")
     disk(n * GRAPH_BAG_BYTES_PER_SAMPLE, record,
          f"the bag of a {hours:g}-h graph run of {scn.name} ({format_count(n)} IMU samples)",
          "shorten the run (--hours) or record fewer topics (--param bag_recorder.topics=[...])")

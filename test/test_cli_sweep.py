@@ -202,7 +202,7 @@ def cases(p: dict) -> list:
     vary("graph", ["graph", "--record", str(Path(p["adir"]) / "new_bag")], "--scenario", scenario_bad)
     vary("graph", ["graph", "--scenario", good], "--record", bag_out_bad)
     vary("graph", g, "--hours", durations)
-    vary("graph", g, "--imu-rate", rates)
+    vary("graph", g, "--imu-rate", [*rates, "1e306"])        # 1e306: its 600-s sample count overflows
     vary("graph", g, "--nav-rate", rates)
     vary("graph", [*g, "--pacing", "realtime"], "--real-time-factor", ["nan", "inf", "0", "-1", "1e9"])
     vary("graph", g, "--stall-timeout", ["nan", "0", "-1", "abc"])
@@ -217,7 +217,7 @@ def cases(p: dict) -> list:
     vary("raw synth", ["raw", "synth"], "--out", bag_out_bad)
     s = ["raw", "synth", "--out", str(Path(p["adir"]) / "synth_bag")]
     vary("raw synth", s, "--hours", durations)
-    vary("raw synth", s, "--rate", rates)
+    vary("raw synth", s, "--rate", [*rates, "1e306"])
     vary("raw synth", s, "--arw", ["nan", "-1", "inf"])
     vary("raw synth", s, "--bandwidth", ["nan", "-1"])
     vary("raw info", ["raw", "info"], None, bag_bad)

@@ -102,7 +102,9 @@ def check_args(args: argparse.Namespace) -> None:
     """The options a run would trip on later (a plot path after the run, a DDS profile in every node),
     checked before :func:`graph.runner.run_graph` starts anything; InputError / CommandError, exit 2."""
     from ..graph.domain import DomainError, explicit_domain
-    for name in ("hours", "imu_rate", "nav_rate", "stall_timeout"):
+    if args.hours is not None:
+        checks.hours(args.hours, "--hours")
+    for name in ("imu_rate", "nav_rate", "stall_timeout"):
         if getattr(args, name) is not None:
             checks.positive(getattr(args, name), "--" + name.replace("_", "-"))
     checks.positive(args.real_time_factor, "--real-time-factor", REAL_TIME_FACTOR_MAX,
@@ -124,9 +126,11 @@ def check_args(args: argparse.Namespace) -> None:
         checks.xml_file(args.dds_profile, "--dds-profile")
     elif args.dds_profile == "auto" and os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
         checks.xml_file(os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"], "FASTRTPS_DEFAULT_PROFILES_FILE")
-    if args.scenario is not None:
+    if args.scenario is not None or args.play is None:       # a played bag's scenario is known only from it
         from ..core import scenario
-        checks.graph_disk(scenario.load(args.scenario), args.record or "out", args.hours, args.imu_rate)
+        from ..resources import config_path
+        checks.graph_disk(scenario.load(args.scenario or config_path("default.yaml")), args.record or "out",
+                          args.hours, args.imu_rate)
 
 
 def options_from_args(args: argparse.Namespace, **extra: Any) -> GraphOptions:

@@ -110,7 +110,7 @@ def run_synth(args: argparse.Namespace) -> int:
     checks.positive(args.rate, "--rate")
     model = model_from_args(args)
     out = checks.new_bag(args.out, "--out", args.force)
-    n = round(args.hours * 3600 * args.rate)
+    n = checks.sample_count(args.hours, args.rate, f"a {args.hours:g}-h record at {args.rate:g} Hz")
     checks.disk(n * BAG_BYTES_PER_SAMPLE, out,
                 f"a {args.hours:g}-h record at {args.rate:g} Hz ({checks.format_count(n)} samples)",
                 "a shorter record (--hours)")

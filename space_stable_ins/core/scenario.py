@@ -357,6 +357,8 @@ def from_mapping(raw: dict) -> Scenario:
     imu_rate = _num(raw, "imu_rate_hz", 200.0, "", positive=True)
     nav_rate = _num(raw, "nav_rate_hz", 10.0, "", positive=True)
     ratio = imu_rate / nav_rate
+    if not (math.isfinite(ratio) and math.isfinite(600.0 * imu_rate)):      # round() below would overflow
+        raise ScenarioError(f"imu_rate_hz ({imu_rate:g}) / nav_rate_hz ({nav_rate:g}): beyond any rate")
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ScenarioError(f"imu_rate_hz ({imu_rate}) must be a whole multiple of nav_rate_hz ({nav_rate})")
     if abs(600.0 * imu_rate - round(600.0 * imu_rate)) > 1e-6:
